@@ -1,0 +1,66 @@
+//! Small statistics and measurement helpers shared by the CLI, the examples and the physics
+//! tests: shear-wave projection, least-squares fits, block-averaged standard errors.
+
+use crate::fluid::Fluid;
+
+/// Least-squares straight line y = a + b x; returns (a, b).
+pub fn linear_fit(x: &[f64], y: &[f64]) -> (f64, f64) {
+    assert_eq!(x.len(), y.len());
+    let n = x.len() as f64;
+    let mx = x.iter().sum::<f64>() / n;
+    let my = y.iter().sum::<f64>() / n;
+    let sxy: f64 = x.iter().zip(y).map(|(a, b)| (a - mx) * (b - my)).sum();
+    let sxx: f64 = x.iter().map(|a| (a - mx) * (a - mx)).sum();
+    let b = sxy / sxx;
+    (my - b * mx, b)
+}
+
+/// Mean and its standard error from `blocks` equal blocks of a correlated series (the blocks
+/// must be longer than the correlation time; the error of the error is ~ 1/√(2·blocks)).
+pub fn block_mean_stderr(series: &[f64], blocks: usize) -> (f64, f64) {
+    assert!(blocks >= 2 && series.len() >= blocks);
+    let len = series.len() / blocks;
+    let means: Vec<f64> = (0..blocks)
+        .map(|b| series[b * len..(b + 1) * len].iter().sum::<f64>() / len as f64)
+        .collect();
+    let m = means.iter().sum::<f64>() / blocks as f64;
+    let var = means.iter().map(|v| (v - m) * (v - m)).sum::<f64>() / (blocks - 1) as f64;
+    (m, (var / blocks as f64).sqrt())
+}
+
+/// Initial velocity of a transverse shear wave: u_x(z) = amplitude · sin(2π mode (z+½)/nz)
+/// (MD velocity units), density uniform.
+pub fn set_shear_wave(fluid: &mut Fluid, amplitude: f64, mode: usize) -> crate::Result<()> {
+    let nz = fluid.shape()[2] as f64;
+    let rho = fluid.params().density;
+    let k = std::f64::consts::TAU * mode as f64 / nz;
+    fluid.set_equilibrium(|_, _, z| (rho, [amplitude * (k * (z as f64 + 0.5)).sin(), 0.0, 0.0]))
+}
+
+/// Amplitude of the shear wave of [`set_shear_wave`]: (2/N) Σ u_x sin(k (z+½)) over nodes.
+pub fn shear_wave_amplitude(fluid: &Fluid, mode: usize) -> f64 {
+    let nz = fluid.shape()[2] as f64;
+    let k = std::f64::consts::TAU * mode as f64 / nz;
+    let units = fluid.lattice().units;
+    let mut s = 0.0;
+    let mut n = 0usize;
+    fluid.for_each_fluid_node(|v| {
+        let (rho, j) = v.rho_j();
+        s += j[0] / rho * (k * (v.xyz[2] as f64 + 0.5)).sin();
+        n += 1;
+    });
+    units.velocity_from_lattice(2.0 * s / n as f64)
+}
+
+/// Kinematic viscosity from a decaying shear wave, A(t) = A₀ exp(−ν k² t) (DL09 §5.3):
+/// least-squares slope of ln A over the samples (t, A) with A > 0; k = 2π mode/(nz a).
+pub fn viscosity_from_decay(times: &[f64], amps: &[f64], k: f64) -> f64 {
+    let (t, l): (Vec<f64>, Vec<f64>) = times
+        .iter()
+        .zip(amps)
+        .filter(|(_, &a)| a > 0.0)
+        .map(|(&t, &a)| (t, a.ln()))
+        .unzip();
+    let (_, slope) = linear_fit(&t, &l);
+    -slope / (k * k)
+}

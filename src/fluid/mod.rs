@@ -1,0 +1,634 @@
+//! The fluctuating D3Q19 fluid: state, the fused stream–collide step, walls and initial states.
+//!
+//! Storage: post-collision populations n*(x, t−1) as a structure of arrays, one x-row per
+//! (direction, y) inside each z-plane: index ((z·19 + i)·ny + y)·nx + x. A step pulls
+//! n_i(x, t) = n*_i(x − c_i, t−1) row by row into a small buffer (periodic wrap; bounced links
+//! patched from a precomputed table), collides every node of the row, and writes the row of the
+//! other grid. z-planes are independent, so rayon splits them over threads; the random numbers
+//! depend only on (seed, step, global node), so the result is bitwise the same for any split.
+//! Traffic: 19 doubles read + 19 written = 304 B per node update.
+
+pub mod boundaries;
+pub mod collision;
+pub mod modes;
+pub mod observables;
+pub mod params;
+pub mod simd;
+
+use rayon::prelude::*;
+
+use crate::error::{Error, Result};
+use crate::lattice::d3q19::{C, CS2, OPP, Q, W};
+use crate::lattice::Block;
+use crate::rng::{self, Stream};
+use boundaries::{Face, LinkTable, Source, Walls};
+use collision::{collide, Relaxation, NOISY};
+pub use params::{FluidParams, GhostModes, LatticeParams};
+use simd::{Lanes, Real, LANES};
+
+/// A fluctuating lattice Boltzmann fluid on one block of a periodic lattice.
+pub struct Fluid {
+    params: FluidParams,
+    lp: LatticeParams,
+    rel: Relaxation,
+    block: Block,
+    /// Post-collision populations of the last step (layout in the module docs).
+    f: Vec<f64>,
+    /// The other grid, written by the next step.
+    f_next: Vec<f64>,
+    /// Extra per-node force for the next step (lattice momentum), layout ((z·3 + α)·ny + y)·nx + x;
+    /// allocated on first use (particle coupling), cleared by every step.
+    force_field: Option<Vec<f64>>,
+    walls: Walls,
+    links: LinkTable,
+    steps_done: u64,
+    pool: Option<rayon::ThreadPool>,
+    warnings: Vec<String>,
+}
+
+/// Scratch space for one row, reused across rows of a thread.
+struct RowScratch {
+    n: Vec<f64>,
+    noise: Vec<f64>,
+    zero_force: Vec<f64>,
+    diag: Vec<f64>,
+}
+
+impl RowScratch {
+    fn new(nx: usize) -> Self {
+        RowScratch {
+            n: vec![0.0; Q * nx],
+            noise: vec![0.0; NOISY * nx],
+            zero_force: vec![0.0; 3 * nx],
+            diag: vec![0.0; 2 * nx],
+        }
+    }
+}
+
+/// Extremes seen in one step, for the stability check.
+#[derive(Clone, Copy, Debug)]
+struct StepStats {
+    min_rho: f64,
+    max_u2: f64,
+    finite: bool,
+}
+
+impl StepStats {
+    const START: StepStats = StepStats {
+        min_rho: f64::INFINITY,
+        max_u2: 0.0,
+        finite: true,
+    };
+    fn merge(self, o: StepStats) -> StepStats {
+        StepStats {
+            min_rho: self.min_rho.min(o.min_rho),
+            max_u2: self.max_u2.max(o.max_u2),
+            finite: self.finite && o.finite,
+        }
+    }
+}
+
+impl Fluid {
+    /// A fluid at rest with uniform density, periodic in all directions.
+    pub fn new(params: FluidParams) -> Result<Self> {
+        let block = Block::whole(params.shape)?;
+        let (lp, mut warnings) = params.to_lattice()?;
+        let rel = Relaxation::new(&lp);
+        let len = Q * block.len();
+        let mut f = vec![0.0; len];
+        // Rest state: n*_i = w_i ρ in every direction block (ny·nx values) of every plane.
+        let dir_block = block.shape[0] * block.shape[1];
+        for (b, chunk) in f.chunks_exact_mut(dir_block).enumerate() {
+            chunk.fill(W[b % Q] * lp.rho);
+        }
+        let walls = Walls::default();
+        let links = walls.build_links(&block, lp.rho);
+        let mut fluid = Fluid {
+            params,
+            lp,
+            rel,
+            block,
+            f_next: f.clone(),
+            f,
+            force_field: None,
+            walls,
+            links,
+            steps_done: 0,
+            pool: None,
+            warnings: Vec::new(),
+        };
+        warnings.extend(fluid.check_flow()?);
+        fluid.warnings = warnings;
+        Ok(fluid)
+    }
+
+    /// The parameters the fluid was built with (MD units).
+    pub fn params(&self) -> &FluidParams {
+        &self.params
+    }
+
+    /// Derived lattice-unit constants.
+    pub fn lattice(&self) -> &LatticeParams {
+        &self.lp
+    }
+
+    /// The block this fluid covers.
+    pub fn block(&self) -> &Block {
+        &self.block
+    }
+
+    /// Shape (nx, ny, nz).
+    pub fn shape(&self) -> [usize; 3] {
+        self.block.shape
+    }
+
+    /// Number of LB steps done so far.
+    pub fn steps_done(&self) -> u64 {
+        self.steps_done
+    }
+
+    /// Warnings about parameters that work but lose accuracy.
+    pub fn warnings(&self) -> &[String] {
+        &self.warnings
+    }
+
+    /// The solid geometry.
+    pub fn walls(&self) -> &Walls {
+        &self.walls
+    }
+
+    /// Run steps on a private pool of `threads` threads (0 = rayon's global pool).
+    pub fn set_threads(&mut self, threads: usize) -> Result<()> {
+        self.pool = if threads == 0 {
+            None
+        } else {
+            Some(
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .map_err(|e| Error::param("threads", threads, format!("{e}")))?,
+            )
+        };
+        Ok(())
+    }
+
+    /// Make `face` a no-slip wall moving with `velocity` (MD units, tangential). The opposite
+    /// face of the same axis becomes a wall at rest unless it is given its own velocity.
+    pub fn add_wall(&mut self, face: Face, velocity: [f64; 3]) -> Result<()> {
+        let a = face.axis();
+        if velocity[a] != 0.0 || velocity.iter().any(|v| !v.is_finite()) {
+            return Err(Error::param(
+                format!("wall {} velocity", face.name()),
+                format!("{velocity:?}"),
+                "must be finite and tangential to the wall (zero normal component)",
+            ));
+        }
+        let u = self.lp.units;
+        self.walls.faces[face as usize] = Some(velocity.map(|v| u.velocity_to_lattice(v)));
+        self.rebuild_geometry()
+    }
+
+    /// Mark solid nodes (`mask[node]` with the local linear index x + nx (y + ny z)); their
+    /// surfaces are stationary halfway bounce-back walls. An empty mask removes all solids.
+    pub fn set_solid(&mut self, mask: Vec<bool>) -> Result<()> {
+        if !mask.is_empty() && mask.len() != self.block.len() {
+            return Err(Error::param(
+                "solid mask length",
+                mask.len(),
+                format!("must equal the number of nodes {}", self.block.len()),
+            ));
+        }
+        if !mask.is_empty() && mask.iter().all(|&s| s) {
+            return Err(Error::param(
+                "solid mask",
+                "all nodes solid",
+                "needs at least one fluid node",
+            ));
+        }
+        // Nodes that turn solid lose their fluid; nodes that turn fluid start at rest.
+        self.walls.solid = mask;
+        self.rebuild_geometry()
+    }
+
+    fn rebuild_geometry(&mut self) -> Result<()> {
+        self.links = self.walls.build_links(&self.block, self.lp.rho);
+        let w = self.check_flow()?;
+        self.warnings.extend(w);
+        Ok(())
+    }
+
+    /// Mach-number checks of the flows the set-up drives: moving walls, and the Poiseuille flow
+    /// u_max = f H²/(8 ρ ν) that a body force drives between walls a distance H apart.
+    fn check_flow(&self) -> Result<Vec<String>> {
+        let mut warnings = Vec::new();
+        let cs = CS2.sqrt();
+        let mut report = |what: String, ma: f64| -> Result<()> {
+            if ma > params::MACH_REFUSE {
+                Err(Error::param(
+                    what,
+                    format!("Mach number {ma:.3}"),
+                    format!("flows must stay below Mach {}", params::MACH_REFUSE),
+                ))
+            } else {
+                if ma > params::MACH_WARN {
+                    warnings.push(format!(
+                        "{what}: Mach number {ma:.3} > {}: compressibility errors ~ Ma^2",
+                        params::MACH_WARN
+                    ));
+                }
+                Ok(())
+            }
+        };
+        for face in Face::ALL {
+            if let Some(u) = self.walls.faces[face as usize] {
+                let s = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt();
+                report(format!("wall {} velocity", face.name()), s / cs)?;
+            }
+        }
+        let f = self.lp.force;
+        let fmag = (f[0] * f[0] + f[1] * f[1] + f[2] * f[2]).sqrt();
+        if fmag > 0.0 {
+            let mut bounded = !self.walls.solid.is_empty();
+            for a in 0..3 {
+                if self.walls.walled(a) {
+                    let h = self.block.shape[a] as f64;
+                    let f_perp = (fmag * fmag - f[a] * f[a]).max(0.0).sqrt();
+                    let u_max = f_perp * h * h / (8.0 * self.lp.rho * self.lp.nu);
+                    report("force_density".to_string(), u_max / cs)?;
+                    bounded |= f[a] == 0.0;
+                }
+            }
+            if !bounded {
+                warnings.push(
+                    "force_density with no wall or solid to balance it accelerates the fluid \
+                     without bound; the run stops when the flow reaches Mach 1"
+                        .to_string(),
+                );
+            }
+        }
+        Ok(warnings)
+    }
+
+    #[inline]
+    fn plane_len(&self) -> usize {
+        Q * self.block.shape[0] * self.block.shape[1]
+    }
+
+    #[inline]
+    fn idx(&self, x: usize, y: usize, z: usize, i: usize) -> usize {
+        let [nx, ny, _] = self.block.shape;
+        ((z * Q + i) * ny + y) * nx + x
+    }
+
+    /// Pre-collision populations n_i(x, t) of local node (x, y, z).
+    pub fn populations_at(&self, x: usize, y: usize, z: usize) -> [f64; Q] {
+        let mut n = [0.0; Q];
+        for (i, v) in n.iter_mut().enumerate() {
+            *v = match self.walls.source(&self.block, [x, y, z], i, self.lp.rho) {
+                Source::Node(s) => {
+                    let [sx, sy, sz] = self.block.coords(s);
+                    self.f[self.idx(sx, sy, sz, i)]
+                }
+                Source::Bounce(d) => self.f[self.idx(x, y, z, OPP[i])] + d,
+            };
+        }
+        n
+    }
+
+    /// Set the pre-collision populations n_i(x, t) of local fluid node (x, y, z) (lattice
+    /// units, mass per node). Writing to a solid node is refused.
+    pub fn set_populations_at(&mut self, x: usize, y: usize, z: usize, n: &[f64; Q]) -> Result<()> {
+        let node = self.block.node(x, y, z);
+        if self.walls.is_solid(node) {
+            return Err(Error::param(
+                "node",
+                format!("({x}, {y}, {z})"),
+                "is solid; only fluid nodes hold populations",
+            ));
+        }
+        for (i, &v) in n.iter().enumerate() {
+            match self.walls.source(&self.block, [x, y, z], i, self.lp.rho) {
+                Source::Node(s) => {
+                    let [sx, sy, sz] = self.block.coords(s);
+                    let k = self.idx(sx, sy, sz, i);
+                    self.f[k] = v;
+                }
+                Source::Bounce(d) => {
+                    let k = self.idx(x, y, z, OPP[i]);
+                    self.f[k] = v - d;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Set every fluid node to the equilibrium of density ρ(x) and hydrodynamic velocity u(x)
+    /// (MD units), given per node by `field(x, y, z) -> (density, velocity)`. The stored
+    /// momentum is ρu − f/2, so that the reported velocity (j + f/2)/ρ is u (physics.md §4).
+    pub fn set_equilibrium<F>(&mut self, field: F) -> Result<()>
+    where
+        F: Fn(usize, usize, usize) -> (f64, [f64; 3]),
+    {
+        let [nx, ny, nz] = self.block.shape;
+        let u = self.lp.units;
+        for z in 0..nz {
+            for y in 0..ny {
+                for x in 0..nx {
+                    if self.walls.is_solid(self.block.node(x, y, z)) {
+                        continue;
+                    }
+                    let (rho, vel) = field(x, y, z);
+                    if !(rho.is_finite() && rho > 0.0) || vel.iter().any(|v| !v.is_finite()) {
+                        return Err(Error::param(
+                            format!("initial state at node ({x}, {y}, {z})"),
+                            format!("density {rho}, velocity {vel:?}"),
+                            "density must be > 0 and velocity finite",
+                        ));
+                    }
+                    let rho_l = u.density_to_lattice(rho);
+                    let ul = vel.map(|v| u.velocity_to_lattice(v));
+                    let f = self.node_force(x, y, z);
+                    let n = equilibrium_with_force(rho_l, ul, f);
+                    self.set_populations_at(x, y, z, &n)?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Force (lattice momentum) that node (x, y, z) receives in the next step.
+    #[inline]
+    pub(crate) fn node_force(&self, x: usize, y: usize, z: usize) -> [f64; 3] {
+        let mut f = self.lp.force;
+        if let Some(ff) = &self.force_field {
+            let [nx, ny, _] = self.block.shape;
+            for (a, fa) in f.iter_mut().enumerate() {
+                *fa += ff[((z * 3 + a) * ny + y) * nx + x];
+            }
+        }
+        f
+    }
+
+    /// Add a force (MD units) to node (x, y, z) for the next step only; the particle coupling
+    /// spreads its forces this way. Cleared by [`Fluid::step`].
+    pub fn add_node_force(&mut self, x: usize, y: usize, z: usize, force: [f64; 3]) {
+        let [nx, ny, _] = self.block.shape;
+        let len = 3 * self.block.len();
+        let u = self.lp.units;
+        let ff = self.force_field.get_or_insert_with(|| vec![0.0; len]);
+        for (a, &fa) in force.iter().enumerate() {
+            ff[((z * 3 + a) * ny + y) * nx + x] += u.force_to_lattice(fa);
+        }
+    }
+
+    /// Advance by one LB step. On an instability (non-finite or non-positive density, or a
+    /// node faster than the speed of sound) the step is done but an [`Error::Unstable`] names it.
+    pub fn step(&mut self) -> Result<()> {
+        let stats = match self.pool.take() {
+            Some(pool) => {
+                let s = pool.install(|| self.step_kernel());
+                self.pool = Some(pool);
+                s
+            }
+            None => self.step_kernel(),
+        };
+        std::mem::swap(&mut self.f, &mut self.f_next);
+        if let Some(ff) = &mut self.force_field {
+            ff.fill(0.0);
+        }
+        let step = self.steps_done;
+        self.steps_done += 1;
+        if !stats.finite || !(stats.min_rho > 0.0) {
+            return Err(Error::Unstable {
+                step,
+                reason: format!(
+                    "node density became non-finite or non-positive (minimum {:e})",
+                    stats.min_rho
+                ),
+            });
+        }
+        if stats.max_u2 > CS2 {
+            return Err(Error::Unstable {
+                step,
+                reason: format!(
+                    "flow speed {:.3} (lattice units) exceeds the speed of sound {:.3}",
+                    stats.max_u2.sqrt(),
+                    CS2.sqrt()
+                ),
+            });
+        }
+        Ok(())
+    }
+
+    /// Advance by `n` steps, stopping at the first error.
+    pub fn run(&mut self, n: u64) -> Result<()> {
+        for _ in 0..n {
+            self.step()?;
+        }
+        Ok(())
+    }
+
+    /// Gather the pre-collision populations of row (y, z) into `buf` (direction-major, nx per
+    /// direction): periodic pull, then bounced links patched, solid nodes set to rest.
+    fn gather_row(&self, src: &[f64], y: usize, z: usize, buf: &mut [f64]) {
+        let [nx, ny, _] = self.block.shape;
+        let row = y + ny * z;
+        for i in 0..Q {
+            let [cx, cy, cz] = C[i];
+            let ys = self.block.wrap(1, y, -cy);
+            let zs = self.block.wrap(2, z, -cz);
+            let s0 = ((zs * Q + i) * ny + ys) * nx;
+            let s = &src[s0..s0 + nx];
+            let d = &mut buf[i * nx..(i + 1) * nx];
+            match cx {
+                0 => d.copy_from_slice(s),
+                1 => {
+                    d[1..].copy_from_slice(&s[..nx - 1]);
+                    d[0] = s[nx - 1];
+                }
+                _ => {
+                    d[..nx - 1].copy_from_slice(&s[1..]);
+                    d[nx - 1] = s[0];
+                }
+            }
+        }
+        for l in self.links.row_links(row) {
+            let (x, i) = (l.x as usize, l.i as usize);
+            buf[i * nx + x] = src[((z * Q + OPP[i]) * ny + y) * nx + x] + l.delta;
+        }
+        for &x in self.links.row_solids(row) {
+            for i in 0..Q {
+                buf[i * nx + x as usize] = W[i] * self.lp.rho;
+            }
+        }
+    }
+
+    /// Unit-variance noise of row (y, z) for this step: NOISY numbers per node, mode-major.
+    fn fill_noise(&self, y: usize, z: usize, noise: &mut [f64]) {
+        let nx = self.block.shape[0];
+        let g0 = self.block.global_index(0, y, z);
+        let (kind, seed, step) = (self.params.noise, self.params.seed, self.steps_done);
+        let full = nx - nx % LANES;
+        for x in (0..full).step_by(LANES) {
+            rng::sixteen_lanes::<LANES>(
+                kind,
+                seed,
+                Stream::Fluid,
+                step,
+                g0 + x as u64,
+                NOISY,
+                &mut noise[x..],
+                nx,
+            );
+        }
+        for x in full..nx {
+            let r = rng::sixteen(kind, seed, Stream::Fluid, step, g0 + x as u64);
+            for k in 0..NOISY {
+                noise[k * nx + x] = r[k];
+            }
+        }
+    }
+
+    fn step_kernel(&mut self) -> StepStats {
+        let [nx, ny, _] = self.block.shape;
+        let plane = self.plane_len();
+        let thermal = self.lp.kt > 0.0;
+        let mut next = std::mem::take(&mut self.f_next);
+        let this = &*self;
+        let stats = next
+            .par_chunks_mut(plane)
+            .enumerate()
+            .map_init(
+                || RowScratch::new(nx),
+                |scratch, (z, out)| {
+                    let mut st = StepStats::START;
+                    for y in 0..ny {
+                        this.gather_row(&this.f, y, z, &mut scratch.n);
+                        if thermal {
+                            this.fill_noise(y, z, &mut scratch.noise);
+                        }
+                        let frow: [&[f64]; 3] = match &this.force_field {
+                            Some(ff) => std::array::from_fn(|a| {
+                                let o = ((z * 3 + a) * ny + y) * nx;
+                                &ff[o..o + nx]
+                            }),
+                            None => {
+                                std::array::from_fn(|a| &scratch.zero_force[a * nx..(a + 1) * nx])
+                            }
+                        };
+                        let s = if thermal {
+                            collide_row::<true>(
+                                this,
+                                &mut scratch.n,
+                                &scratch.noise,
+                                frow,
+                                &mut scratch.diag,
+                            )
+                        } else {
+                            collide_row::<false>(
+                                this,
+                                &mut scratch.n,
+                                &scratch.noise,
+                                frow,
+                                &mut scratch.diag,
+                            )
+                        };
+                        st = st.merge(s);
+                        for i in 0..Q {
+                            let o = (i * ny + y) * nx;
+                            out[o..o + nx].copy_from_slice(&scratch.n[i * nx..(i + 1) * nx]);
+                        }
+                    }
+                    st
+                },
+            )
+            .reduce(|| StepStats::START, StepStats::merge);
+        self.f_next = next;
+        stats
+    }
+}
+
+/// Collide a gathered row in place; returns its extremes (solid nodes included: they hold
+/// rest populations plus noise, so they never look unstable).
+///
+/// Nodes are collided LANES at a time with the generic collision on [`Lanes`], which compiles
+/// to vector instructions; ρ and u² go to row buffers and are reduced afterwards.
+#[inline(never)]
+fn collide_row<const THERMAL: bool>(
+    fl: &Fluid,
+    buf: &mut [f64],
+    noise: &[f64],
+    frow: [&[f64]; 3],
+    diag: &mut [f64],
+) -> StepStats {
+    let nx = fl.block.shape[0];
+    let rel = fl.rel;
+    let body = fl.lp.force;
+    assert!(buf.len() >= Q * nx && noise.len() >= NOISY * nx && diag.len() >= 2 * nx);
+    assert!(frow.iter().all(|r| r.len() >= nx));
+    let (rho_row, u2_row) = diag.split_at_mut(nx);
+    // Full batches of LANES nodes, then the remainder one node at a time.
+    let full = nx - nx % LANES;
+    for x in (0..full).step_by(LANES) {
+        let zero = Lanes::splat(0.0);
+        let mut n = [zero; Q];
+        for i in 0..Q {
+            n[i] = Lanes::load(buf, i * nx + x);
+        }
+        let mut f = [zero; 3];
+        for a in 0..3 {
+            f[a] = Lanes::load(frow[a], x) + Lanes::splat(body[a]);
+        }
+        let (out, rho, u2) = if THERMAL {
+            let mut r = [zero; NOISY];
+            for k in 0..NOISY {
+                r[k] = Lanes::load(noise, k * nx + x);
+            }
+            collide(&n, f, &rel, Some(&r))
+        } else {
+            collide(&n, f, &rel, None)
+        };
+        rho.store(rho_row, x);
+        u2.store(u2_row, x);
+        for i in 0..Q {
+            out[i].store(buf, i * nx + x);
+        }
+    }
+    for x in full..nx {
+        let n: [f64; Q] = std::array::from_fn(|i| buf[i * nx + x]);
+        let f: [f64; 3] = std::array::from_fn(|a| frow[a][x] + body[a]);
+        let (out, rho, u2) = if THERMAL {
+            let r: [f64; NOISY] = std::array::from_fn(|k| noise[k * nx + x]);
+            collide(&n, f, &rel, Some(&r))
+        } else {
+            collide(&n, f, &rel, None)
+        };
+        rho_row[x] = rho;
+        u2_row[x] = u2;
+        for (i, &o) in out.iter().enumerate() {
+            buf[i * nx + x] = o;
+        }
+    }
+    let mut st = StepStats::START;
+    let mut sum = 0.0;
+    for x in 0..nx {
+        st.min_rho = st.min_rho.min(rho_row[x]);
+        st.max_u2 = st.max_u2.max(u2_row[x]);
+        // NaN anywhere makes the sum NaN (min/max would silently drop it).
+        sum += rho_row[x] + u2_row[x];
+    }
+    st.finite = sum.is_finite();
+    st
+}
+
+/// Populations of the equilibrium with density ρ and hydrodynamic velocity u under force f
+/// (lattice units): modes ρ, ρu − f/2, the Euler stress of ρu, ghosts zero.
+pub fn equilibrium_with_force(rho: f64, u: [f64; 3], f: [f64; 3]) -> [f64; Q] {
+    let mut m = [0.0; Q];
+    m[0] = rho;
+    for a in 0..3 {
+        m[1 + a] = rho * u[a] - 0.5 * f[a];
+    }
+    m[4..10].copy_from_slice(&collision::stress_equilibrium(rho, u));
+    modes::from_modes(&m)
+}

@@ -1,0 +1,207 @@
+//! Observables of the fluid, in MD units unless said otherwise. All use the pre-collision
+//! populations n(x, t) and the hydrodynamic velocity u = (j + f/2)/ρ with f the force of the
+//! coming step (physics.md §4: reported momentum includes +f/2).
+//!
+//! Fields are returned in C order with shape (nx, ny, nz[, ...]) — x slowest — as numpy users
+//! expect; solid nodes report density 0 and velocity 0.
+
+use super::collision::stress_equilibrium;
+use super::modes::to_modes;
+use super::Fluid;
+use crate::lattice::d3q19::{B, C, CS2, Q};
+
+/// Per-mode fluctuation statistics in lattice units (see [`Fluid::mode_variances`]).
+#[derive(Clone, Debug)]
+pub struct ModeVariances {
+    /// ⟨δm_k²⟩ over fluid nodes, δm_k = m_k − m_k^eq(ρ, u); entries 0..3 are zero.
+    pub measured: [f64; Q],
+    /// The equilibrium prediction μ ρ b_k (DSL07), μ = k_BT/c_s², ρ the mean node density.
+    pub expected: [f64; Q],
+}
+
+/// One fluid node seen by an observable: coordinates, populations and force of the next step.
+pub struct NodeView {
+    pub xyz: [usize; 3],
+    pub n: [f64; Q],
+    pub force: [f64; 3],
+}
+
+impl NodeView {
+    /// Density ρ and hydrodynamic momentum j + f/2, lattice units.
+    pub fn rho_j(&self) -> (f64, [f64; 3]) {
+        let m = to_modes(&self.n);
+        (
+            m[0],
+            [
+                m[1] + 0.5 * self.force[0],
+                m[2] + 0.5 * self.force[1],
+                m[3] + 0.5 * self.force[2],
+            ],
+        )
+    }
+}
+
+impl Fluid {
+    /// Visit every fluid node (x fastest) with its pre-collision populations.
+    pub fn for_each_fluid_node(&self, mut visit: impl FnMut(&NodeView)) {
+        let [nx, ny, nz] = self.block.shape;
+        let mut buf = vec![0.0; Q * nx];
+        for z in 0..nz {
+            for y in 0..ny {
+                self.gather_row(&self.f, y, z, &mut buf);
+                for x in 0..nx {
+                    if self.walls.is_solid(self.block.node(x, y, z)) {
+                        continue;
+                    }
+                    let view = NodeView {
+                        xyz: [x, y, z],
+                        n: std::array::from_fn(|i| buf[i * nx + x]),
+                        force: self.node_force(x, y, z),
+                    };
+                    visit(&view);
+                }
+            }
+        }
+    }
+
+    /// Number of fluid (non-solid) nodes.
+    pub fn fluid_nodes(&self) -> usize {
+        self.block.len() - self.walls.solid.iter().filter(|&&s| s).count()
+    }
+
+    /// Total fluid mass Σρ a³.
+    pub fn total_mass(&self) -> f64 {
+        let mut s = 0.0;
+        self.for_each_fluid_node(|v| s += v.n.iter().sum::<f64>());
+        s
+    }
+
+    /// Total fluid momentum Σ(j + f/2), MD units.
+    pub fn total_momentum(&self) -> [f64; 3] {
+        let mut p = [0.0; 3];
+        self.for_each_fluid_node(|v| {
+            let (_, j) = v.rho_j();
+            for a in 0..3 {
+                p[a] += j[a];
+            }
+        });
+        p.map(|x| self.lp.units.momentum_from_lattice(x))
+    }
+
+    fn out_index(&self, xyz: [usize; 3]) -> usize {
+        let [_, ny, nz] = self.block.shape;
+        (xyz[0] * ny + xyz[1]) * nz + xyz[2]
+    }
+
+    /// Mass density field, shape (nx, ny, nz).
+    pub fn density_field(&self) -> Vec<f64> {
+        let mut out = vec![0.0; self.block.len()];
+        let u = self.lp.units;
+        self.for_each_fluid_node(|v| {
+            out[self.out_index(v.xyz)] = u.density_from_lattice(v.n.iter().sum());
+        });
+        out
+    }
+
+    /// Hydrodynamic velocity field u = (j + f/2)/ρ, shape (nx, ny, nz, 3).
+    pub fn velocity_field(&self) -> Vec<f64> {
+        let mut out = vec![0.0; 3 * self.block.len()];
+        let u = self.lp.units;
+        self.for_each_fluid_node(|v| {
+            let (rho, j) = v.rho_j();
+            let k = 3 * self.out_index(v.xyz);
+            for a in 0..3 {
+                out[k + a] = u.velocity_from_lattice(j[a] / rho);
+            }
+        });
+        out
+    }
+
+    /// Second moment Σ_i n_i c_iα c_iβ of the pre-collision populations (momentum flux),
+    /// shape (nx, ny, nz, 3, 3). Its equilibrium mean is (ρ c_s² + k_BT/a³) δ_αβ.
+    pub fn pressure_tensor_field(&self) -> Vec<f64> {
+        let mut out = vec![0.0; 9 * self.block.len()];
+        let u = self.lp.units;
+        self.for_each_fluid_node(|v| {
+            let k = 9 * self.out_index(v.xyz);
+            let p = second_moment(&v.n);
+            for a in 0..3 {
+                for b in 0..3 {
+                    out[k + 3 * a + b] = u.stress_from_lattice(p[a][b]);
+                }
+            }
+        });
+        out
+    }
+
+    /// Mean of the pressure tensor over fluid nodes, MD units.
+    pub fn mean_pressure_tensor(&self) -> [[f64; 3]; 3] {
+        let mut s = [[0.0; 3]; 3];
+        self.for_each_fluid_node(|v| {
+            let p = second_moment(&v.n);
+            for a in 0..3 {
+                for b in 0..3 {
+                    s[a][b] += p[a][b];
+                }
+            }
+        });
+        let n = self.fluid_nodes() as f64;
+        let u = self.lp.units;
+        s.map(|row| row.map(|x| u.stress_from_lattice(x / n)))
+    }
+
+    /// Kinetic temperature of the fluid, ⟨ρ u²⟩ a³ / 3 over fluid nodes (energy, MD units).
+    /// In equilibrium it equals k_BT (1 − 1/N) when the total momentum is fixed at zero.
+    pub fn kinetic_temperature(&self) -> f64 {
+        let mut s = 0.0;
+        self.for_each_fluid_node(|v| {
+            let (rho, j) = v.rho_j();
+            s += (j[0] * j[0] + j[1] * j[1] + j[2] * j[2]) / rho;
+        });
+        self.lp
+            .units
+            .energy_from_lattice(s / (3.0 * self.fluid_nodes() as f64))
+    }
+
+    /// Mean squared non-equilibrium part of every mode over fluid nodes, with the prediction
+    /// ⟨δm_k²⟩ = μ ρ b_k (physics.md §8), lattice units.
+    pub fn mode_variances(&self) -> ModeVariances {
+        let mut s = [0.0; Q];
+        let mut rho_sum = 0.0;
+        self.for_each_fluid_node(|v| {
+            let m = to_modes(&v.n);
+            let (rho, j) = v.rho_j();
+            rho_sum += rho;
+            let u = j.map(|x| x / rho);
+            let eq = stress_equilibrium(rho, u);
+            for k in 4..Q {
+                let e = if k < 10 { eq[k - 4] } else { 0.0 };
+                s[k] += (m[k] - e).powi(2);
+            }
+        });
+        let n = self.fluid_nodes() as f64;
+        let mu = self.lp.kt / CS2;
+        let rho_mean = rho_sum / n;
+        let mut expected = [0.0; Q];
+        for k in 4..Q {
+            expected[k] = mu * rho_mean * B[k];
+        }
+        ModeVariances {
+            measured: s.map(|x| x / n),
+            expected,
+        }
+    }
+}
+
+/// Σ_i n_i c_iα c_iβ, lattice units.
+pub fn second_moment(n: &[f64; Q]) -> [[f64; 3]; 3] {
+    let mut p = [[0.0; 3]; 3];
+    for (i, &ni) in n.iter().enumerate() {
+        for a in 0..3 {
+            for b in 0..3 {
+                p[a][b] += ni * (C[i][a] * C[i][b]) as f64;
+            }
+        }
+    }
+    p
+}

@@ -1,0 +1,234 @@
+//! Fluid parameters in the user's (MD) units, their validation, and the derived lattice-unit
+//! constants the kernel uses.
+
+use crate::error::{Error, Result};
+use crate::lattice::d3q19::{mode_kind, ModeKind, B, CS2, Q};
+use crate::rng::NoiseKind;
+use crate::units::{self, LatticeUnits};
+
+/// Relaxation of the kinetic ("ghost") modes 10–18.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum GhostModes {
+    /// γ = 0: ghosts relax fully every step (the seed's choice; the default).
+    Zero,
+    /// Two-relaxation-time "magic" choice: even ghosts with γ_s, odd ghosts from Λ = 3/16, which
+    /// puts halfway bounce-back walls exactly halfway (Poiseuille exact) at the price of worse
+    /// shear-wave dispersion (physics.md §3).
+    Trt,
+}
+
+impl GhostModes {
+    /// Parse the user-facing name (`zero` or `trt`).
+    pub fn parse(name: &str, key: &str) -> Result<Self> {
+        match name {
+            "zero" => Ok(GhostModes::Zero),
+            "trt" => Ok(GhostModes::Trt),
+            other => Err(Error::param(key, other, "one of \"zero\", \"trt\"")),
+        }
+    }
+
+    /// The user-facing name.
+    pub fn name(self) -> &'static str {
+        match self {
+            GhostModes::Zero => "zero",
+            GhostModes::Trt => "trt",
+        }
+    }
+}
+
+/// The TRT magic parameter Λ = 3/16.
+pub const TRT_MAGIC: f64 = 3.0 / 16.0;
+
+/// Mach number above which flows are refused (the LB equilibrium is second order in u/c_s).
+pub const MACH_REFUSE: f64 = 0.5;
+/// Mach number above which a warning is given (compressibility error ~ Ma² ≳ 1 %).
+pub const MACH_WARN: f64 = 0.1;
+
+/// Everything that defines a fluid, in MD units. Construct with struct update syntax from
+/// [`FluidParams::default`] and pass to `Fluid::new`, which validates it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FluidParams {
+    /// Number of nodes (nx, ny, nz); each at least 1.
+    pub shape: [usize; 3],
+    /// Lattice spacing a (length), > 0.
+    pub agrid: f64,
+    /// LB time step τ (time), > 0.
+    pub tau: f64,
+    /// Mass density ρ (mass / length³), > 0.
+    pub density: f64,
+    /// Dynamic shear viscosity η (mass / (length · time)), > 0.
+    pub viscosity: f64,
+    /// Dynamic bulk viscosity η_b; `None` means equal to `viscosity`.
+    pub bulk_viscosity: Option<f64>,
+    /// Thermal energy k_B T (energy), ≥ 0; 0 switches the fluctuations off.
+    pub kt: f64,
+    /// Key of the counter-based RNG; different seeds give independent runs.
+    pub seed: u64,
+    /// Uniform external force density (force / length³).
+    pub force_density: [f64; 3],
+    /// Relaxation of the ghost modes.
+    pub ghost_modes: GhostModes,
+    /// Distribution of the thermal noise.
+    pub noise: NoiseKind,
+}
+
+impl Default for FluidParams {
+    /// A 16³ lattice in lattice units, ρ = 1, η = 1/6 (γ_s = 0), athermal.
+    fn default() -> Self {
+        FluidParams {
+            shape: [16, 16, 16],
+            agrid: 1.0,
+            tau: 1.0,
+            density: 1.0,
+            viscosity: 1.0 / 6.0,
+            bulk_viscosity: None,
+            kt: 0.0,
+            seed: 0,
+            force_density: [0.0; 3],
+            ghost_modes: GhostModes::Zero,
+            noise: NoiseKind::Gaussian,
+        }
+    }
+}
+
+/// Constants of the collision in lattice units, derived once from [`FluidParams`].
+#[derive(Clone, Debug)]
+pub struct LatticeParams {
+    pub units: LatticeUnits,
+    /// Mean density per node ρ_L = ρ a³.
+    pub rho: f64,
+    /// Kinematic shear and bulk viscosity in lattice units.
+    pub nu: f64,
+    pub nu_bulk: f64,
+    /// k_B T in lattice units.
+    pub kt: f64,
+    /// Relaxation parameter γ_k of every mode (0 for the conserved ones, never used).
+    pub gamma: [f64; Q],
+    /// Noise amplitude per √ρ: √(μ b_k (1 − γ_k²)) with μ = k_B T / c_s² (DSL07; physics.md §5).
+    pub noise_amp: [f64; Q],
+    /// Uniform body force, lattice momentum per node per step.
+    pub force: [f64; 3],
+}
+
+fn positive(name: &str, v: f64) -> Result<f64> {
+    if v.is_finite() && v > 0.0 {
+        Ok(v)
+    } else {
+        Err(Error::param(name, v, "must be a finite number > 0"))
+    }
+}
+
+impl FluidParams {
+    /// Validate and derive the lattice-unit constants. Returns warnings (not errors) for
+    /// parameters that work but give reduced accuracy.
+    pub fn to_lattice(&self) -> Result<(LatticeParams, Vec<String>)> {
+        let mut warnings = Vec::new();
+        let agrid = positive("agrid", self.agrid)?;
+        let tau = positive("tau", self.tau)?;
+        let density = positive("density", self.density)?;
+        let eta = positive("viscosity", self.viscosity)?;
+        let eta_b = match self.bulk_viscosity {
+            None => eta,
+            Some(v) => positive("bulk_viscosity", v)?,
+        };
+        if !(self.kt.is_finite() && self.kt >= 0.0) {
+            return Err(Error::param("kT", self.kt, "must be a finite number >= 0"));
+        }
+        for (a, &f) in self.force_density.iter().enumerate() {
+            if !f.is_finite() {
+                return Err(Error::param(
+                    format!("force_density[{}]", ["x", "y", "z"][a]),
+                    f,
+                    "must be finite",
+                ));
+            }
+        }
+        let units = LatticeUnits { agrid, tau };
+        let rho = units.density_to_lattice(density);
+        let nu = units.kinematic_viscosity_to_lattice(eta / density);
+        let nu_bulk = units.kinematic_viscosity_to_lattice(eta_b / density);
+        let kt = units.energy_to_lattice(self.kt);
+
+        let gs = units::gamma_shear(nu);
+        let gb = units::gamma_bulk(nu_bulk);
+        let (g_odd, g_even) = match self.ghost_modes {
+            GhostModes::Zero => (0.0, 0.0),
+            GhostModes::Trt => (units::gamma_odd_trt(nu, TRT_MAGIC), gs),
+        };
+        let named = [
+            ("viscosity", eta, gs, nu),
+            ("bulk_viscosity", eta_b, gb, nu_bulk),
+        ];
+        for (key, value, g, v) in named {
+            // Mathematically inside (−1, 1) for every ν > 0; floating point reaches ±1 only for
+            // absurd viscosities, which must not pass silently.
+            if !(g > -1.0 && g < 1.0) {
+                return Err(Error::param(
+                    key,
+                    format!("{value} (lattice kinematic {v:e}, relaxation parameter {g})"),
+                    "the relaxation parameter must lie in (-1, 1)",
+                ));
+            }
+        }
+        if !(g_odd > -1.0 && g_odd < 1.0) {
+            return Err(Error::param(
+                "ghost_modes",
+                format!("trt (gamma_odd = {g_odd})"),
+                "the relaxation parameter must lie in (-1, 1)",
+            ));
+        }
+        if nu < 0.01 || nu > 10.0 {
+            warnings.push(format!(
+                "lattice kinematic viscosity {nu:.4} (viscosity*tau/(density*agrid^2)) is outside \
+                 [0.01, 10]: gamma_s = {gs:.4} is close to -1 or 1 and the fluid is badly resolved"
+            ));
+        }
+        // Relative density fluctuation per node √(kT/(ρ c_s²)) = Bo (seed eq. 21).
+        let bo = (kt / (rho * CS2)).sqrt();
+        if bo > 0.5 {
+            return Err(Error::param(
+                "kT",
+                self.kt,
+                format!(
+                    "thermal density fluctuations per node would be {:.0} % (Boltzmann number \
+                     sqrt(kT tau^2 / (density agrid^5 c_s^2)) = {bo:.3} > 0.5): densities go negative",
+                    100.0 * bo
+                ),
+            ));
+        } else if bo > 0.1 {
+            warnings.push(format!(
+                "Boltzmann number {bo:.3} > 0.1: node densities fluctuate by more than 10 %"
+            ));
+        }
+
+        let mut gamma = [0.0; Q];
+        let mut noise_amp = [0.0; Q];
+        let mu = kt / CS2;
+        for k in 4..Q {
+            gamma[k] = match mode_kind(k) {
+                ModeKind::Bulk => gb,
+                ModeKind::Shear => gs,
+                ModeKind::OddGhost => g_odd,
+                ModeKind::EvenGhost => g_even,
+                ModeKind::Conserved => unreachable!(),
+            };
+            noise_amp[k] = (mu * B[k] * (1.0 - gamma[k] * gamma[k])).sqrt();
+        }
+        let force = self
+            .force_density
+            .map(|f| units.force_density_to_lattice(f));
+        Ok((
+            LatticeParams {
+                units,
+                rho,
+                nu,
+                nu_bulk,
+                kt,
+                gamma,
+                noise_amp,
+                force,
+            },
+            warnings,
+        ))
+    }
+}

@@ -1,0 +1,34 @@
+//! # fluctlb — a fluctuating lattice Boltzmann solvent for molecular dynamics
+//!
+//! The fluid half of the coupled MD–LB method of Ahlrichs & Dünweg (J. Chem. Phys. 111, 8225,
+//! 1999), with the thermal fluctuations of Dünweg, Schiller & Ladd (Phys. Rev. E 76, 036704,
+//! 2007) as reviewed by Dünweg & Ladd (Adv. Polym. Sci. 221, 89, 2009; "DL09"):
+//!
+//! * D3Q19 populations n_i on a simple cubic lattice, nodes at (i + ½)a;
+//! * collision in a weighted-orthogonal mode basis: mass and momentum conserved, stress modes
+//!   relaxed with γ_b, γ_s from the bulk and shear viscosity (ν = (1+γ_s)/(6(1−γ_s))), ghost
+//!   modes relaxed with 0 or the TRT "magic" rates;
+//! * every non-conserved mode thermalised with √(μ ρ b_k (1 − γ_k²)) r_k, μ = k_BT/c_s², so
+//!   the collision obeys detailed balance (DSL07);
+//! * second-order forcing with u = (j + f/2)/ρ; halfway bounce-back walls, moving walls;
+//! * counter-based (Philox) noise keyed by (seed, step, global node): bitwise reproducible for
+//!   any thread count.
+//!
+//! Modules, one per physical concept:
+//! [`lattice`] (grid, D3Q19 tables), [`rng`], [`units`], [`fluid`] (parameters, modes,
+//! collision, walls, observables), [`io`] (configuration and output files), [`analysis`]
+//! (fits and error bars used by tests and the CLI), [`bench`] (MLUPS and copy bandwidth).
+
+pub mod analysis;
+pub mod bench;
+pub mod error;
+pub mod fluid;
+pub mod io;
+pub mod lattice;
+pub mod rng;
+pub mod units;
+
+pub use error::{Error, Result};
+pub use fluid::boundaries::Face;
+pub use fluid::{Fluid, FluidParams, GhostModes};
+pub use rng::NoiseKind;

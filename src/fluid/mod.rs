@@ -1,7 +1,9 @@
 //! The fluctuating D3Q19 fluid: state, the fused stream–collide step, walls and initial states.
 //!
-//! Storage: post-collision populations n*(x, t−1) as a structure of arrays, one x-row per
-//! (direction, y) inside each z-plane: index ((z·19 + i)·ny + y)·nx + x. A step pulls
+//! Storage: post-collision populations n*(x, t−1) as a structure of arrays of x-rows, the 19
+//! direction rows of one (y, z) side by side: index ((z·ny + y)·19 + i)·nx + x. A step writes
+//! one contiguous block per row and reads nine neighbouring blocks, few enough streams for the
+//! hardware prefetchers. A step pulls
 //! n_i(x, t) = n*_i(x − c_i, t−1) row by row into a small buffer (periodic wrap; bounced links
 //! patched from a precomputed table), collides every node of the row, and writes the row of the
 //! other grid. z-planes are independent, so rayon splits them over threads; the random numbers
@@ -96,9 +98,9 @@ impl Fluid {
         let rel = Relaxation::new(&lp);
         let len = Q * block.len();
         let mut f = vec![0.0; len];
-        // Rest state: n*_i = w_i ρ in every direction block (ny·nx values) of every plane.
-        let dir_block = block.shape[0] * block.shape[1];
-        for (b, chunk) in f.chunks_exact_mut(dir_block).enumerate() {
+        // Rest state: n*_i = w_i ρ in every x-row of every direction.
+        let nx = block.shape[0];
+        for (b, chunk) in f.chunks_exact_mut(nx).enumerate() {
             chunk.fill(W[b % Q] * lp.rho);
         }
         let walls = Walls::default();
@@ -277,7 +279,7 @@ impl Fluid {
     #[inline]
     fn idx(&self, x: usize, y: usize, z: usize, i: usize) -> usize {
         let [nx, ny, _] = self.block.shape;
-        ((z * Q + i) * ny + y) * nx + x
+        ((z * ny + y) * Q + i) * nx + x
     }
 
     /// Pre-collision populations n_i(x, t) of local node (x, y, z).
@@ -437,7 +439,7 @@ impl Fluid {
             let [cx, cy, cz] = C[i];
             let ys = self.block.wrap(1, y, -cy);
             let zs = self.block.wrap(2, z, -cz);
-            let s0 = ((zs * Q + i) * ny + ys) * nx;
+            let s0 = ((zs * ny + ys) * Q + i) * nx;
             let s = &src[s0..s0 + nx];
             let d = &mut buf[i * nx..(i + 1) * nx];
             match cx {
@@ -454,7 +456,7 @@ impl Fluid {
         }
         for l in self.links.row_links(row) {
             let (x, i) = (l.x as usize, l.i as usize);
-            buf[i * nx + x] = src[((z * Q + OPP[i]) * ny + y) * nx + x] + l.delta;
+            buf[i * nx + x] = src[((z * ny + y) * Q + OPP[i]) * nx + x] + l.delta;
         }
         for &x in self.links.row_solids(row) {
             for i in 0..Q {
@@ -489,6 +491,19 @@ impl Fluid {
         }
     }
 
+    /// The 19 source rows of row (y, z) and their x-shifts: n_i(x) = rows[i][(x − cx_i) mod nx].
+    fn source_rows<'a>(&self, src: &'a [f64], y: usize, z: usize) -> ([&'a [f64]; Q], [i32; Q]) {
+        let [nx, ny, _] = self.block.shape;
+        let rows = std::array::from_fn(|i| {
+            let [_, cy, cz] = C[i];
+            let ys = self.block.wrap(1, y, -cy);
+            let zs = self.block.wrap(2, z, -cz);
+            let s0 = ((zs * ny + ys) * Q + i) * nx;
+            &src[s0..s0 + nx]
+        });
+        (rows, std::array::from_fn(|i| C[i][0]))
+    }
+
     fn step_kernel(&mut self) -> StepStats {
         let [nx, ny, _] = self.block.shape;
         let plane = self.plane_len();
@@ -503,7 +518,24 @@ impl Fluid {
                 |scratch, (z, out)| {
                     let mut st = StepStats::START;
                     for y in 0..ny {
-                        this.gather_row(&this.f, y, z, &mut scratch.n);
+                        let row = y + ny * z;
+                        let plain = this.links.row_links(row).is_empty()
+                            && this.links.row_solids(row).is_empty();
+                        // Rows touching a wall or solid are gathered and patched first.
+                        let (rows, shifts) = if plain {
+                            this.source_rows(&this.f, y, z)
+                        } else {
+                            this.gather_row(&this.f, y, z, &mut scratch.n);
+                            let b = &scratch.n;
+                            (std::array::from_fn(|i| &b[i * nx..(i + 1) * nx]), [0; Q])
+                        };
+                        // Start the memory traffic of the next row while this one computes.
+                        if y + 1 < ny {
+                            let (next_rows, _) = this.source_rows(&this.f, y + 1, z);
+                            for r in next_rows {
+                                prefetch_row(r);
+                            }
+                        }
                         if thermal {
                             this.fill_noise(y, z, &mut scratch.noise);
                         }
@@ -516,28 +548,19 @@ impl Fluid {
                                 std::array::from_fn(|a| &scratch.zero_force[a * nx..(a + 1) * nx])
                             }
                         };
+                        let row_out = &mut out[y * Q * nx..(y + 1) * Q * nx];
+                        let rowio = RowIo {
+                            rows,
+                            shifts,
+                            noise: &scratch.noise,
+                            force: frow,
+                        };
                         let s = if thermal {
-                            collide_row::<true>(
-                                this,
-                                &mut scratch.n,
-                                &scratch.noise,
-                                frow,
-                                &mut scratch.diag,
-                            )
+                            collide_row::<true>(this, &rowio, row_out, &mut scratch.diag)
                         } else {
-                            collide_row::<false>(
-                                this,
-                                &mut scratch.n,
-                                &scratch.noise,
-                                frow,
-                                &mut scratch.diag,
-                            )
+                            collide_row::<false>(this, &rowio, row_out, &mut scratch.diag)
                         };
                         st = st.merge(s);
-                        for i in 0..Q {
-                            let o = (i * ny + y) * nx;
-                            out[o..o + nx].copy_from_slice(&scratch.n[i * nx..(i + 1) * nx]);
-                        }
                     }
                     st
                 },
@@ -548,24 +571,76 @@ impl Fluid {
     }
 }
 
-/// Collide a gathered row in place; returns its extremes (solid nodes included: they hold
-/// rest populations plus noise, so they never look unstable).
+/// Ask the cache hierarchy for a row ahead of use (one hint per 64-byte line).
+#[inline(always)]
+fn prefetch_row(r: &[f64]) {
+    #[cfg(target_arch = "x86_64")]
+    for chunk in r.chunks(8) {
+        // SAFETY: a prefetch is a hint; it never faults and the pointer is in bounds.
+        unsafe {
+            std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(
+                chunk.as_ptr() as *const i8
+            )
+        };
+    }
+}
+
+/// Inputs of one row: source rows with x-shifts, noise (mode-major) and force rows.
+struct RowIo<'a> {
+    rows: [&'a [f64]; Q],
+    shifts: [i32; Q],
+    noise: &'a [f64],
+    force: [&'a [f64]; 3],
+}
+
+impl RowIo<'_> {
+    /// n_i at x .. x+LANES (x a multiple of LANES, x + LANES ≤ nx): plain unaligned loads,
+    /// except that the batch at the start of the row takes its first value of a +x direction
+    /// from the row's end, and the batch at the end its last value of a −x direction from the
+    /// start (periodic wrap, one lane shuffle each).
+    #[inline(always)]
+    fn load(&self, i: usize, x: usize, nx: usize) -> Lanes {
+        let r = self.rows[i];
+        match self.shifts[i] {
+            1 if x == 0 => {
+                let v = Lanes::load(r, 0).0;
+                let mut w = [r[nx - 1]; LANES];
+                w[1..].copy_from_slice(&v[..LANES - 1]);
+                Lanes(w)
+            }
+            1 => Lanes::load(r, x - 1),
+            -1 if x + LANES == nx => {
+                let v = Lanes::load(r, x).0;
+                let mut w = [r[0]; LANES];
+                w[..LANES - 1].copy_from_slice(&v[1..]);
+                Lanes(w)
+            }
+            -1 => Lanes::load(r, x + 1),
+            _ => Lanes::load(r, x),
+        }
+    }
+
+    #[inline(always)]
+    fn load1(&self, i: usize, x: usize, nx: usize) -> f64 {
+        self.rows[i][(x as i64 - self.shifts[i] as i64).rem_euclid(nx as i64) as usize]
+    }
+}
+
+/// Collide one row into `out` (19 rows of nx, direction-major); returns its extremes (solid
+/// nodes included: they hold rest populations plus noise, so they never look unstable).
 ///
 /// Nodes are collided LANES at a time with the generic collision on [`Lanes`], which compiles
 /// to vector instructions; ρ and u² go to row buffers and are reduced afterwards.
 #[inline(never)]
 fn collide_row<const THERMAL: bool>(
     fl: &Fluid,
-    buf: &mut [f64],
-    noise: &[f64],
-    frow: [&[f64]; 3],
+    io: &RowIo,
+    out: &mut [f64],
     diag: &mut [f64],
 ) -> StepStats {
     let nx = fl.block.shape[0];
     let rel = fl.rel;
     let body = fl.lp.force;
-    assert!(buf.len() >= Q * nx && noise.len() >= NOISY * nx && diag.len() >= 2 * nx);
-    assert!(frow.iter().all(|r| r.len() >= nx));
     let (rho_row, u2_row) = diag.split_at_mut(nx);
     // Full batches of LANES nodes, then the remainder one node at a time.
     let full = nx - nx % LANES;
@@ -573,16 +648,16 @@ fn collide_row<const THERMAL: bool>(
         let zero = Lanes::splat(0.0);
         let mut n = [zero; Q];
         for i in 0..Q {
-            n[i] = Lanes::load(buf, i * nx + x);
+            n[i] = io.load(i, x, nx);
         }
         let mut f = [zero; 3];
         for a in 0..3 {
-            f[a] = Lanes::load(frow[a], x) + Lanes::splat(body[a]);
+            f[a] = Lanes::load(io.force[a], x) + Lanes::splat(body[a]);
         }
-        let (out, rho, u2) = if THERMAL {
+        let (post, rho, u2) = if THERMAL {
             let mut r = [zero; NOISY];
             for k in 0..NOISY {
-                r[k] = Lanes::load(noise, k * nx + x);
+                r[k] = Lanes::load(io.noise, k * nx + x);
             }
             collide(&n, f, &rel, Some(&r))
         } else {
@@ -591,22 +666,22 @@ fn collide_row<const THERMAL: bool>(
         rho.store(rho_row, x);
         u2.store(u2_row, x);
         for i in 0..Q {
-            out[i].store(buf, i * nx + x);
+            post[i].store(out, i * nx + x);
         }
     }
     for x in full..nx {
-        let n: [f64; Q] = std::array::from_fn(|i| buf[i * nx + x]);
-        let f: [f64; 3] = std::array::from_fn(|a| frow[a][x] + body[a]);
-        let (out, rho, u2) = if THERMAL {
-            let r: [f64; NOISY] = std::array::from_fn(|k| noise[k * nx + x]);
+        let n: [f64; Q] = std::array::from_fn(|i| io.load1(i, x, nx));
+        let f: [f64; 3] = std::array::from_fn(|a| io.force[a][x] + body[a]);
+        let (post, rho, u2) = if THERMAL {
+            let r: [f64; NOISY] = std::array::from_fn(|k| io.noise[k * nx + x]);
             collide(&n, f, &rel, Some(&r))
         } else {
             collide(&n, f, &rel, None)
         };
         rho_row[x] = rho;
         u2_row[x] = u2;
-        for (i, &o) in out.iter().enumerate() {
-            buf[i * nx + x] = o;
+        for (i, &o) in post.iter().enumerate() {
+            out[i * nx + x] = o;
         }
     }
     let mut st = StepStats::START;

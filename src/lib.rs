@@ -17,7 +17,7 @@
 //! Modules, one per physical concept:
 //! [`lattice`] (grid, D3Q19 tables), [`rng`], [`units`], [`fluid`] (parameters, modes,
 //! collision, walls, observables), [`io`] (configuration and output files), [`analysis`]
-//! (fits and error bars used by tests and the CLI), [`bench`] (MLUPS and copy bandwidth).
+//! (fits and error bars used by tests and the CLI), [`bench`](mod@bench) (MLUPS and copy bandwidth).
 
 pub mod analysis;
 pub mod bench;

@@ -182,15 +182,13 @@ pub fn philox4x32_10_lanes<const L: usize>(ctr: [[u32; L]; 4], key: [u32; 2]) ->
     [c0, c1, c2, c3]
 }
 
-/// The first `count` (≤ 16) numbers of [`sixteen`] for the `L` consecutive indices
-/// `index0 .. index0 + L`, written to `out[k * stride + l]`. Bitwise equal to calling
+/// The first `count` (≤ 16) numbers of [`sixteen`] for (seed, stream, step) and the `L`
+/// consecutive indices `index0 .. index0 + L`, written to `out[k * stride + l]`. Bitwise equal to calling
 /// [`sixteen`] per index.
 #[inline(always)]
 pub fn sixteen_lanes<const L: usize>(
     kind: NoiseKind,
-    seed: u64,
-    stream: Stream,
-    step: u64,
+    (seed, stream, step): (u64, Stream, u64),
     index0: u64,
     count: usize,
     out: &mut [f64],
@@ -304,7 +302,8 @@ mod tests {
     #[test]
     fn neighbouring_counters_and_keys_are_uncorrelated() {
         let n = 200_000u64;
-        let pairs: [(&str, fn(u64) -> (f64, f64)); 4] = [
+        type Pair = fn(u64) -> (f64, f64);
+        let pairs: [(&str, Pair); 4] = [
             ("index", |i| {
                 (
                     first(1, Stream::Fluid, 0, i),
@@ -347,9 +346,7 @@ mod tests {
             let mut out = vec![0.0; 15 * 8];
             sixteen_lanes::<8>(
                 kind,
-                99,
-                Stream::Fluid,
-                12,
+                (99, Stream::Fluid, 12),
                 (1u64 << 32) - 3,
                 15,
                 &mut out,

@@ -192,7 +192,13 @@ fn run(config: &Path, out: &Path, threads: Option<usize>, quiet: bool) -> Result
     if params.kt > 0.0 && samples.len() > 4 {
         // Second half of the run: the fluid has thermalised (momentum relaxes in ~L²/ν steps at
         // most, but the node-level kT within a few steps).
-        let half: Vec<f64> = samples[samples.len() / 2..].iter().map(|s| s.1).collect();
+        // The decaying shear wave carries kinetic energy ρA²/2 per node, i.e. ρA²/6 per
+        // degree of freedom: remove it so that only the thermal part is compared with kT.
+        let rho_a3 = params.density * params.agrid.powi(3);
+        let half: Vec<f64> = samples[samples.len() / 2..]
+            .iter()
+            .map(|s| s.1 - rho_a3 * s.2 * s.2 / 6.0)
+            .collect();
         let blocks = half.len().clamp(2, 10);
         let (m, se) = analysis::block_mean_stderr(&half, blocks);
         let n = fluid.fluid_nodes() as f64;

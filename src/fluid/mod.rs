@@ -400,7 +400,7 @@ impl Fluid {
         }
         let step = self.steps_done;
         self.steps_done += 1;
-        if !stats.finite || !(stats.min_rho > 0.0) {
+        if !stats.finite || stats.min_rho.is_nan() || stats.min_rho <= 0.0 {
             return Err(Error::Unstable {
                 step,
                 reason: format!(
@@ -474,9 +474,7 @@ impl Fluid {
         for x in (0..full).step_by(LANES) {
             rng::sixteen_lanes::<LANES>(
                 kind,
-                seed,
-                Stream::Fluid,
-                step,
+                (seed, Stream::Fluid, step),
                 g0 + x as u64,
                 NOISY,
                 &mut noise[x..],

@@ -177,7 +177,7 @@ impl FluidParams {
                 "the relaxation parameter must lie in (-1, 1)",
             ));
         }
-        if nu < 0.01 || nu > 10.0 {
+        if !(0.01..=10.0).contains(&nu) {
             warnings.push(format!(
                 "lattice kinematic viscosity {nu:.4} (viscosity*tau/(density*agrid^2)) is outside \
                  [0.01, 10]: gamma_s = {gs:.4} is close to -1 or 1 and the fluid is badly resolved"

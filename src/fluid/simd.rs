@@ -48,9 +48,9 @@ macro_rules! lanewise {
             type Output = Lanes;
             #[inline(always)]
             fn $f(self, o: Lanes) -> Lanes {
-                let mut v = self.0;
+                let mut v = [0.0; LANES];
                 for l in 0..LANES {
-                    v[l] = v[l] $op o.0[l];
+                    v[l] = self.0[l] $op o.0[l];
                 }
                 Lanes(v)
             }
@@ -96,19 +96,13 @@ impl Lanes {
     /// Load eight consecutive values starting at `at`.
     #[inline(always)]
     pub fn load(s: &[f64], at: usize) -> Lanes {
-        let s = &s[at..at + LANES];
         let mut v = [0.0; LANES];
-        for l in 0..LANES {
-            v[l] = s[l];
-        }
+        v.copy_from_slice(&s[at..at + LANES]);
         Lanes(v)
     }
     /// Store eight consecutive values starting at `at`.
     #[inline(always)]
     pub fn store(self, s: &mut [f64], at: usize) {
-        let s = &mut s[at..at + LANES];
-        for l in 0..LANES {
-            s[l] = self.0[l];
-        }
+        s[at..at + LANES].copy_from_slice(&self.0);
     }
 }

@@ -68,7 +68,7 @@ pub const W: [f64; Q] = [
     W0, W1, W1, W1, W1, W1, W1, W2, W2, W2, W2, W2, W2, W2, W2, W2, W2, W2, W2,
 ];
 
-/// Index of the opposite direction: C[OPP[i]] = -C[i].
+/// Index of the opposite direction: `C[OPP[i]] == -C[i]`.
 pub const OPP: [usize; Q] = [
     0, 2, 1, 4, 3, 6, 5, 8, 7, 10, 9, 12, 11, 14, 13, 16, 15, 18, 17,
 ];
@@ -127,7 +127,7 @@ pub fn mode_polynomial(k: usize, c: [i32; 3]) -> f64 {
     }
 }
 
-/// The full basis matrix E[k][i] = e_k(c_i). Used by tests and slow paths; the kernel uses the
+/// The full basis matrix `E[k][i]` = e_k(c_i). Used by tests and slow paths; the kernel uses the
 /// hand-factored transforms in `fluid::modes`, which are tested against this matrix.
 pub fn basis() -> [[f64; Q]; Q] {
     let mut e = [[0.0; Q]; Q];

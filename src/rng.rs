@@ -157,25 +157,27 @@ pub fn sixteen(kind: NoiseKind, seed: u64, stream: Stream, step: u64, index: u64
     out
 }
 
-/// [`philox4x32_10`] on `L` counters at once (same key): each step is a loop over lanes, which
-/// compiles to vector integer instructions (32×32→64-bit multiplies included).
+/// [`philox4x32_10`] on `L` counters at once (same key). The 32-bit words live in 64-bit
+/// lanes, so that each 32×32→64 multiply is one `vpmuludq` and the hi/lo halves are a shift
+/// and a mask: no packing between rounds. Returns the words (< 2³²) as u64.
 #[inline(always)]
-pub fn philox4x32_10_lanes<const L: usize>(ctr: [[u32; L]; 4], key: [u32; 2]) -> [[u32; L]; 4] {
+pub fn philox4x32_10_lanes<const L: usize>(ctr: [[u64; L]; 4], key: [u32; 2]) -> [[u64; L]; 4] {
+    const LO: u64 = 0xFFFF_FFFF;
     let [mut c0, mut c1, mut c2, mut c3] = ctr;
-    let [mut k0, mut k1] = key;
+    let (mut k0, mut k1) = (key[0] as u64, key[1] as u64);
     for r in 0..10 {
         if r > 0 {
-            k0 = k0.wrapping_add(W0);
-            k1 = k1.wrapping_add(W1);
+            k0 = (k0 + W0 as u64) & LO;
+            k1 = (k1 + W1 as u64) & LO;
         }
-        let mut n = [[0u32; L]; 4];
+        let mut n = [[0u64; L]; 4];
         for l in 0..L {
-            let p0 = M0 as u64 * c0[l] as u64;
-            let p1 = M1 as u64 * c2[l] as u64;
-            n[0][l] = ((p1 >> 32) as u32) ^ c1[l] ^ k0;
-            n[1][l] = p1 as u32;
-            n[2][l] = ((p0 >> 32) as u32) ^ c3[l] ^ k1;
-            n[3][l] = p0 as u32;
+            let p0 = M0 as u64 * (c0[l] & LO);
+            let p1 = M1 as u64 * (c2[l] & LO);
+            n[0][l] = (p1 >> 32) ^ c1[l] ^ k0;
+            n[1][l] = p1 & LO;
+            n[2][l] = (p0 >> 32) ^ c3[l] ^ k1;
+            n[3][l] = p0 & LO;
         }
         [c0, c1, c2, c3] = n;
     }
@@ -198,10 +200,10 @@ pub fn sixteen_lanes<const L: usize>(
     let idx: [u64; L] = std::array::from_fn(|l| index0 + l as u64);
     for sub in 0..4u32 {
         let ctr = [
-            [step as u32; L],
-            [(step >> 32) as u32; L],
-            idx.map(|i| i as u32),
-            idx.map(|i| ((i >> 32) as u32) | (sub << 8) | ((stream as u32) << 16)),
+            [step & 0xFFFF_FFFF; L],
+            [step >> 32; L],
+            idx.map(|i| i & 0xFFFF_FFFF),
+            idx.map(|i| (i >> 32) | ((sub as u64) << 8) | ((stream as u64) << 16)),
         ];
         let w = philox4x32_10_lanes(ctr, key);
         let base = 4 * sub as usize;
@@ -212,7 +214,7 @@ pub fn sixteen_lanes<const L: usize>(
                     if k < count {
                         let o = &mut out[k * stride..k * stride + L];
                         for l in 0..L {
-                            o[l] = uniform_unit(word[l]);
+                            o[l] = uniform_unit(word[l] as u32);
                         }
                     }
                 }
@@ -220,7 +222,7 @@ pub fn sixteen_lanes<const L: usize>(
             NoiseKind::Gaussian => {
                 for p in 0..2 {
                     for l in 0..L {
-                        let (g0, g1) = gaussian_pair(w[2 * p][l], w[2 * p + 1][l]);
+                        let (g0, g1) = gaussian_pair(w[2 * p][l] as u32, w[2 * p + 1][l] as u32);
                         let k = base + 2 * p;
                         if k < count {
                             out[k * stride + l] = g0;

@@ -26,7 +26,7 @@ use crate::rng::{self, Stream};
 use boundaries::{Face, LinkTable, Source, Walls};
 use collision::{collide, Relaxation, NOISY};
 pub use params::{FluidParams, GhostModes, LatticeParams};
-use simd::{Lanes, Real, LANES};
+use simd::{Lanes, LANES};
 
 /// A fluctuating lattice Boltzmann fluid on one block of a periodic lattice.
 pub struct Fluid {
@@ -50,7 +50,10 @@ pub struct Fluid {
 
 /// Scratch space for one row, reused across rows of a thread.
 struct RowScratch {
+    /// Gathered populations of a row next to a wall (direction-major, nx each).
     n: Vec<f64>,
+    /// Source rows of the ±x directions with one wrapped value at each end (nx + 2 each).
+    pad: Vec<f64>,
     noise: Vec<f64>,
     zero_force: Vec<f64>,
     diag: Vec<f64>,
@@ -60,11 +63,63 @@ impl RowScratch {
     fn new(nx: usize) -> Self {
         RowScratch {
             n: vec![0.0; Q * nx],
+            pad: vec![0.0; Q * (nx + 2)],
             noise: vec![0.0; NOISY * nx],
             zero_force: vec![0.0; 3 * nx],
             diag: vec![0.0; 2 * nx],
         }
     }
+}
+
+/// `[f(0), f(1), …, f(18)]` as a literal, so that the 19 values stay in registers (an index
+/// loop over a stack array defeats that).
+macro_rules! per_direction {
+    ($f:expr) => {
+        [
+            $f(0),
+            $f(1),
+            $f(2),
+            $f(3),
+            $f(4),
+            $f(5),
+            $f(6),
+            $f(7),
+            $f(8),
+            $f(9),
+            $f(10),
+            $f(11),
+            $f(12),
+            $f(13),
+            $f(14),
+            $f(15),
+            $f(16),
+            $f(17),
+            $f(18),
+        ]
+    };
+}
+
+/// Same for the NOISY = 15 thermalised modes.
+macro_rules! per_noisy_mode {
+    ($f:expr) => {
+        [
+            $f(0),
+            $f(1),
+            $f(2),
+            $f(3),
+            $f(4),
+            $f(5),
+            $f(6),
+            $f(7),
+            $f(8),
+            $f(9),
+            $f(10),
+            $f(11),
+            $f(12),
+            $f(13),
+            $f(14),
+        ]
+    };
 }
 
 /// Extremes seen in one step, for the stability check.
@@ -489,17 +544,48 @@ impl Fluid {
         }
     }
 
-    /// The 19 source rows of row (y, z) and their x-shifts: n_i(x) = rows[i][(x − cx_i) mod nx].
-    fn source_rows<'a>(&self, src: &'a [f64], y: usize, z: usize) -> ([&'a [f64]; Q], [i32; Q]) {
+    /// Start of the source row of direction i for row (y, z) in `src`.
+    #[inline]
+    fn source_row_start(&self, i: usize, y: usize, z: usize) -> usize {
         let [nx, ny, _] = self.block.shape;
-        let rows = std::array::from_fn(|i| {
-            let [_, cy, cz] = C[i];
-            let ys = self.block.wrap(1, y, -cy);
-            let zs = self.block.wrap(2, z, -cz);
-            let s0 = ((zs * ny + ys) * Q + i) * nx;
-            &src[s0..s0 + nx]
+        let [_, cy, cz] = C[i];
+        let ys = self.block.wrap(1, y, -cy);
+        let zs = self.block.wrap(2, z, -cz);
+        ((zs * ny + ys) * Q + i) * nx
+    }
+
+    /// Inputs of a row with no wall link: n_i(x) = rows[i][x + off[i]]. Directions with
+    /// c_x = 0 read the source row in place; the ±x ones read a copy padded with the
+    /// periodically wrapped value at each end, so that every batch is one plain load.
+    fn plain_rows<'a>(
+        &'a self,
+        y: usize,
+        z: usize,
+        pad: &'a mut [f64],
+    ) -> ([&'a [f64]; Q], [usize; Q]) {
+        let nx = self.block.shape[0];
+        let w = nx + 2;
+        let mut off = [0usize; Q];
+        for (i, (c, p)) in C.iter().zip(pad.chunks_exact_mut(w)).enumerate() {
+            let s = self.source_row_start(i, y, z);
+            let r = &self.f[s..s + nx];
+            if c[0] != 0 {
+                p[0] = r[nx - 1];
+                p[1..=nx].copy_from_slice(r);
+                p[nx + 1] = r[0];
+                off[i] = (1 - c[0]) as usize;
+            }
+        }
+        let pad = &*pad;
+        let rows = per_direction!(|i: usize| -> &'a [f64] {
+            if C[i][0] != 0 {
+                &pad[i * w..(i + 1) * w]
+            } else {
+                let s = self.source_row_start(i, y, z);
+                &self.f[s..s + nx]
+            }
         });
-        (rows, std::array::from_fn(|i| C[i][0]))
+        (rows, off)
     }
 
     fn step_kernel(&mut self) -> StepStats {
@@ -520,43 +606,48 @@ impl Fluid {
                         let plain = this.links.row_links(row).is_empty()
                             && this.links.row_solids(row).is_empty();
                         // Rows touching a wall or solid are gathered and patched first.
-                        let (rows, shifts) = if plain {
-                            this.source_rows(&this.f, y, z)
+                        let RowScratch {
+                            n,
+                            pad,
+                            noise,
+                            zero_force,
+                            diag,
+                        } = scratch;
+                        let (rows, off) = if plain {
+                            this.plain_rows(y, z, pad)
                         } else {
-                            this.gather_row(&this.f, y, z, &mut scratch.n);
-                            let b = &scratch.n;
-                            (std::array::from_fn(|i| &b[i * nx..(i + 1) * nx]), [0; Q])
+                            this.gather_row(&this.f, y, z, n);
+                            let b = &*n;
+                            (per_direction!(|i: usize| &b[i * nx..(i + 1) * nx]), [0; Q])
                         };
                         // Start the memory traffic of the next row while this one computes.
                         if y + 1 < ny {
-                            let (next_rows, _) = this.source_rows(&this.f, y + 1, z);
-                            for r in next_rows {
-                                prefetch_row(r);
+                            for i in 0..Q {
+                                let s = this.source_row_start(i, y + 1, z);
+                                prefetch_row(&this.f[s..s + nx]);
                             }
                         }
                         if thermal {
-                            this.fill_noise(y, z, &mut scratch.noise);
+                            this.fill_noise(y, z, noise);
                         }
                         let frow: [&[f64]; 3] = match &this.force_field {
                             Some(ff) => std::array::from_fn(|a| {
                                 let o = ((z * 3 + a) * ny + y) * nx;
                                 &ff[o..o + nx]
                             }),
-                            None => {
-                                std::array::from_fn(|a| &scratch.zero_force[a * nx..(a + 1) * nx])
-                            }
+                            None => std::array::from_fn(|a| &zero_force[a * nx..(a + 1) * nx]),
                         };
                         let row_out = &mut out[y * Q * nx..(y + 1) * Q * nx];
                         let rowio = RowIo {
                             rows,
-                            shifts,
-                            noise: &scratch.noise,
+                            off,
+                            noise,
                             force: frow,
                         };
                         let s = if thermal {
-                            collide_row::<true>(this, &rowio, row_out, &mut scratch.diag)
+                            collide_row::<true>(this, &rowio, row_out, diag)
                         } else {
-                            collide_row::<false>(this, &rowio, row_out, &mut scratch.diag)
+                            collide_row::<false>(this, &rowio, row_out, diag)
                         };
                         st = st.merge(s);
                     }
@@ -583,45 +674,12 @@ fn prefetch_row(r: &[f64]) {
     }
 }
 
-/// Inputs of one row: source rows with x-shifts, noise (mode-major) and force rows.
+/// Inputs of one row: n_i(x) = rows[i][x + off[i]], noise (mode-major), force rows.
 struct RowIo<'a> {
     rows: [&'a [f64]; Q],
-    shifts: [i32; Q],
+    off: [usize; Q],
     noise: &'a [f64],
     force: [&'a [f64]; 3],
-}
-
-impl RowIo<'_> {
-    /// n_i at x .. x+LANES (x a multiple of LANES, x + LANES ≤ nx): plain unaligned loads,
-    /// except that the batch at the start of the row takes its first value of a +x direction
-    /// from the row's end, and the batch at the end its last value of a −x direction from the
-    /// start (periodic wrap, one lane shuffle each).
-    #[inline(always)]
-    fn load(&self, i: usize, x: usize, nx: usize) -> Lanes {
-        let r = self.rows[i];
-        match self.shifts[i] {
-            1 if x == 0 => {
-                let v = Lanes::load(r, 0).0;
-                let mut w = [r[nx - 1]; LANES];
-                w[1..].copy_from_slice(&v[..LANES - 1]);
-                Lanes(w)
-            }
-            1 => Lanes::load(r, x - 1),
-            -1 if x + LANES == nx => {
-                let v = Lanes::load(r, x).0;
-                let mut w = [r[0]; LANES];
-                w[..LANES - 1].copy_from_slice(&v[1..]);
-                Lanes(w)
-            }
-            -1 => Lanes::load(r, x + 1),
-            _ => Lanes::load(r, x),
-        }
-    }
-
-    #[inline(always)]
-    fn load1(&self, i: usize, x: usize, nx: usize) -> f64 {
-        self.rows[i][(x as i64 - self.shifts[i] as i64).rem_euclid(nx as i64) as usize]
-    }
 }
 
 /// Collide one row into `out` (19 rows of nx, direction-major); returns its extremes (solid
@@ -643,20 +701,10 @@ fn collide_row<const THERMAL: bool>(
     // Full batches of LANES nodes, then the remainder one node at a time.
     let full = nx - nx % LANES;
     for x in (0..full).step_by(LANES) {
-        let zero = Lanes::splat(0.0);
-        let mut n = [zero; Q];
-        for i in 0..Q {
-            n[i] = io.load(i, x, nx);
-        }
-        let mut f = [zero; 3];
-        for a in 0..3 {
-            f[a] = Lanes::load(io.force[a], x) + Lanes::splat(body[a]);
-        }
+        let n: [Lanes; Q] = per_direction!(|i: usize| Lanes::load(io.rows[i], x + io.off[i]));
+        let f: [Lanes; 3] = [0, 1, 2].map(|a| Lanes::load(io.force[a], x) + Lanes::splat(body[a]));
         let (post, rho, u2) = if THERMAL {
-            let mut r = [zero; NOISY];
-            for k in 0..NOISY {
-                r[k] = Lanes::load(io.noise, k * nx + x);
-            }
+            let r: [Lanes; NOISY] = per_noisy_mode!(|k: usize| Lanes::load(io.noise, k * nx + x));
             collide(&n, f, &rel, Some(&r))
         } else {
             collide(&n, f, &rel, None)
@@ -668,7 +716,7 @@ fn collide_row<const THERMAL: bool>(
         }
     }
     for x in full..nx {
-        let n: [f64; Q] = std::array::from_fn(|i| io.load1(i, x, nx));
+        let n: [f64; Q] = per_direction!(|i: usize| io.rows[i][x + io.off[i]]);
         let f: [f64; 3] = std::array::from_fn(|a| io.force[a][x] + body[a]);
         let (post, rho, u2) = if THERMAL {
             let r: [f64; NOISY] = std::array::from_fn(|k| io.noise[k * nx + x]);

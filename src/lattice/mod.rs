@@ -87,11 +87,19 @@ impl Block {
         (x + ox) as u64 + gx as u64 * ((y + oy) as u64 + gy as u64 * (z + oz) as u64)
     }
 
-    /// Periodic wrap of a coordinate displaced by `d` along `axis`.
+    /// Periodic wrap of a coordinate displaced by `d` ∈ {−1, 0, 1} along `axis` (the only
+    /// displacements of D3Q19; no division in this hot path).
     #[inline]
     pub fn wrap(&self, axis: usize, i: usize, d: i32) -> usize {
-        let n = self.shape[axis] as i64;
-        (i as i64 + d as i64).rem_euclid(n) as usize
+        debug_assert!((-1..=1).contains(&d) && i < self.shape[axis]);
+        let n = self.shape[axis];
+        match d {
+            -1 if i == 0 => n - 1,
+            -1 => i - 1,
+            1 if i + 1 == n => 0,
+            1 => i + 1,
+            _ => i,
+        }
     }
 }
 

@@ -91,12 +91,88 @@ pub fn uniform_unit(u: u32) -> f64 {
 }
 
 /// Two independent standard normals from two words (Box–Muller). U1 lies in (0, 1), so the
-/// logarithm is finite; the largest |z| is √(−2 ln 2^-33) ≈ 6.75.
+/// logarithm is finite; the largest |z| is √(−2 ln 2^-33) ≈ 6.75. The logarithm and the
+/// sine/cosine are the branch-free polynomials below (not libm), so that the compiler
+/// vectorises them over nodes; both are accurate to a few 1e-16.
 #[inline(always)]
 pub fn gaussian_pair(a: u32, b: u32) -> (f64, f64) {
-    let r = (-2.0 * open01(a).ln()).sqrt();
-    let (s, c) = (std::f64::consts::TAU * open01(b)).sin_cos();
+    let r = (-2.0 * ln_unit(open01(a))).sqrt();
+    let (s, c) = sin_cos_turn(open01(b));
     (r * c, r * s)
+}
+
+/// 1/(2k+1), k = 0..10: the atanh series of [`ln_unit`].
+const LN_COEF: [f64; 11] = {
+    let mut c = [0.0; 11];
+    let mut k = 0;
+    while k < 11 {
+        c[k] = 1.0 / (2 * k + 1) as f64;
+        k += 1;
+    }
+    c
+};
+
+/// 1/((2k)(2k+1)) and 1/((2k−1)(2k)), k = 1..8: Horner factors of the sine and cosine series.
+const SIN_COEF: [f64; 9] = {
+    let mut c = [0.0; 9];
+    let mut k = 1;
+    while k < 9 {
+        c[k] = 1.0 / ((2 * k) * (2 * k + 1)) as f64;
+        k += 1;
+    }
+    c
+};
+const COS_COEF: [f64; 9] = {
+    let mut c = [0.0; 9];
+    let mut k = 1;
+    while k < 9 {
+        c[k] = 1.0 / ((2 * k - 1) * (2 * k)) as f64;
+        k += 1;
+    }
+    c
+};
+
+/// ln x for normal x in (0, 1]: x = m 2^e with m in [√½, √2), ln m = 2 atanh(s),
+/// s = (m − 1)/(m + 1), |s| < 0.172, series to s²¹ (truncation < 1e-17).
+#[inline(always)]
+pub fn ln_unit(x: f64) -> f64 {
+    const LN2: f64 = std::f64::consts::LN_2;
+    let bits = x.to_bits();
+    let e = ((bits >> 52) & 0x7ff) as i64 - 1023;
+    let m = f64::from_bits((bits & 0x000f_ffff_ffff_ffff) | 0x3ff0_0000_0000_0000);
+    let big = m > std::f64::consts::SQRT_2;
+    let m = if big { 0.5 * m } else { m };
+    let e = if big { e + 1 } else { e };
+    let s = (m - 1.0) / (m + 1.0);
+    let s2 = s * s;
+    let mut p = LN_COEF[10];
+    for k in (0..10).rev() {
+        p = p * s2 + LN_COEF[k];
+    }
+    2.0 * s * p + e as f64 * LN2
+}
+
+/// (sin 2πu, cos 2πu) for u in [0, 1]: quadrant q = round(4u), φ = (4u − q)·π/2 in
+/// [−π/4, π/4], Taylor series of sin to φ¹⁷ and cos to φ¹⁶ (truncation < 1e-17).
+#[inline(always)]
+pub fn sin_cos_turn(u: f64) -> (f64, f64) {
+    let t = 4.0 * u;
+    let q = (t + 0.5).floor();
+    let phi = (t - q) * std::f64::consts::FRAC_PI_2;
+    let p2 = phi * phi;
+    // sin φ = φ Σ (−φ²)^k/(2k+1)!, cos φ = Σ (−φ²)^k/(2k)!, by Horner from the top term.
+    let (mut sp, mut cp) = (1.0, 1.0);
+    for k in (1..=8).rev() {
+        sp = 1.0 - p2 * sp * SIN_COEF[k];
+        cp = 1.0 - p2 * cp * COS_COEF[k];
+    }
+    let (s, c) = (phi * sp, cp);
+    match (q as i64) & 3 {
+        0 => (s, c),
+        1 => (c, -s),
+        2 => (-s, -c),
+        _ => (-c, s),
+    }
 }
 
 /// Distribution of the unit-variance noise.
@@ -184,11 +260,56 @@ pub fn philox4x32_10_lanes<const L: usize>(ctr: [[u64; L]; 4], key: [u32; 2]) ->
     [c0, c1, c2, c3]
 }
 
-/// The first `count` (≤ 16) numbers of [`sixteen`] for (seed, stream, step) and the `L`
-/// consecutive indices `index0 .. index0 + L`, written to `out[k * stride + l]`. Bitwise equal to calling
+/// [`philox4x32_10_lanes`] for eight counters, with AVX-512 integer intrinsics where the build
+/// targets AVX-512 (LLVM would otherwise use 256-bit vectors). High halves of the 64-bit lanes
+/// are left dirty between rounds (`vpmuludq` reads only the low halves) and masked at the end.
+#[inline(always)]
+pub fn philox4x32_10_x8(ctr: [[u64; 8]; 4], key: [u32; 2]) -> [[u64; 8]; 4] {
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
+    {
+        use std::arch::x86_64::*;
+        // SAFETY: the cfg guarantees AVX-512F; loads and stores use arrays of exactly 8 u64.
+        unsafe {
+            let ld = |a: &[u64; 8]| _mm512_loadu_si512(a.as_ptr() as *const __m512i);
+            let (mut c0, mut c1, mut c2, mut c3) =
+                (ld(&ctr[0]), ld(&ctr[1]), ld(&ctr[2]), ld(&ctr[3]));
+            let m0 = _mm512_set1_epi64(M0 as i64);
+            let m1 = _mm512_set1_epi64(M1 as i64);
+            let (mut k0, mut k1) = (key[0], key[1]);
+            for r in 0..10 {
+                if r > 0 {
+                    k0 = k0.wrapping_add(W0);
+                    k1 = k1.wrapping_add(W1);
+                }
+                let p0 = _mm512_mul_epu32(m0, c0);
+                let p1 = _mm512_mul_epu32(m1, c2);
+                let kk0 = _mm512_set1_epi64(k0 as i64);
+                let kk1 = _mm512_set1_epi64(k1 as i64);
+                // 0x96 = three-way XOR.
+                c0 = _mm512_ternarylogic_epi64::<0x96>(_mm512_srli_epi64::<32>(p1), c1, kk0);
+                c2 = _mm512_ternarylogic_epi64::<0x96>(_mm512_srli_epi64::<32>(p0), c3, kk1);
+                c1 = p1;
+                c3 = p0;
+            }
+            let mask = _mm512_set1_epi64(0xFFFF_FFFF);
+            let mut out = [[0u64; 8]; 4];
+            for (o, v) in out.iter_mut().zip([c0, c1, c2, c3]) {
+                _mm512_storeu_si512(o.as_mut_ptr() as *mut __m512i, _mm512_and_si512(v, mask));
+            }
+            out
+        }
+    }
+    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx512f")))]
+    {
+        philox4x32_10_lanes(ctr, key)
+    }
+}
+
+/// The first `count` (≤ 16) numbers of [`sixteen`] for (seed, stream, step) and the eight
+/// consecutive indices `index0 .. index0 + 8`, written to `out[k * stride + l]`. Bitwise equal to calling
 /// [`sixteen`] per index.
 #[inline(always)]
-pub fn sixteen_lanes<const L: usize>(
+pub fn sixteen_x8(
     kind: NoiseKind,
     (seed, stream, step): (u64, Stream, u64),
     index0: u64,
@@ -196,6 +317,7 @@ pub fn sixteen_lanes<const L: usize>(
     out: &mut [f64],
     stride: usize,
 ) {
+    const L: usize = 8;
     let key = [seed as u32, (seed >> 32) as u32];
     let idx: [u64; L] = std::array::from_fn(|l| index0 + l as u64);
     for sub in 0..4u32 {
@@ -205,7 +327,7 @@ pub fn sixteen_lanes<const L: usize>(
             idx.map(|i| i & 0xFFFF_FFFF),
             idx.map(|i| (i >> 32) | ((sub as u64) << 8) | ((stream as u64) << 16)),
         ];
-        let w = philox4x32_10_lanes(ctr, key);
+        let w = philox4x32_10_x8(ctr, key);
         let base = 4 * sub as usize;
         match kind {
             NoiseKind::Uniform => {
@@ -221,19 +343,106 @@ pub fn sixteen_lanes<const L: usize>(
             }
             NoiseKind::Gaussian => {
                 for p in 0..2 {
-                    for l in 0..L {
-                        let (g0, g1) = gaussian_pair(w[2 * p][l] as u32, w[2 * p + 1][l] as u32);
-                        let k = base + 2 * p;
-                        if k < count {
-                            out[k * stride + l] = g0;
-                        }
-                        if k + 1 < count {
-                            out[(k + 1) * stride + l] = g1;
+                    let (g0, g1) = gaussian_x8(&w[2 * p], &w[2 * p + 1]);
+                    let k = base + 2 * p;
+                    for (kk, g) in [(k, g0), (k + 1, g1)] {
+                        if kk < count {
+                            out[kk * stride..kk * stride + L].copy_from_slice(&g);
                         }
                     }
                 }
             }
         }
+    }
+}
+
+/// [`gaussian_pair`] on eight pairs of words (< 2³² in u64 lanes), bitwise equal to the scalar
+/// function: AVX-512 intrinsics performing the same IEEE operations in the same order.
+#[inline(always)]
+fn gaussian_x8(a: &[u64; 8], b: &[u64; 8]) -> ([f64; 8], [f64; 8]) {
+    #[cfg(all(
+        target_arch = "x86_64",
+        target_feature = "avx512f",
+        target_feature = "avx512dq"
+    ))]
+    // SAFETY: the cfg guarantees AVX-512F/DQ; loads and stores use arrays of exactly 8 lanes.
+    unsafe {
+        use std::arch::x86_64::*;
+        let set = _mm512_set1_pd;
+        let ld = |v: &[u64; 8]| _mm512_loadu_si512(v.as_ptr() as *const __m512i);
+        let open = |w: __m512i| {
+            _mm512_mul_pd(_mm512_add_pd(_mm512_cvtepi64_pd(w), set(0.5)), set(TWO_M32))
+        };
+        // ln_unit
+        let x = open(ld(a));
+        let bits = _mm512_castpd_si512(x);
+        let e = _mm512_sub_epi64(
+            _mm512_and_si512(_mm512_srli_epi64::<52>(bits), _mm512_set1_epi64(0x7ff)),
+            _mm512_set1_epi64(1023),
+        );
+        let m = _mm512_castsi512_pd(_mm512_or_si512(
+            _mm512_and_si512(bits, _mm512_set1_epi64(0x000f_ffff_ffff_ffff)),
+            _mm512_set1_epi64(0x3ff0_0000_0000_0000),
+        ));
+        let big = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(m, set(std::f64::consts::SQRT_2));
+        let m = _mm512_mask_mul_pd(m, big, set(0.5), m);
+        let e = _mm512_mask_add_epi64(e, big, e, _mm512_set1_epi64(1));
+        let sv = _mm512_div_pd(_mm512_sub_pd(m, set(1.0)), _mm512_add_pd(m, set(1.0)));
+        let s2 = _mm512_mul_pd(sv, sv);
+        let mut pl = set(LN_COEF[10]);
+        for k in (0..10).rev() {
+            pl = _mm512_add_pd(_mm512_mul_pd(pl, s2), set(LN_COEF[k]));
+        }
+        let ln = _mm512_add_pd(
+            _mm512_mul_pd(_mm512_mul_pd(set(2.0), sv), pl),
+            _mm512_mul_pd(_mm512_cvtepi64_pd(e), set(std::f64::consts::LN_2)),
+        );
+        let r = _mm512_sqrt_pd(_mm512_mul_pd(set(-2.0), ln));
+        // sin_cos_turn
+        let t = _mm512_mul_pd(set(4.0), open(ld(b)));
+        let q = _mm512_roundscale_pd::<{ _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC }>(
+            _mm512_add_pd(t, set(0.5)),
+        );
+        let phi = _mm512_mul_pd(_mm512_sub_pd(t, q), set(std::f64::consts::FRAC_PI_2));
+        let p2 = _mm512_mul_pd(phi, phi);
+        let (mut sp, mut cp) = (set(1.0), set(1.0));
+        for k in (1..=8).rev() {
+            sp = _mm512_sub_pd(
+                set(1.0),
+                _mm512_mul_pd(_mm512_mul_pd(p2, sp), set(SIN_COEF[k])),
+            );
+            cp = _mm512_sub_pd(
+                set(1.0),
+                _mm512_mul_pd(_mm512_mul_pd(p2, cp), set(COS_COEF[k])),
+            );
+        }
+        let (sn, cs) = (_mm512_mul_pd(phi, sp), cp);
+        let qi = _mm512_and_si512(_mm512_cvttpd_epi64(q), _mm512_set1_epi64(3));
+        let odd = _mm512_test_epi64_mask(qi, _mm512_set1_epi64(1));
+        let q1 = _mm512_cmpeq_epi64_mask(qi, _mm512_set1_epi64(1));
+        let q2 = _mm512_cmpeq_epi64_mask(qi, _mm512_set1_epi64(2));
+        let q3 = _mm512_cmpeq_epi64_mask(qi, _mm512_set1_epi64(3));
+        let sin_v = _mm512_mask_blend_pd(odd, sn, cs);
+        let cos_v = _mm512_mask_blend_pd(odd, cs, sn);
+        let sign = set(-0.0);
+        let sin_v = _mm512_mask_xor_pd(sin_v, q2 | q3, sin_v, sign);
+        let cos_v = _mm512_mask_xor_pd(cos_v, q1 | q2, cos_v, sign);
+        let (mut g0, mut g1) = ([0.0; 8], [0.0; 8]);
+        _mm512_storeu_pd(g0.as_mut_ptr(), _mm512_mul_pd(r, cos_v));
+        _mm512_storeu_pd(g1.as_mut_ptr(), _mm512_mul_pd(r, sin_v));
+        (g0, g1)
+    }
+    #[cfg(not(all(
+        target_arch = "x86_64",
+        target_feature = "avx512f",
+        target_feature = "avx512dq"
+    )))]
+    {
+        let (mut g0, mut g1) = ([0.0; 8], [0.0; 8]);
+        for l in 0..8 {
+            (g0[l], g1[l]) = gaussian_pair(a[l] as u32, b[l] as u32);
+        }
+        (g0, g1)
     }
 }
 
@@ -343,10 +552,46 @@ mod tests {
     }
 
     #[test]
+    fn polynomial_ln_and_sin_cos_match_libm() {
+        for i in 0..100_000u32 {
+            let w = i.wrapping_mul(0x9E37_79B9) ^ (i >> 3);
+            let x = open01(w);
+            let l = ln_unit(x);
+            assert!(
+                (l - x.ln()).abs() <= 4e-16 * x.ln().abs().max(1.0),
+                "ln {x}"
+            );
+            let (s, c) = sin_cos_turn(x);
+            let (s0, c0) = (std::f64::consts::TAU * x).sin_cos();
+            assert!(
+                (s - s0).abs() < 1e-15 && (c - c0).abs() < 1e-15,
+                "sincos {x}"
+            );
+        }
+        assert_eq!(sin_cos_turn(0.0), (0.0, 1.0));
+        assert!((ln_unit(open01(0)) - open01(0).ln()).abs() < 1e-14);
+    }
+
+    #[test]
+    fn x8_matches_scalar_philox() {
+        let ctr: [[u64; 8]; 4] = std::array::from_fn(|w| {
+            std::array::from_fn(|l| (0x9E37_79B9u64 * (4 * l + w + 1) as u64) & 0xFFFF_FFFF)
+        });
+        let key = [0xa409_3822, 0x299f_31d0];
+        let out = philox4x32_10_x8(ctr, key);
+        for l in 0..8 {
+            let want = philox4x32_10(std::array::from_fn(|w| ctr[w][l] as u32), key);
+            for w in 0..4 {
+                assert_eq!(out[w][l], want[w] as u64, "lane {l} word {w}");
+            }
+        }
+    }
+
+    #[test]
     fn lanes_match_scalar() {
         for kind in [NoiseKind::Gaussian, NoiseKind::Uniform] {
             let mut out = vec![0.0; 15 * 8];
-            sixteen_lanes::<8>(
+            sixteen_x8(
                 kind,
                 (99, Stream::Fluid, 12),
                 (1u64 << 32) - 3,

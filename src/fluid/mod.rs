@@ -527,7 +527,7 @@ impl Fluid {
         let (kind, seed, step) = (self.params.noise, self.params.seed, self.steps_done);
         let full = nx - nx % LANES;
         for x in (0..full).step_by(LANES) {
-            rng::sixteen_lanes::<LANES>(
+            rng::sixteen_x8(
                 kind,
                 (seed, Stream::Fluid, step),
                 g0 + x as u64,

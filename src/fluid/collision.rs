@@ -148,6 +148,65 @@ mod tests {
         }
     }
 
+    /// physics.md §4 written out independently: with u = (j + f/2)/ρ (ρ ≠ 1, so that
+    /// j + f/(2ρ) or j/ρ + f/2 would fail), Π^eq = ρuu and
+    /// C = ½(1+γ_s)(uf + fu) + ⅓(γ_b − γ_s)(u·f) I, the post-collision stress modes are
+    /// m^eq + γ(m − m^eq) + proj(C) and the ghosts γ m.
+    #[test]
+    fn forcing_and_relaxation_follow_the_formulas() {
+        let p = FluidParams {
+            viscosity: 0.11 * 1.7,
+            density: 1.7,
+            bulk_viscosity: Some(0.4 * 1.7),
+            ..Default::default()
+        };
+        let lp = p.to_lattice().unwrap().0;
+        let rel = Relaxation::new(&lp);
+        let (gs, gb) = (lp.gamma[5], lp.gamma[4]);
+        let mut n = equilibrium(1.7, [0.03, -0.02, 0.05]);
+        for (i, v) in n.iter_mut().enumerate() {
+            *v += 1e-3 * ((i * 7 % 5) as f64 - 2.0) * W[i]; // a non-equilibrium part
+        }
+        let f = [0.004, 0.006, -0.003];
+        let (out, _, _) = collide(&n, f, &rel, None);
+        let (m, mo) = (to_modes(&n), to_modes(&out));
+        let rho = m[0];
+        let u: Vec<f64> = (0..3).map(|a| (m[1 + a] + 0.5 * f[a]) / rho).collect();
+        let uf: f64 = (0..3).map(|a| u[a] * f[a]).sum();
+        let mut c = [[0.0; 3]; 3];
+        let mut pe = [[0.0; 3]; 3];
+        for a in 0..3 {
+            for b in 0..3 {
+                c[a][b] = 0.5 * (1.0 + gs) * (u[a] * f[b] + u[b] * f[a])
+                    + if a == b { (gb - gs) * uf / 3.0 } else { 0.0 };
+                pe[a][b] = rho * u[a] * u[b];
+            }
+        }
+        let proj = |t: &[[f64; 3]; 3]| {
+            [
+                t[0][0] + t[1][1] + t[2][2],
+                t[0][0] - t[1][1],
+                t[0][0] + t[1][1] - 2.0 * t[2][2],
+                t[0][1],
+                t[0][2],
+                t[1][2],
+            ]
+        };
+        let (pc, peq) = (proj(&c), proj(&pe));
+        for k in 4..10 {
+            let g = if k == 4 { gb } else { gs };
+            let want = peq[k - 4] + g * (m[k] - peq[k - 4]) + pc[k - 4];
+            assert!(
+                (mo[k] - want).abs() < 1e-15,
+                "mode {k}: {} vs {want}",
+                mo[k]
+            );
+        }
+        for k in 10..Q {
+            assert!((mo[k] - lp.gamma[k] * m[k]).abs() < 1e-15, "ghost {k}");
+        }
+    }
+
     #[test]
     fn relaxation_of_each_mode_and_noise_amplitude() {
         // A single excited mode relaxes by exactly γ_k; noise enters with √(μ ρ b_k (1−γ_k²)).

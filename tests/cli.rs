@@ -1,0 +1,156 @@
+//! The `fluctlb` command line: a run writes its CSV and numpy fields and prints the measured kT
+//! and viscosity; configuration errors name the key, the value and the valid range.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_fluctlb"))
+}
+
+fn tmpdir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("fluctlb_cli_{name}_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+#[test]
+fn run_writes_csv_and_npy_and_reports() {
+    let d = tmpdir("run");
+    let cfg = d.join("c.toml");
+    std::fs::write(
+        &cfg,
+        r#"
+[fluid]
+shape = [8, 8, 16]
+viscosity = 0.16666666666666666
+kT = 1e-4
+seed = 7
+[[wall]]
+face = "xlo"
+[init]
+shear_wave = { amplitude = 0.01, mode = 1 }
+[run]
+steps = 40
+output_every = 4
+"#,
+    )
+    .unwrap();
+    let out = bin()
+        .args([
+            "run",
+            cfg.to_str().unwrap(),
+            "--out",
+            d.join("o").to_str().unwrap(),
+            "--quiet",
+        ])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("fluid kT: measured"), "{stdout}");
+    assert!(
+        stdout.contains("shear viscosity from the decay"),
+        "{stdout}"
+    );
+    let csv = std::fs::read_to_string(d.join("o/observables.csv")).unwrap();
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(lines.len(), 1 + 11, "header + steps 0, 4, …, 40");
+    assert!(lines[0].starts_with("step,time,mass,momentum_x"));
+    assert!(lines[0].ends_with("shear_amplitude"));
+    let npy = std::fs::read(d.join("o/fields/velocity_00000040.npy")).unwrap();
+    assert_eq!(&npy[..6], b"\x93NUMPY");
+    let header = String::from_utf8_lossy(&npy[10..128]);
+    assert!(header.contains("'shape': (8, 8, 16, 3)"), "{header}");
+    assert_eq!(npy.len(), 128 + 8 * 8 * 8 * 16 * 3);
+}
+
+#[test]
+fn the_same_config_gives_the_same_csv() {
+    let d = tmpdir("repro");
+    let cfg = d.join("c.toml");
+    std::fs::write(
+        &cfg,
+        "[fluid]\nshape = [8, 4, 4]\nviscosity = 0.1\nkT = 1e-4\nseed = 3\n[run]\nsteps = 20\n",
+    )
+    .unwrap();
+    let mut csv = Vec::new();
+    for (o, threads) in [("a", "1"), ("b", "2")] {
+        let st = bin()
+            .args([
+                "run",
+                cfg.to_str().unwrap(),
+                "--out",
+                d.join(o).to_str().unwrap(),
+                "--quiet",
+                "--threads",
+                threads,
+            ])
+            .status()
+            .unwrap();
+        assert!(st.success());
+        csv.push(std::fs::read(d.join(o).join("observables.csv")).unwrap());
+    }
+    assert_eq!(csv[0], csv[1]);
+}
+
+#[test]
+fn config_errors_name_key_value_and_range() {
+    let d = tmpdir("bad");
+    let cases = [
+        ("[fluid]\nshape = [8, 8, 8]\nviscosity = -0.1\n", &["fluid.viscosity = -0.1", "> 0"][..]),
+        ("[fluid]\nshape = [8, 8, 8]\nviscosity = 0.1\nkT = -1\n", &["fluid.kT = -1", ">= 0"][..]),
+        ("[fluid]\nshape = [8, 8, 8]\nviscosity = 0.1\nghost_modes = \"mrt\"\n", &["fluid.ghost_modes = mrt", "trt"][..]),
+        ("[fluid]\nshape = [8, 8, 8]\nviscosity = 0.1\n[[wall]]\nface = \"up\"\n", &["wall.face = up", "zlo"][..]),
+        ("[fluid]\nshape = [8, 8, 8]\nviscosity = 0.1\ndensty = 1\n", &["unknown field", "densty"][..]),
+        ("[fluid]\nshape = [8, 8, 8]\nviscosity = 0.1\n[init]\nshear_wave = { amplitude = 0.1, mode = 9 }\n", &["init.shear_wave.mode = 9", "1..=4"][..]),
+    ];
+    for (i, (text, parts)) in cases.iter().enumerate() {
+        let cfg = d.join(format!("c{i}.toml"));
+        std::fs::write(&cfg, text).unwrap();
+        let out = bin()
+            .args([
+                "run",
+                cfg.to_str().unwrap(),
+                "--out",
+                d.join("o").to_str().unwrap(),
+                "--quiet",
+            ])
+            .output()
+            .unwrap();
+        assert!(!out.status.success());
+        let err = String::from_utf8_lossy(&out.stderr);
+        for p in *parts {
+            assert!(err.contains(p), "case {i}: {err:?} lacks {p:?}");
+        }
+    }
+}
+
+#[test]
+fn bench_prints_mlups_and_bytes() {
+    let out = bin()
+        .args([
+            "bench",
+            "--size",
+            "8",
+            "--threads",
+            "1",
+            "--kernel",
+            "uniform",
+            "--seconds",
+            "0.05",
+            "--copy-mib",
+            "8",
+        ])
+        .output()
+        .unwrap();
+    let s = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success());
+    assert!(s.contains("bytes moved per node update: 304"), "{s}");
+    assert!(s.contains("fluct-uniform") && s.contains("of bound"), "{s}");
+}

@@ -112,25 +112,26 @@ const LN_COEF: [f64; 11] = {
     c
 };
 
-/// 1/((2k)(2k+1)) and 1/((2k−1)(2k)), k = 1..8: Horner factors of the sine and cosine series.
-const SIN_COEF: [f64; 9] = {
+/// Taylor coefficients (−1)^k/(2k+1)! of sin φ/φ and (−1)^k/(2k)! of cos φ in φ², k = 0..8.
+const SIN_COEF: [f64; 9] = taylor(1);
+const COS_COEF: [f64; 9] = taylor(0);
+
+const fn taylor(odd: usize) -> [f64; 9] {
     let mut c = [0.0; 9];
-    let mut k = 1;
+    let mut k = 0;
+    let mut fact = 1.0; // (2k + odd)!
+    let mut n = 1;
+    while n <= odd {
+        fact *= n as f64;
+        n += 1;
+    }
     while k < 9 {
-        c[k] = 1.0 / ((2 * k) * (2 * k + 1)) as f64;
+        c[k] = if k % 2 == 0 { 1.0 / fact } else { -1.0 / fact };
+        fact *= ((2 * k + odd + 1) * (2 * k + odd + 2)) as f64;
         k += 1;
     }
     c
-};
-const COS_COEF: [f64; 9] = {
-    let mut c = [0.0; 9];
-    let mut k = 1;
-    while k < 9 {
-        c[k] = 1.0 / ((2 * k - 1) * (2 * k)) as f64;
-        k += 1;
-    }
-    c
-};
+}
 
 /// ln x for normal x in (0, 1]: x = m 2^e with m in [√½, √2), ln m = 2 atanh(s),
 /// s = (m − 1)/(m + 1), |s| < 0.172, series to s²¹ (truncation < 1e-17).
@@ -145,26 +146,28 @@ pub fn ln_unit(x: f64) -> f64 {
     let e = if big { e + 1 } else { e };
     let s = (m - 1.0) / (m + 1.0);
     let s2 = s * s;
+    // Horner with fused multiply-adds (one rounding per step, and the same in the vector path).
     let mut p = LN_COEF[10];
     for k in (0..10).rev() {
-        p = p * s2 + LN_COEF[k];
+        p = p.mul_add(s2, LN_COEF[k]);
     }
     2.0 * s * p + e as f64 * LN2
 }
 
 /// (sin 2πu, cos 2πu) for u in [0, 1]: quadrant q = round(4u), φ = (4u − q)·π/2 in
 /// [−π/4, π/4], Taylor series of sin to φ¹⁷ and cos to φ¹⁶ (truncation < 1e-17).
+/// The fallback without FMA hardware is correct but slow (`mul_add` is then a libm call).
 #[inline(always)]
 pub fn sin_cos_turn(u: f64) -> (f64, f64) {
     let t = 4.0 * u;
     let q = (t + 0.5).floor();
     let phi = (t - q) * std::f64::consts::FRAC_PI_2;
     let p2 = phi * phi;
-    // sin φ = φ Σ (−φ²)^k/(2k+1)!, cos φ = Σ (−φ²)^k/(2k)!, by Horner from the top term.
-    let (mut sp, mut cp) = (1.0, 1.0);
-    for k in (1..=8).rev() {
-        sp = 1.0 - p2 * sp * SIN_COEF[k];
-        cp = 1.0 - p2 * cp * COS_COEF[k];
+    // sin φ = φ Σ (−φ²)^k/(2k+1)!, cos φ = Σ (−φ²)^k/(2k)!, Horner in φ² with fused steps.
+    let (mut sp, mut cp) = (SIN_COEF[8], COS_COEF[8]);
+    for k in (0..8).rev() {
+        sp = sp.mul_add(p2, SIN_COEF[k]);
+        cp = cp.mul_add(p2, COS_COEF[k]);
     }
     let (s, c) = (phi * sp, cp);
     match (q as i64) & 3 {
@@ -391,7 +394,7 @@ fn gaussian_x8(a: &[u64; 8], b: &[u64; 8]) -> ([f64; 8], [f64; 8]) {
         let s2 = _mm512_mul_pd(sv, sv);
         let mut pl = set(LN_COEF[10]);
         for k in (0..10).rev() {
-            pl = _mm512_add_pd(_mm512_mul_pd(pl, s2), set(LN_COEF[k]));
+            pl = _mm512_fmadd_pd(pl, s2, set(LN_COEF[k]));
         }
         let ln = _mm512_add_pd(
             _mm512_mul_pd(_mm512_mul_pd(set(2.0), sv), pl),
@@ -405,16 +408,10 @@ fn gaussian_x8(a: &[u64; 8], b: &[u64; 8]) -> ([f64; 8], [f64; 8]) {
         );
         let phi = _mm512_mul_pd(_mm512_sub_pd(t, q), set(std::f64::consts::FRAC_PI_2));
         let p2 = _mm512_mul_pd(phi, phi);
-        let (mut sp, mut cp) = (set(1.0), set(1.0));
-        for k in (1..=8).rev() {
-            sp = _mm512_sub_pd(
-                set(1.0),
-                _mm512_mul_pd(_mm512_mul_pd(p2, sp), set(SIN_COEF[k])),
-            );
-            cp = _mm512_sub_pd(
-                set(1.0),
-                _mm512_mul_pd(_mm512_mul_pd(p2, cp), set(COS_COEF[k])),
-            );
+        let (mut sp, mut cp) = (set(SIN_COEF[8]), set(COS_COEF[8]));
+        for k in (0..8).rev() {
+            sp = _mm512_fmadd_pd(sp, p2, set(SIN_COEF[k]));
+            cp = _mm512_fmadd_pd(cp, p2, set(COS_COEF[k]));
         }
         let (sn, cs) = (_mm512_mul_pd(phi, sp), cp);
         let qi = _mm512_and_si512(_mm512_cvttpd_epi64(q), _mm512_set1_epi64(3));

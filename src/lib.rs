@@ -14,6 +14,24 @@
 //! * counter-based (Philox) noise keyed by (seed, step, global node): bitwise reproducible for
 //!   any thread count.
 //!
+//! ```
+//! use fluctlb::{Face, Fluid, FluidParams};
+//!
+//! // A thermal channel: 16 × 8 × 12 nodes, walls at z = 0 and z = 12 a.
+//! let mut fluid = Fluid::new(FluidParams {
+//!     shape: [16, 8, 12],
+//!     viscosity: 1.0 / 6.0,
+//!     kt: 1e-4,
+//!     seed: 7,
+//!     ..Default::default()
+//! })?;
+//! fluid.add_wall(Face::ZLo, [0.0; 3])?;
+//! let mass = fluid.total_mass();
+//! fluid.run(20)?;
+//! assert!((fluid.total_mass() / mass - 1.0).abs() < 1e-12);
+//! # Ok::<(), fluctlb::Error>(())
+//! ```
+//!
 //! Modules, one per physical concept:
 //! [`lattice`] (grid, D3Q19 tables), [`rng`], [`units`], [`fluid`] (parameters, modes,
 //! collision, walls, observables), [`io`] (configuration and output files), [`analysis`]

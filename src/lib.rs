@@ -34,19 +34,24 @@
 //!
 //! Modules, one per physical concept:
 //! [`lattice`] (grid, D3Q19 tables), [`rng`], [`units`], [`fluid`] (parameters, modes,
-//! collision, walls, observables), [`io`] (configuration and output files), [`analysis`]
+//! collision, walls, observables), [`coupling`] (particle–fluid friction and noise), [`md`]
+//! (native velocity-Verlet MD), [`io`] (configuration and output files), [`analysis`]
 //! (fits and error bars used by tests and the CLI), [`bench`](mod@bench) (MLUPS and copy bandwidth).
 
 pub mod analysis;
 pub mod bench;
+pub mod coupling;
 pub mod error;
 pub mod fluid;
 pub mod io;
 pub mod lattice;
+pub mod md;
 pub mod rng;
 pub mod units;
 
+pub use coupling::{Coupling, CouplingParams, Particles};
 pub use error::{Error, Result};
 pub use fluid::boundaries::Face;
 pub use fluid::{Fluid, FluidParams, GhostModes};
+pub use md::System;
 pub use rng::NoiseKind;

@@ -236,6 +236,21 @@ pub fn sixteen(kind: NoiseKind, seed: u64, stream: Stream, step: u64, index: u64
     out
 }
 
+/// Three unit-variance numbers for one index from one Philox block (the particle noise:
+/// one number per Cartesian component).
+#[inline]
+pub fn three(kind: NoiseKind, seed: u64, stream: Stream, step: u64, index: u64) -> [f64; 3] {
+    let w = block(seed, stream, step, index, 0);
+    match kind {
+        NoiseKind::Uniform => [uniform_unit(w[0]), uniform_unit(w[1]), uniform_unit(w[2])],
+        NoiseKind::Gaussian => {
+            let (a, b) = gaussian_pair(w[0], w[1]);
+            let (c, _) = gaussian_pair(w[2], w[3]);
+            [a, b, c]
+        }
+    }
+}
+
 /// [`philox4x32_10`] on `L` counters at once (same key). The 32-bit words live in 64-bit
 /// lanes, so that each 32×32→64 multiply is one `vpmuludq` and the hi/lo halves are a shift
 /// and a mask: no packing between rounds. Returns the words (< 2³²) as u64.

@@ -43,6 +43,12 @@ pub struct Fluid {
     force_field: Option<Vec<f64>>,
     walls: Walls,
     links: LinkTable,
+    /// Hydrodynamic node velocities (j + f_body/2)/ρ in lattice units, computed on demand for
+    /// the particle coupling; dropped whenever the populations change.
+    velocity_cache: Option<Vec<[f64; 3]>>,
+    /// The per-node forces applied in the last step (same layout as `force_field`); the
+    /// coupling's predictor of the coming step's force (see `node_velocities`).
+    last_force_field: Option<Vec<f64>>,
     steps_done: u64,
     pool: Option<rayon::ThreadPool>,
     warnings: Vec<String>,
@@ -170,6 +176,8 @@ impl Fluid {
             force_field: None,
             walls,
             links,
+            velocity_cache: None,
+            last_force_field: None,
             steps_done: 0,
             pool: None,
             warnings: Vec::new(),
@@ -268,6 +276,7 @@ impl Fluid {
     }
 
     fn rebuild_geometry(&mut self) -> Result<()> {
+        self.velocity_cache = None;
         self.links = self.walls.build_links(&self.block, self.lp.rho);
         let w = self.check_flow()?;
         self.warnings.extend(w);
@@ -355,6 +364,7 @@ impl Fluid {
     /// Set the pre-collision populations n_i(x, t) of local fluid node (x, y, z) (lattice
     /// units, mass per node). Writing to a solid node is refused.
     pub fn set_populations_at(&mut self, x: usize, y: usize, z: usize, n: &[f64; Q]) -> Result<()> {
+        self.velocity_cache = None;
         let node = self.block.node(x, y, z);
         if self.walls.is_solid(node) {
             return Err(Error::param(
@@ -438,6 +448,83 @@ impl Fluid {
         }
     }
 
+    /// Add momentum (lattice units) to local node `node` for the next step: the hot path of the
+    /// particle coupling, without unit conversion.
+    #[inline]
+    pub(crate) fn add_node_momentum_lattice(&mut self, node: usize, p: [f64; 3]) {
+        let [nx, ny, _] = self.block.shape;
+        let len = 3 * self.block.len();
+        let [x, y, z] = self.block.coords(node);
+        let ff = self.force_field.get_or_insert_with(|| vec![0.0; len]);
+        for a in 0..3 {
+            ff[((z * 3 + a) * ny + y) * nx + x] += p[a];
+        }
+    }
+
+    /// Total momentum (MD units) queued for the next step by [`Fluid::add_node_force`]; half of
+    /// it is already counted in [`Fluid::total_momentum`] (physics.md §4).
+    pub fn pending_momentum(&self) -> [f64; 3] {
+        let mut p = [0.0; 3];
+        if let Some(ff) = &self.force_field {
+            let [nx, ny, _] = self.block.shape;
+            for (k, v) in ff.iter().enumerate() {
+                p[(k / (nx * ny)) % 3] += v;
+            }
+        }
+        p.map(|v| self.lp.units.momentum_from_lattice(v))
+    }
+
+    /// Momentum (MD units) queued for node (x, y, z) in the next step.
+    pub fn pending_momentum_at(&self, x: usize, y: usize, z: usize) -> [f64; 3] {
+        let f = self.node_force(x, y, z);
+        std::array::from_fn(|a| self.lp.units.momentum_from_lattice(f[a] - self.lp.force[a]))
+    }
+
+    /// Velocity of every local node as the particle coupling sees it, lattice units (0 on solid
+    /// nodes), computed once per LB step on first use: u = (j + (f_body + f_last)/2)/ρ, where
+    /// f_last is the per-node force applied in the previous step. The hydrodynamic velocity
+    /// proper, (j + f/2)/ρ, needs the force of the *coming* step, which the particles are still
+    /// computing; the last one predicts it. Every particle of an MD step sees the same fluid,
+    /// whatever the order in which the particles are coupled. (Measured in `tests/coupling.rs`:
+    /// without the f_last term the particle temperature runs 1.7 % hot at Γτ/(ρa³) = 0.1; with
+    /// it, within 0.2 %.)
+    pub fn node_velocities(&mut self) -> &[[f64; 3]] {
+        if self.velocity_cache.is_none() {
+            let [nx, ny, nz] = self.block.shape;
+            let mut v = vec![[0.0; 3]; self.block.len()];
+            let body = self.lp.force;
+            let this = &*self;
+            let fill = |(z, plane): (usize, &mut [[f64; 3]])| {
+                let mut buf = vec![0.0; Q * nx];
+                for y in 0..ny {
+                    this.gather_row(&this.f, y, z, &mut buf);
+                    for x in 0..nx {
+                        if this.walls.is_solid(this.block.node(x, y, z)) {
+                            continue;
+                        }
+                        let n: [f64; Q] = std::array::from_fn(|i| buf[i * nx + x]);
+                        let m = modes::to_modes(&n);
+                        let inv = 1.0 / m[0];
+                        let last = |a: usize| {
+                            this.last_force_field
+                                .as_ref()
+                                .map_or(0.0, |ff| ff[((z * 3 + a) * ny + y) * nx + x])
+                        };
+                        plane[y * nx + x] =
+                            std::array::from_fn(|a| (m[1 + a] + 0.5 * (body[a] + last(a))) * inv);
+                    }
+                }
+            };
+            match &self.pool {
+                Some(pool) => pool.install(|| v.par_chunks_mut(nx * ny).enumerate().for_each(fill)),
+                None => v.par_chunks_mut(nx * ny).enumerate().for_each(fill),
+            }
+            let _ = nz;
+            self.velocity_cache = Some(v);
+        }
+        self.velocity_cache.as_deref().expect("just filled")
+    }
+
     /// Advance by one LB step. On an instability (non-finite or non-positive density, or a
     /// node faster than the speed of sound) the step is done but an [`Error::Unstable`] names it.
     pub fn step(&mut self) -> Result<()> {
@@ -450,8 +537,12 @@ impl Fluid {
             None => self.step_kernel(),
         };
         std::mem::swap(&mut self.f, &mut self.f_next);
-        if let Some(ff) = &mut self.force_field {
-            ff.fill(0.0);
+        self.velocity_cache = None;
+        if let Some(ff) = self.force_field.take() {
+            let mut old = self.last_force_field.replace(ff).unwrap_or_default();
+            old.resize(3 * self.block.len(), 0.0);
+            old.fill(0.0);
+            self.force_field = Some(old);
         }
         let step = self.steps_done;
         self.steps_done += 1;

@@ -1,0 +1,292 @@
+//! Point particles coupled to the fluid by friction and noise (Ahlrichs & Dünweg 1999; seed
+//! eqs. 8–13; physics.md §7).
+//!
+//! F_i = −Γ_i (v_i − u(r_i)) + ξ_i, ⟨ξ_iα ξ_jβ⟩ = 2 k_BT Γ_i δ_ij δ_αβ / Δt, with u(r) the
+//! trilinear interpolation of the node velocities, and −F_i Δt spread back onto the same eight
+//! nodes with the same weights, so total momentum is conserved to round-off.
+//!
+//! Conventions (documented here, where they are implemented):
+//! * **Particle velocity**: the caller passes the velocity the particle has when the force is
+//!   computed. In velocity Verlet that is v(t+Δt/2) with x(t+Δt) — what LAMMPS's `post_force`
+//!   and OpenMM's leapfrog `VerletIntegrator` see. Temperatures are then measured with the
+//!   full-step velocities v(t+Δt) = v(t+Δt/2) + Δt/2·F/m (half-step ones run hot by
+//!   1/(1 − ΓΔt/2m)).
+//! * **Fluid velocity**: every particle of an MD step sees u = (j + (f_body + f_last)/2)/ρ of
+//!   the current LB populations, where f_last is the coupling force density applied in the last
+//!   LB step, standing in for the coming step's (not yet known) force in u = (j + f/2)/ρ. The
+//!   coupling forces queued during this LB step are not seen, so the result does not depend on
+//!   the order of the particles and forces computed twice in one step agree. Measured: with
+//!   f_last the particle temperature is kT within 0.2 % at Γτ/(ρa³) = 0.1 for k = 1, 2, 5;
+//!   without it, 1.7 % hot (`tests/coupling.rs`).
+//! * **Time steps**: one LB step every k = τ/Δt MD steps (k a whole number, refused
+//!   otherwise). The fluid receives the momentum −F Δt of every MD step, accumulated until the
+//!   next LB step; the noise is sized by the MD time step Δt.
+//! * **Noise** is keyed by (seed, MD step, particle id), independent of the particle order.
+
+pub mod interpolation;
+
+use crate::error::{Error, Result};
+use crate::fluid::Fluid;
+use crate::lattice::MAX_NODES;
+use crate::rng::{self, NoiseKind, Stream};
+use interpolation::{interpolate, stencil};
+
+/// Γτ/(ρa³) above which the explicit coupling is refused (it diverges near 2 for a particle
+/// on a node, where Σ w² = 1).
+pub const FRICTION_REFUSE: f64 = 2.0;
+/// Γτ/(ρa³) above which a warning says that the particle temperature will be off.
+pub const FRICTION_WARN: f64 = 0.3;
+
+/// Parameters of the coupling, MD units.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CouplingParams {
+    /// Bare friction Γ (mass / time), > 0; per-particle values may override it.
+    pub friction: f64,
+    /// MD time step Δt; τ/Δt must be a whole number ≥ 1.
+    pub dt: f64,
+    /// k_BT of the particle noise; `None` takes the fluid's.
+    pub kt: Option<f64>,
+    /// RNG key of the particle noise.
+    pub seed: u64,
+    /// Distribution of the particle noise.
+    pub noise: NoiseKind,
+}
+
+impl Default for CouplingParams {
+    fn default() -> Self {
+        CouplingParams {
+            friction: 1.0,
+            dt: 1.0,
+            kt: None,
+            seed: 0,
+            noise: NoiseKind::Gaussian,
+        }
+    }
+}
+
+/// Borrowed particle data for one force evaluation (MD units).
+#[derive(Clone, Copy, Debug)]
+pub struct Particles<'a> {
+    pub positions: &'a [[f64; 3]],
+    pub velocities: &'a [[f64; 3]],
+    /// Particle ids, the key of their noise (default: the index); each below 2⁴⁰.
+    pub ids: Option<&'a [u64]>,
+    /// Per-particle friction Γ_i (default: the coupling's).
+    pub friction: Option<&'a [f64]>,
+    /// Which particles couple (default: all); uncoupled ones get zero force.
+    pub coupled: Option<&'a [bool]>,
+}
+
+/// The coupling state: step bookkeeping and the derived constants.
+#[derive(Clone, Debug)]
+pub struct Coupling {
+    params: CouplingParams,
+    kt: f64,
+    /// MD steps per LB step.
+    k: u64,
+    /// MD steps done since the last LB step.
+    substep: u64,
+    /// MD steps done in total (the noise key).
+    md_step: u64,
+    /// τ/a: MD momentum → lattice momentum.
+    p_to_lattice: f64,
+    /// a/τ: lattice velocity → MD velocity.
+    u_from_lattice: f64,
+    /// a: MD length → lattice length.
+    agrid: f64,
+    rho_node: f64,
+    tau: f64,
+    warnings: Vec<String>,
+}
+
+fn check_friction(name: &str, g: f64, tau: f64, rho_node: f64) -> Result<Option<String>> {
+    if !(g.is_finite() && g > 0.0) {
+        return Err(Error::param(name, g, "must be a finite number > 0"));
+    }
+    let r = g * tau / rho_node;
+    if r > FRICTION_REFUSE {
+        return Err(Error::param(
+            name,
+            g,
+            format!(
+                "friction*tau/(density*agrid^3) = {r:.3} > {FRICTION_REFUSE}: the explicit \
+                 coupling is unstable; use a smaller friction or tau"
+            ),
+        ));
+    }
+    Ok((r > FRICTION_WARN).then(|| {
+        format!(
+            "{name}: friction*tau/(density*agrid^3) = {r:.3} > {FRICTION_WARN}: the particle \
+             temperature will deviate from kT"
+        )
+    }))
+}
+
+impl Coupling {
+    /// Validate the parameters against the fluid they couple to.
+    pub fn new(fluid: &Fluid, params: CouplingParams) -> Result<Self> {
+        let fp = fluid.params();
+        let lp = fluid.lattice();
+        if !(params.dt.is_finite() && params.dt > 0.0) {
+            return Err(Error::param("dt", params.dt, "must be a finite number > 0"));
+        }
+        let ratio = fp.tau / params.dt;
+        let k = ratio.round();
+        if k < 1.0 || (ratio - k).abs() > 1e-9 * ratio {
+            return Err(Error::param(
+                "dt",
+                params.dt,
+                format!(
+                    "tau/dt = {ratio} must be a whole number >= 1 (tau = {})",
+                    fp.tau
+                ),
+            ));
+        }
+        let kt = params.kt.unwrap_or(fp.kt);
+        if !(kt.is_finite() && kt >= 0.0) {
+            return Err(Error::param("kT", kt, "must be a finite number >= 0"));
+        }
+        let rho_node = lp.rho; // mass per node, ρ a³
+        let mut warnings = Vec::new();
+        warnings.extend(check_friction(
+            "friction",
+            params.friction,
+            fp.tau,
+            rho_node,
+        )?);
+        Ok(Coupling {
+            kt,
+            k: k as u64,
+            substep: 0,
+            md_step: 0,
+            p_to_lattice: fp.tau / fp.agrid,
+            u_from_lattice: fp.agrid / fp.tau,
+            agrid: fp.agrid,
+            rho_node,
+            tau: fp.tau,
+            warnings,
+            params,
+        })
+    }
+
+    pub fn params(&self) -> &CouplingParams {
+        &self.params
+    }
+    /// MD steps per LB step, k = τ/Δt.
+    pub fn steps_per_lb(&self) -> u64 {
+        self.k
+    }
+    /// MD steps completed (by [`Coupling::end_step`]).
+    pub fn md_step(&self) -> u64 {
+        self.md_step
+    }
+    /// Warnings about parameters that work but lose accuracy.
+    pub fn warnings(&self) -> &[String] {
+        &self.warnings
+    }
+
+    /// Coupling forces of this MD step into `out` (MD units, overwritten), and their opposite
+    /// times Δt spread onto the fluid. No allocation; particle arrays are borrowed.
+    pub fn forces(&self, fluid: &mut Fluid, p: Particles, out: &mut [[f64; 3]]) -> Result<()> {
+        let n = p.positions.len();
+        let len_ok = |name: &str, l: usize| {
+            if l == n {
+                Ok(())
+            } else {
+                Err(Error::param(
+                    name,
+                    format!("length {l}"),
+                    format!("must equal the number of positions {n}"),
+                ))
+            }
+        };
+        len_ok("velocities", p.velocities.len())?;
+        len_ok("forces", out.len())?;
+        if let Some(ids) = p.ids {
+            len_ok("ids", ids.len())?;
+        }
+        if let Some(g) = p.friction {
+            len_ok("friction", g.len())?;
+        }
+        if let Some(c) = p.coupled {
+            len_ok("coupled", c.len())?;
+        }
+        // Validate everything before touching the fluid: an error leaves no half-spread force.
+        for i in 0..n {
+            let (r, v) = (p.positions[i], p.velocities[i]);
+            if r.iter().chain(v.iter()).any(|x| !x.is_finite()) {
+                return Err(Error::param(
+                    format!("particle {i}"),
+                    format!("position {r:?}, velocity {v:?}"),
+                    "positions and velocities must be finite",
+                ));
+            }
+            if let Some(ids) = p.ids {
+                if ids[i] >= MAX_NODES {
+                    return Err(Error::param(
+                        format!("ids[{i}]"),
+                        ids[i],
+                        format!("must be below {MAX_NODES}"),
+                    ));
+                }
+            }
+            if let Some(g) = p.friction {
+                check_friction(&format!("friction[{i}]"), g[i], self.tau, self.rho_node)?;
+            }
+        }
+        let dt = self.params.dt;
+        let kind = self.params.noise;
+        let seed = self.params.seed;
+        let block = fluid.block().clone();
+        let a = self.agrid;
+        let (u_scale, p_scale) = (self.u_from_lattice, self.p_to_lattice);
+        let u_nodes = fluid.node_velocities();
+        // Pass 1: forces from the fluid as it is (order independent).
+        for i in 0..n {
+            if p.coupled.is_some_and(|c| !c[i]) {
+                out[i] = [0.0; 3];
+                continue;
+            }
+            let g = p.friction.map_or(self.params.friction, |f| f[i]);
+            let r = p.positions[i];
+            let st = stencil(&block, [r[0] / a, r[1] / a, r[2] / a]);
+            let u = interpolate(&st, u_nodes);
+            let xi = if self.kt > 0.0 {
+                let id = p.ids.map_or(i as u64, |ids| ids[i]);
+                let amp = (2.0 * self.kt * g / dt).sqrt();
+                rng::three(kind, seed, Stream::Particle, self.md_step, id).map(|z| amp * z)
+            } else {
+                [0.0; 3]
+            };
+            let v = p.velocities[i];
+            out[i] = std::array::from_fn(|c| -g * (v[c] - u_scale * u[c]) + xi[c]);
+        }
+        // Pass 2: −F Δt onto the same nodes with the same weights (lattice momentum).
+        for i in 0..n {
+            if p.coupled.is_some_and(|c| !c[i]) {
+                continue;
+            }
+            let r = p.positions[i];
+            let st = stencil(&block, [r[0] / a, r[1] / a, r[2] / a]);
+            let mom = out[i].map(|f| -f * dt * p_scale);
+            for c in 0..8 {
+                let w = st.weights[c];
+                fluid.add_node_momentum_lattice(st.nodes[c], mom.map(|m| w * m));
+            }
+        }
+        Ok(())
+    }
+
+    /// Close an MD step: after every k-th call the fluid advances one LB step (returns true).
+    pub fn end_step(&mut self, fluid: &mut Fluid) -> Result<bool> {
+        self.md_step += 1;
+        self.substep += 1;
+        if self.substep == self.k {
+            self.substep = 0;
+            fluid.step()?;
+            Ok(true)
+        } else {
+            Ok(false)
+        }
+    }
+}

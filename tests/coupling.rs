@@ -1,0 +1,242 @@
+//! The particle–fluid coupling (AD99; physics.md §7): exact kernel properties, adjointness of
+//! interpolation and spreading, momentum conservation and the particle temperature for
+//! k = τ/Δt = 1, 2, 5.
+
+use fluctlb::analysis::block_mean_stderr;
+use fluctlb::{Coupling, CouplingParams, Fluid, FluidParams, NoiseKind, Particles, System};
+
+fn fluid(shape: [usize; 3], kt: f64, seed: u64) -> Fluid {
+    Fluid::new(FluidParams {
+        shape,
+        agrid: 0.5,
+        tau: 0.2,
+        density: 8.0,                            // 1 mass unit per node
+        viscosity: 8.0 * 0.25 * 0.5 * 0.5 / 0.2, // lattice ν = 1/4
+        kt,
+        seed,
+        ..Default::default()
+    })
+    .unwrap()
+}
+
+fn one(pos: [f64; 3], vel: [f64; 3]) -> ([[f64; 3]; 1], [[f64; 3]; 1]) {
+    ([pos], [vel])
+}
+
+/// Fluid at rest, k_BT = 0: F = −Γ v exactly, and the fluid receives exactly −F Δt, spread
+/// with weights that sum to one (also across the periodic boundary).
+#[test]
+fn drag_in_a_fluid_at_rest_is_exact() {
+    let mut fl = fluid([6, 5, 4], 0.0, 1);
+    let c = Coupling::new(
+        &fl,
+        CouplingParams {
+            friction: 2.5,
+            dt: 0.05,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    for pos in [[1.13, 0.77, 1.51], [0.02, 2.49, 1.99], [2.99, 0.0, 0.6]] {
+        let (r, v) = one(pos, [0.3, -0.1, 0.05]);
+        let mut f = [[0.0; 3]];
+        let before = fl.pending_momentum();
+        c.forces(
+            &mut fl,
+            Particles {
+                positions: &r,
+                velocities: &v,
+                ids: None,
+                friction: None,
+                coupled: None,
+            },
+            &mut f,
+        )
+        .unwrap();
+        let after = fl.pending_momentum();
+        for a in 0..3 {
+            assert!((f[0][a] + 2.5 * v[0][a]).abs() < 1e-15, "force {a}");
+            assert!(
+                (after[a] - before[a] + f[0][a] * 0.05).abs() < 1e-15,
+                "spread {a}"
+            );
+        }
+    }
+}
+
+/// A particle moving with a uniform flow feels no force.
+#[test]
+fn co_moving_particle_feels_no_force() {
+    let mut fl = fluid([6, 6, 6], 0.0, 1);
+    let u0 = [0.04, -0.02, 0.01];
+    fl.set_equilibrium(|_, _, _| (8.0, u0)).unwrap();
+    let c = Coupling::new(
+        &fl,
+        CouplingParams {
+            friction: 1.0,
+            dt: 0.2,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let (r, v) = one([1.7, 0.1, 2.95], u0);
+    let mut f = [[1.0; 3]];
+    c.forces(
+        &mut fl,
+        Particles {
+            positions: &r,
+            velocities: &v,
+            ids: None,
+            friction: None,
+            coupled: None,
+        },
+        &mut f,
+    )
+    .unwrap();
+    assert!(f[0].iter().all(|x| x.abs() < 1e-15), "{:?}", f[0]);
+}
+
+/// Adjointness: Σ_nodes u_node · p_node = (−F Δt) · u(R) for the momentum p spread by one
+/// particle, with u(R) = v + F/Γ the velocity the particle saw (k_BT = 0 in the coupling, a
+/// thermal fluid so that u varies from node to node). Positions include the periodic edges.
+#[test]
+fn interpolation_and_spreading_are_adjoint() {
+    let mut fl = fluid([5, 4, 6], 1e-3, 9);
+    fl.run(30).unwrap();
+    let c = Coupling::new(
+        &fl,
+        CouplingParams {
+            friction: 1.5,
+            dt: 0.1,
+            kt: Some(0.0),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let [nx, ny, nz] = fl.shape();
+    let u = fl.velocity_field(); // MD units, (nx, ny, nz, 3); no pending force yet
+    for (k, pos) in [
+        [0.01, 1.2, 2.3],
+        [2.49, 1.99, 0.0],
+        [1.3, 0.3, 2.999],
+        [0.7, 1.6, 1.4],
+    ]
+    .iter()
+    .enumerate()
+    {
+        let mut fl = fluid([5, 4, 6], 1e-3, 9);
+        fl.run(30).unwrap();
+        let (r, v) = one(*pos, [0.1 * k as f64, -0.2, 0.3]);
+        let mut f = [[0.0; 3]];
+        c.forces(
+            &mut fl,
+            Particles {
+                positions: &r,
+                velocities: &v,
+                ids: None,
+                friction: None,
+                coupled: None,
+            },
+            &mut f,
+        )
+        .unwrap();
+        let ur: Vec<f64> = (0..3).map(|a| v[0][a] + f[0][a] / 1.5).collect();
+        let mut lhs = 0.0;
+        for x in 0..nx {
+            for y in 0..ny {
+                for z in 0..nz {
+                    let p = fl.pending_momentum_at(x, y, z);
+                    let o = 3 * ((x * ny + y) * nz + z);
+                    lhs += (0..3).map(|a| u[o + a] * p[a]).sum::<f64>();
+                }
+            }
+        }
+        let rhs: f64 = (0..3).map(|a| -f[0][a] * 0.1 * ur[a]).sum();
+        assert!(
+            (lhs - rhs).abs() < 1e-15 + 1e-12 * rhs.abs(),
+            "position {pos:?}: {lhs} vs {rhs}"
+        );
+    }
+}
+
+fn ideal_gas(k: u64, n: usize, friction: f64, seed: u64) -> System {
+    let fl = fluid([12, 12, 12], 1e-2, seed);
+    let dt = 0.2 / k as f64;
+    let mut s = System::new(
+        fl,
+        CouplingParams {
+            friction,
+            dt,
+            seed: seed + 100,
+            noise: NoiseKind::Gaussian,
+            kt: None,
+        },
+    )
+    .unwrap();
+    let l = s.box_lengths();
+    for i in 0..n {
+        let w = |j: u64| {
+            fluctlb::rng::open01(
+                fluctlb::rng::block(
+                    seed,
+                    fluctlb::rng::Stream::Particle,
+                    999,
+                    i as u64,
+                    j as u32,
+                )[0],
+            )
+        };
+        s.add_particle(1.0, [w(0) * l[0], w(1) * l[1], w(2) * l[2]], [0.0; 3])
+            .unwrap();
+    }
+    s
+}
+
+/// Total momentum of fluid + particles is conserved to round-off with thermal noise on both,
+/// for k = 1, 2, 5 (relative to the thermal momentum scale √(N m kT)).
+#[test]
+fn total_momentum_conserved_for_k_1_2_5() {
+    for k in [1, 2, 5] {
+        let mut s = ideal_gas(k, 200, 0.5, 3);
+        let p0 = s.total_momentum();
+        let scale = (1728.0f64 * 1e-2).sqrt() * 2.0;
+        for step in 0..(100 * k) {
+            s.step().unwrap();
+            let p = s.total_momentum();
+            for a in 0..3 {
+                assert!(
+                    (p[a] - p0[a]).abs() < 1e-12 * scale,
+                    "k={k} step {step} component {a}: {:e}",
+                    p[a] - p0[a]
+                );
+            }
+        }
+    }
+}
+
+/// Particle temperature m⟨v_α²⟩ = k_BT from full-step velocities (physics.md §7), within 2 %,
+/// for k = 1, 2, 5, with Γτ/(ρa³) = 0.1 (below the 0.3 warning). 300 particles; samples every
+/// 2τ (the velocity relaxes in m/Γ = 2τ), 400 samples after 100τ of equilibration; the test
+/// also requires the block standard error to be below 0.5 %.
+#[test]
+fn particle_temperature_for_k_1_2_5() {
+    for k in [1u64, 2, 5] {
+        let mut s = ideal_gas(k, 300, 0.5, 20 + k);
+        s.run(500 * k).unwrap();
+        let mut t = Vec::new();
+        for _ in 0..400 {
+            s.run(10 * k).unwrap();
+            t.push(s.particle_temperature());
+        }
+        let (m, se) = block_mean_stderr(&t, 20);
+        println!(
+            "particle kT, k={k}: {m:.5e} ± {se:.1e} (input 1e-2, {:+.2} %)",
+            100.0 * (m / 1e-2 - 1.0)
+        );
+        assert!(se < 0.005 * 1e-2, "k={k}: standard error {se:e}");
+        assert!(
+            (m / 1e-2 - 1.0).abs() < 0.02 && (m - 1e-2).abs() < 4.0 * se + 0.0,
+            "k={k}: {m:e} ± {se:e}"
+        );
+    }
+}

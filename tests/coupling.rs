@@ -186,7 +186,7 @@ fn ideal_gas(k: u64, n: usize, friction: f64, seed: u64) -> System {
                 )[0],
             )
         };
-        s.add_particle(1.0, [w(0) * l[0], w(1) * l[1], w(2) * l[2]], [0.0; 3])
+        s.add_particle(0, 1.0, [w(0) * l[0], w(1) * l[1], w(2) * l[2]], [0.0; 3])
             .unwrap();
     }
     s

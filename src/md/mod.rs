@@ -1,65 +1,190 @@
 //! Native molecular dynamics driving the coupled fluid: particles as a structure of arrays,
-//! velocity Verlet with the LB coupling between the two half kicks (physics.md §7).
+//! velocity Verlet with the solvent forces between the two half kicks (physics.md §7).
 //!
-//! One MD step: v ← v + Δt/2m·F; x ← x + Δt v (periodic wrap); F ← F_ext + F_coupling(x,
-//! v(t+Δt/2)); v ← v + Δt/2m·F; the coupling counts the step and advances the fluid every
-//! k = τ/Δt steps. Pair forces, bonds and thermostats without hydrodynamics come next.
+//! One MD step: v ← v + Δt/2m·F; x ← x + Δt v (periodic wrap, unwrapped copy kept for the
+//! MSD); F ← F_conservative + F_external + F_solvent(x, v(t+Δt/2)); v ← v + Δt/2m·F; with the
+//! lattice Boltzmann solvent the coupling counts the step and advances the fluid every
+//! k = τ/Δt steps. The Langevin solvent (F = −Γv + ξ, no hydrodynamics, same noise keys) is
+//! the comparison users ask for (Rouse vs Zimm).
+
+pub mod forces;
+pub mod observables;
 
 use crate::coupling::{Coupling, CouplingParams, Particles};
 use crate::error::{Error, Result};
 use crate::fluid::Fluid;
+use crate::rng::{self, NoiseKind, Stream};
+use forces::{min_image, BondKind, CellList, PairPotential};
 
-/// A fluid, its coupling and the particles, advanced together.
+/// What the particles are immersed in.
+pub enum Solvent {
+    /// The fluctuating lattice Boltzmann fluid and its coupling.
+    Lattice {
+        fluid: Box<Fluid>,
+        coupling: Coupling,
+    },
+    /// Langevin friction and noise without hydrodynamic interactions.
+    Langevin {
+        friction: f64,
+        kt: f64,
+        seed: u64,
+        noise: NoiseKind,
+        dt: f64,
+        step: u64,
+    },
+}
+
+/// Particles, their interactions and their solvent, advanced together.
 pub struct System {
-    pub fluid: Fluid,
-    pub coupling: Coupling,
-    /// Box edges (MD units): the fluid's shape times `agrid`.
+    pub solvent: Solvent,
     box_l: [f64; 3],
+    dt: f64,
     pub ids: Vec<u64>,
+    pub types: Vec<usize>,
     pub mass: Vec<f64>,
+    /// Positions wrapped into the box.
     pub positions: Vec<[f64; 3]>,
+    /// Positions without periodic wrapping (for the MSD).
+    pub unwrapped: Vec<[f64; 3]>,
     pub velocities: Vec<[f64; 3]>,
-    /// Total force of the last step (external + coupling).
+    /// Conservative + external force of the last step (the solvent force is kept apart).
     pub forces: Vec<[f64; 3]>,
-    /// Constant external force per particle.
+    /// Constant external force per particle (added to the per-type one).
     pub external: Vec<[f64; 3]>,
-    /// Coupling force of the last step.
-    coupling_forces: Vec<[f64; 3]>,
+    /// Constant external force per type.
+    pub type_force: Vec<[f64; 3]>,
+    pub pair: Option<PairPotential>,
+    pub bonds: Vec<(usize, usize, BondKind)>,
+    solvent_forces: Vec<[f64; 3]>,
+    cells: CellList,
+    steps: u64,
 }
 
 impl System {
-    /// An empty system on `fluid` coupled with `params`.
+    /// Particles in the lattice Boltzmann `fluid`, coupled with `params`.
     pub fn new(fluid: Fluid, params: CouplingParams) -> Result<Self> {
         let coupling = Coupling::new(&fluid, params)?;
         let p = fluid.params();
         let box_l = std::array::from_fn(|a| p.shape[a] as f64 * p.agrid);
-        Ok(System {
-            fluid,
-            coupling,
+        let dt = coupling.params().dt;
+        Ok(Self::empty(
+            Solvent::Lattice {
+                fluid: Box::new(fluid),
+                coupling,
+            },
             box_l,
+            dt,
+        ))
+    }
+
+    /// Particles under Langevin friction Γ and noise at k_BT, no hydrodynamics, in a periodic
+    /// box of edges `box_l`.
+    pub fn langevin(box_l: [f64; 3], dt: f64, friction: f64, kt: f64, seed: u64) -> Result<Self> {
+        for (a, &l) in box_l.iter().enumerate() {
+            if !(l.is_finite() && l > 0.0) {
+                return Err(Error::param(
+                    format!("box[{a}]"),
+                    l,
+                    "must be a finite number > 0",
+                ));
+            }
+        }
+        if !(dt.is_finite() && dt > 0.0) {
+            return Err(Error::param("dt", dt, "must be a finite number > 0"));
+        }
+        if !(friction.is_finite() && friction > 0.0) {
+            return Err(Error::param(
+                "friction",
+                friction,
+                "must be a finite number > 0",
+            ));
+        }
+        if !(kt.is_finite() && kt >= 0.0) {
+            return Err(Error::param("kT", kt, "must be a finite number >= 0"));
+        }
+        Ok(Self::empty(
+            Solvent::Langevin {
+                friction,
+                kt,
+                seed,
+                noise: NoiseKind::Gaussian,
+                dt,
+                step: 0,
+            },
+            box_l,
+            dt,
+        ))
+    }
+
+    fn empty(solvent: Solvent, box_l: [f64; 3], dt: f64) -> Self {
+        System {
+            solvent,
+            box_l,
+            dt,
             ids: Vec::new(),
+            types: Vec::new(),
             mass: Vec::new(),
             positions: Vec::new(),
+            unwrapped: Vec::new(),
             velocities: Vec::new(),
             forces: Vec::new(),
             external: Vec::new(),
-            coupling_forces: Vec::new(),
-        })
+            type_force: Vec::new(),
+            pair: None,
+            bonds: Vec::new(),
+            solvent_forces: Vec::new(),
+            cells: CellList::default(),
+            steps: 0,
+        }
+    }
+
+    /// The fluid, if the solvent is lattice Boltzmann.
+    pub fn fluid(&self) -> Option<&Fluid> {
+        match &self.solvent {
+            Solvent::Lattice { fluid, .. } => Some(fluid),
+            Solvent::Langevin { .. } => None,
+        }
+    }
+
+    /// Mutable access to the fluid, if any.
+    pub fn fluid_mut(&mut self) -> Option<&mut Fluid> {
+        match &mut self.solvent {
+            Solvent::Lattice { fluid, .. } => Some(fluid),
+            Solvent::Langevin { .. } => None,
+        }
+    }
+
+    fn friction(&self) -> f64 {
+        match &self.solvent {
+            Solvent::Lattice { coupling, .. } => coupling.params().friction,
+            Solvent::Langevin { friction, .. } => *friction,
+        }
     }
 
     /// Box edges in MD units.
     pub fn box_lengths(&self) -> [f64; 3] {
         self.box_l
     }
-
     /// MD time step.
     pub fn dt(&self) -> f64 {
-        self.coupling.params().dt
+        self.dt
+    }
+    /// MD steps done.
+    pub fn steps_done(&self) -> u64 {
+        self.steps
+    }
+    /// Number of particles.
+    pub fn len(&self) -> usize {
+        self.positions.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.positions.is_empty()
     }
 
-    /// Add one particle; its id is its index.
+    /// Add one particle of type `ty`; its id is its index. Returns the index.
     pub fn add_particle(
         &mut self,
+        ty: usize,
         mass: f64,
         position: [f64; 3],
         velocity: [f64; 3],
@@ -83,62 +208,154 @@ impl System {
                 "must be finite",
             ));
         }
-        let dt = self.dt();
-        let g = self.coupling.params().friction;
-        if g * dt / mass >= 2.0 {
+        let r = self.friction() * self.dt / mass;
+        if r >= 2.0 {
             return Err(Error::param(
                 format!("mass[{i}]"),
                 mass,
                 format!(
-                    "friction*dt/mass = {:.3} must be below 2 (the particle update is unstable)",
-                    g * dt / mass
+                    "friction*dt/mass = {r:.3} must be below 2 (the particle update is unstable)"
                 ),
             ));
         }
         self.ids.push(i as u64);
+        self.types.push(ty);
         self.mass.push(mass);
-        self.positions.push(self.wrap(position));
+        self.positions.push(std::array::from_fn(|a| {
+            position[a].rem_euclid(self.box_l[a])
+        }));
+        self.unwrapped.push(position);
         self.velocities.push(velocity);
         self.forces.push([0.0; 3]);
         self.external.push([0.0; 3]);
-        self.coupling_forces.push([0.0; 3]);
+        self.solvent_forces.push([0.0; 3]);
+        if self.type_force.len() <= ty {
+            self.type_force.resize(ty + 1, [0.0; 3]);
+        }
         Ok(i)
     }
 
-    fn wrap(&self, r: [f64; 3]) -> [f64; 3] {
-        std::array::from_fn(|a| r[a].rem_euclid(self.box_l[a]))
+    /// Set the pair potential between all particles.
+    pub fn set_pair(&mut self, p: PairPotential) -> Result<()> {
+        p.validate()?;
+        let lmin = self.box_l.iter().cloned().fold(f64::INFINITY, f64::min);
+        if p.cutoff > 0.5 * lmin {
+            return Err(Error::param(
+                "pair.cutoff",
+                p.cutoff,
+                format!("must be at most half the smallest box edge {lmin}"),
+            ));
+        }
+        self.pair = Some(p);
+        Ok(())
     }
 
-    /// One velocity-Verlet MD step with the coupling between the half kicks.
+    /// Bond particles i and j.
+    pub fn add_bond(&mut self, i: usize, j: usize, kind: BondKind) -> Result<()> {
+        kind.validate()?;
+        let n = self.len();
+        if i >= n || j >= n || i == j {
+            return Err(Error::param(
+                "bond",
+                format!("({i}, {j})"),
+                format!("needs two different particles below {n}"),
+            ));
+        }
+        self.bonds.push((i, j, kind));
+        Ok(())
+    }
+
+    /// Conservative + external forces at the current positions into `self.forces`.
+    fn conservative_forces(&mut self) -> Result<()> {
+        let n = self.len();
+        for i in 0..n {
+            let t = self.type_force[self.types[i]];
+            self.forces[i] = std::array::from_fn(|a| self.external[i][a] + t[a]);
+        }
+        if let Some(p) = self.pair {
+            self.cells.build(&self.positions, self.box_l, p.cutoff);
+            let forces = &mut self.forces;
+            self.cells
+                .for_each_pair(&self.positions, self.box_l, p.cutoff, |i, j, d, r2| {
+                    let s = p.force_over_r(r2);
+                    for a in 0..3 {
+                        forces[i][a] += s * d[a];
+                        forces[j][a] -= s * d[a];
+                    }
+                });
+        }
+        for &(i, j, kind) in &self.bonds {
+            let d = min_image(self.positions[i], self.positions[j], self.box_l);
+            let r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+            let s = kind.force_over_r(r2).map_err(|r| Error::Unstable {
+                step: self.steps,
+                reason: format!("FENE bond ({i}, {j}) stretched to {r:.4}, beyond its maximum"),
+            })?;
+            for a in 0..3 {
+                self.forces[i][a] += s * d[a];
+                self.forces[j][a] -= s * d[a];
+            }
+        }
+        Ok(())
+    }
+
+    /// One velocity-Verlet MD step with the solvent forces between the half kicks.
     pub fn step(&mut self) -> Result<()> {
-        let dt = self.dt();
-        for i in 0..self.positions.len() {
+        let dt = self.dt;
+        if self.steps == 0 {
+            self.conservative_forces()?;
+        }
+        for i in 0..self.len() {
             let h = 0.5 * dt / self.mass[i];
             for a in 0..3 {
-                self.velocities[i][a] += h * self.forces[i][a];
-                let x = self.positions[i][a] + dt * self.velocities[i][a];
-                self.positions[i][a] = x.rem_euclid(self.box_l[a]);
+                self.velocities[i][a] += h * (self.forces[i][a] + self.solvent_forces[i][a]);
+                let dx = dt * self.velocities[i][a];
+                self.unwrapped[i][a] += dx;
+                self.positions[i][a] = (self.positions[i][a] + dx).rem_euclid(self.box_l[a]);
             }
         }
-        self.coupling.forces(
-            &mut self.fluid,
-            Particles {
-                positions: &self.positions,
-                velocities: &self.velocities,
-                ids: Some(&self.ids),
-                friction: None,
-                coupled: None,
-            },
-            &mut self.coupling_forces,
-        )?;
-        for i in 0..self.positions.len() {
+        self.conservative_forces()?;
+        match &mut self.solvent {
+            Solvent::Lattice { fluid, coupling } => coupling.forces(
+                fluid,
+                Particles {
+                    positions: &self.positions,
+                    velocities: &self.velocities,
+                    ids: Some(&self.ids),
+                    friction: None,
+                    coupled: None,
+                },
+                &mut self.solvent_forces,
+            )?,
+            Solvent::Langevin {
+                friction,
+                kt,
+                seed,
+                noise,
+                dt,
+                step,
+            } => {
+                let amp = (2.0 * *kt * *friction / *dt).sqrt();
+                for i in 0..self.positions.len() {
+                    let xi = rng::three(*noise, *seed, Stream::Particle, *step, self.ids[i]);
+                    self.solvent_forces[i] =
+                        std::array::from_fn(|a| -*friction * self.velocities[i][a] + amp * xi[a]);
+                }
+            }
+        }
+        for i in 0..self.len() {
             let h = 0.5 * dt / self.mass[i];
             for a in 0..3 {
-                self.forces[i][a] = self.external[i][a] + self.coupling_forces[i][a];
-                self.velocities[i][a] += h * self.forces[i][a];
+                self.velocities[i][a] += h * (self.forces[i][a] + self.solvent_forces[i][a]);
             }
         }
-        self.coupling.end_step(&mut self.fluid)?;
+        match &mut self.solvent {
+            Solvent::Lattice { fluid, coupling } => {
+                coupling.end_step(fluid)?;
+            }
+            Solvent::Langevin { step, .. } => *step += 1,
+        }
+        self.steps += 1;
         Ok(())
     }
 
@@ -158,23 +375,22 @@ impl System {
             .zip(&self.mass)
             .map(|(v, m)| m * (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]))
             .sum();
-        s / (3.0 * self.positions.len() as f64)
+        s / (3.0 * self.len() as f64)
     }
 
-    /// Conserved total momentum of particles and fluid (MD units). Velocity Verlet hands each
-    /// coupling force to the particle in two half kicks, one of them still owed at the end of a
-    /// step: P = Σ m v + Σ F_c Δt/2 + (fluid j + all queued coupling momentum).
+    /// Total momentum of particles and fluid (MD units), conserved by the coupling. Velocity
+    /// Verlet hands each solvent force to the particle in two half kicks, one of them still
+    /// owed at the end of a step: P = Σ m v + Σ F_s Δt/2 + (fluid j + all queued momentum).
     pub fn total_momentum(&self) -> [f64; 3] {
-        let dt = self.dt();
-        let mut p = self.fluid.total_momentum();
-        let pending = self.fluid.pending_momentum();
-        for a in 0..3 {
-            p[a] += 0.5 * pending[a];
+        let mut p = [0.0; 3];
+        if let Some(fl) = self.fluid() {
+            let (pf, pending) = (fl.total_momentum(), fl.pending_momentum());
+            p = std::array::from_fn(|a| pf[a] + 0.5 * pending[a]);
         }
-        for i in 0..self.positions.len() {
+        for i in 0..self.len() {
             for a in 0..3 {
-                p[a] +=
-                    self.mass[i] * self.velocities[i][a] + 0.5 * dt * self.coupling_forces[i][a];
+                p[a] += self.mass[i] * self.velocities[i][a]
+                    + 0.5 * self.dt * self.solvent_forces[i][a];
             }
         }
         p

@@ -1,0 +1,119 @@
+//! Friction of a point particle in the LB fluid (AD99; seed eq. 51; physics.md §7).
+//!
+//! * Bare friction: at the first step after a kick the force is −Γ (v − u(R)) exactly.
+//! * Effective friction of a dragged particle in a periodic box of edge L:
+//!   1/Γ_eff(L) = 1/Γ + 1/(g η a) − 2.837297/(6πηL). We drag one particle with a constant force
+//!   F (and the opposite force spread uniformly over the fluid, so the total force is zero), take
+//!   the steady velocity relative to the mean fluid velocity, v_rel = F/Γ_eff(L), solve for g at
+//!   L = 8, 16, 32 and require the three values to agree within 1 %.
+//!
+//! g depends on which fluid velocity the particle sees: with u = (j + (f_body + f_last)/2)/ρ
+//! (the convention of `coupling`, which gives the right particle temperature) we measure
+//! g ≈ 8.6 at ν = 1/6 and Γ = 1 on a node line; seeing j/ρ alone gives g ≈ 16.2, the value
+//! usually quoted (16–23) for ESPResSo-like couplings.
+
+use fluctlb::{CouplingParams, Fluid, FluidParams, System};
+
+const NU: f64 = 1.0 / 6.0;
+const GAMMA: f64 = 1.0;
+
+fn drag(l: usize, force: f64) -> f64 {
+    let fl = Fluid::new(FluidParams {
+        shape: [l, l, l],
+        viscosity: NU,
+        // Counter force on the fluid: zero net force, no mean acceleration.
+        force_density: [-force / (l * l * l) as f64, 0.0, 0.0],
+        ..Default::default()
+    })
+    .unwrap();
+    let mut s = System::new(
+        fl,
+        CouplingParams {
+            friction: GAMMA,
+            dt: 1.0,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    // On a node line in y and z (so g belongs to that path), moving along x.
+    s.add_particle(
+        0,
+        10.0,
+        [0.3, l as f64 / 2.0 + 0.5, l as f64 / 2.0 + 0.5],
+        [0.0; 3],
+    )
+    .unwrap();
+    s.external[0] = [force, 0.0, 0.0];
+    // The slowest fluid mode relaxes at ν (2π/L)²: wait 12 of its times, then average over 12 more,
+    // which at v ≈ 0.004 moves the particle over several lattice cells.
+    let t_relax = 1.0 / (NU * (std::f64::consts::TAU / l as f64).powi(2));
+    let (n_eq, n_avg) = (
+        (12.0 * t_relax) as u64 + 500,
+        (12.0 * t_relax) as u64 + 1000,
+    );
+    s.run(n_eq).unwrap();
+    let mut sum = 0.0;
+    for _ in 0..n_avg {
+        s.step().unwrap();
+        let fluid = s.fluid().unwrap();
+        let ubar = fluid.total_momentum()[0] / fluid.total_mass();
+        sum += s.velocities[0][0] - ubar;
+    }
+    sum / n_avg as f64 / force
+}
+
+#[test]
+fn bare_friction_at_the_first_step() {
+    let fl = Fluid::new(FluidParams {
+        shape: [8, 8, 8],
+        viscosity: NU,
+        ..Default::default()
+    })
+    .unwrap();
+    let mut s = System::new(
+        fl,
+        CouplingParams {
+            friction: GAMMA,
+            dt: 0.5,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    s.add_particle(0, 10.0, [3.3, 4.1, 2.7], [0.02, -0.01, 0.005])
+        .unwrap();
+    let v_half = {
+        // The first half kick has no force yet: v(Δt/2) = v(0).
+        s.velocities[0]
+    };
+    s.step().unwrap();
+    // After the step v = v_half + Δt/2m F, so F = (v − v_half)·2m/Δt; the fluid was at rest.
+    for a in 0..3 {
+        let f = (s.velocities[0][a] - v_half[a]) * 2.0 * 10.0 / 0.5;
+        assert!(
+            (f / v_half[a] + GAMMA).abs() < 1e-12,
+            "component {a}: F/v = {}",
+            f / v_half[a]
+        );
+    }
+}
+
+#[test]
+fn effective_friction_g_is_independent_of_l() {
+    let eta = NU; // ρ = 1
+    let mut gs = Vec::new();
+    for l in [8usize, 16, 32] {
+        let mobility = drag(l, 0.02);
+        let inv = mobility - 1.0 / GAMMA + 2.837297 / (6.0 * std::f64::consts::PI * eta * l as f64);
+        let g = 1.0 / (eta * inv);
+        println!("L = {l}: 1/Gamma_eff = {mobility:.6}, g = {g:.4}");
+        gs.push(g);
+    }
+    let mean = gs.iter().sum::<f64>() / 3.0;
+    for (g, l) in gs.iter().zip([8, 16, 32]) {
+        assert!(
+            (g / mean - 1.0).abs() < 0.01,
+            "L = {l}: g = {g} vs mean {mean}"
+        );
+    }
+    println!("g = {mean:.3} (nu = 1/6, Gamma = {GAMMA}, path along a node line)");
+}

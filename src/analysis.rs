@@ -64,3 +64,73 @@ pub fn viscosity_from_decay(times: &[f64], amps: &[f64], k: f64) -> f64 {
     let (_, slope) = linear_fit(&t, &l);
     -slope / (k * k)
 }
+
+/// Hasimoto's leading finite-size coefficient for a simple cubic array (seed eq. 53).
+pub const HASIMOTO: f64 = 2.837297;
+
+/// Steady mobility v_rel/F of one particle dragged by a force `force` along x through the
+/// athermal fluid `params` (its body force is replaced by the opposite of the drag, spread
+/// uniformly, so the net force is zero). v_rel is the particle velocity relative to the mean
+/// fluid velocity; the average runs over 12 + 12 relaxation times ν(2π/L)² of the slowest fluid
+/// mode. The particle moves along a node line in y and z. Returns 1/Γ_eff(L).
+pub fn drag_mobility(
+    params: &crate::FluidParams,
+    coupling: &crate::CouplingParams,
+    mass: f64,
+    force: f64,
+) -> crate::Result<f64> {
+    let [l, ly, lz] = params.shape;
+    let a = params.agrid;
+    let volume = (l * ly * lz) as f64 * a * a * a;
+    let fp = crate::FluidParams {
+        kt: 0.0,
+        force_density: [-force / volume, 0.0, 0.0],
+        ..params.clone()
+    };
+    let fluid = crate::Fluid::new(fp)?;
+    let nu = fluid.lattice().nu;
+    let mut s = crate::System::new(
+        fluid,
+        crate::CouplingParams {
+            kt: Some(0.0),
+            ..coupling.clone()
+        },
+    )?;
+    s.add_particle(
+        0,
+        mass,
+        [
+            0.3 * a,
+            (ly as f64 / 2.0 + 0.5) * a,
+            (lz as f64 / 2.0 + 0.5) * a,
+        ],
+        [0.0; 3],
+    )?;
+    s.external[0] = [force, 0.0, 0.0];
+    let lmax = l.max(ly).max(lz) as f64;
+    let t_relax = 1.0 / (nu * (std::f64::consts::TAU / lmax).powi(2)); // LB steps
+    let k = (params.tau / coupling.dt).round().max(1.0) as u64; // MD steps per LB step
+    let n_eq = ((12.0 * t_relax) as u64 + 500) * k;
+    let n_avg = ((12.0 * t_relax) as u64 + 1000) * k;
+    s.run(n_eq)?;
+    let mut sum = 0.0;
+    for _ in 0..n_avg {
+        s.step()?;
+        let fl = s.fluid().expect("lattice solvent");
+        let ubar = fl.total_momentum()[0] / fl.total_mass();
+        sum += s.velocities[0][0] - ubar;
+    }
+    Ok(sum / n_avg as f64 / force)
+}
+
+/// g of 1/Γ_eff(L) = 1/Γ + 1/(g η a) − 2.837297/(6πηL) from a measured mobility (seed eq. 51).
+pub fn fitted_g(mobility: f64, friction: f64, eta: f64, agrid: f64, box_l: f64) -> f64 {
+    let inv = mobility - 1.0 / friction + HASIMOTO / (6.0 * std::f64::consts::PI * eta * box_l);
+    1.0 / (eta * agrid * inv)
+}
+
+/// VACF tail of a tracer per Cartesian component, (k_BT/12ρ)[π (D + ν) t]^(−3/2) (DL09;
+/// ρ mass density, ν kinematic viscosity; all MD units).
+pub fn vacf_tail(kt: f64, rho: f64, d: f64, nu: f64, t: f64) -> f64 {
+    kt / (12.0 * rho) * (std::f64::consts::PI * (d + nu) * t).powf(-1.5)
+}

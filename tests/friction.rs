@@ -18,48 +18,17 @@ const NU: f64 = 1.0 / 6.0;
 const GAMMA: f64 = 1.0;
 
 fn drag(l: usize, force: f64) -> f64 {
-    let fl = Fluid::new(FluidParams {
+    let p = FluidParams {
         shape: [l, l, l],
         viscosity: NU,
-        // Counter force on the fluid: zero net force, no mean acceleration.
-        force_density: [-force / (l * l * l) as f64, 0.0, 0.0],
         ..Default::default()
-    })
-    .unwrap();
-    let mut s = System::new(
-        fl,
-        CouplingParams {
-            friction: GAMMA,
-            dt: 1.0,
-            ..Default::default()
-        },
-    )
-    .unwrap();
-    // On a node line in y and z (so g belongs to that path), moving along x.
-    s.add_particle(
-        0,
-        10.0,
-        [0.3, l as f64 / 2.0 + 0.5, l as f64 / 2.0 + 0.5],
-        [0.0; 3],
-    )
-    .unwrap();
-    s.external[0] = [force, 0.0, 0.0];
-    // The slowest fluid mode relaxes at ν (2π/L)²: wait 12 of its times, then average over 12 more,
-    // which at v ≈ 0.004 moves the particle over several lattice cells.
-    let t_relax = 1.0 / (NU * (std::f64::consts::TAU / l as f64).powi(2));
-    let (n_eq, n_avg) = (
-        (12.0 * t_relax) as u64 + 500,
-        (12.0 * t_relax) as u64 + 1000,
-    );
-    s.run(n_eq).unwrap();
-    let mut sum = 0.0;
-    for _ in 0..n_avg {
-        s.step().unwrap();
-        let fluid = s.fluid().unwrap();
-        let ubar = fluid.total_momentum()[0] / fluid.total_mass();
-        sum += s.velocities[0][0] - ubar;
-    }
-    sum / n_avg as f64 / force
+    };
+    let c = CouplingParams {
+        friction: GAMMA,
+        dt: 1.0,
+        ..Default::default()
+    };
+    fluctlb::analysis::drag_mobility(&p, &c, 10.0, force).unwrap()
 }
 
 #[test]
@@ -103,8 +72,7 @@ fn effective_friction_g_is_independent_of_l() {
     let mut gs = Vec::new();
     for l in [8usize, 16, 32] {
         let mobility = drag(l, 0.02);
-        let inv = mobility - 1.0 / GAMMA + 2.837297 / (6.0 * std::f64::consts::PI * eta * l as f64);
-        let g = 1.0 / (eta * inv);
+        let g = fluctlb::analysis::fitted_g(mobility, GAMMA, eta, 1.0, l as f64);
         println!("L = {l}: 1/Gamma_eff = {mobility:.6}, g = {g:.4}");
         gs.push(g);
     }

@@ -5,7 +5,10 @@
 //! Statistics: the tracers are split into 8 groups with their own multiple-tau correlators;
 //! the tail amplitude (measured/theory over the fit window) has its standard error from the
 //! spread of the 8 group values. `vacf_tail_long` (make test-long) runs long enough for the
-//! 20 % test at t = 8…40; `vacf_tail_short` (make test) checks t = 4…12 to its own error bar.
+//! 20 % test at t = 10…40 (measured 1.13 ± 0.02 of theory); `vacf_tail_short` (make test)
+//! checks t = 8…20 (1.18 ± 0.08) to 20 % or 4 of its standard errors, whichever is larger.
+//! Tracers: m = 0.5, Γ = 0.4 (ΓΔt/m = 0.8, Γτ/ρa³ = 0.4), so the exponential decay (time
+//! m/Γ_eff ≈ 1.6) is gone from the window.
 
 use fluctlb::md::observables::Correlator;
 use fluctlb::{CouplingParams, Fluid, FluidParams, System};

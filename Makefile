@@ -1,23 +1,36 @@
 # fluctlb: one command per task, the same locally and in CI.
-#   make run    build (release) and run the flagship example
+#   make run    build (release), set up .venv, run the flagship example (tracers + VACF plot)
 #   make test   build, then every test and the lint checks
 #   make bench  MLUPS table against the measured copy-bandwidth bound
 #   make lint   rustfmt, clippy and rustdoc, all with warnings as errors
 
 CARGO ?= cargo
 BIN   := target/release/fluctlb
+VENV  := .venv
+PY    := $(VENV)/bin/python
 
-.PHONY: all build run test test-rust test-long lint bench clean
+.PHONY: all build run run-fluid test test-rust test-long lint bench clean
 
 all: build
 
 build:
 	$(CARGO) build --release --locked
 
-run: build
+# The Python environment of the set-up (pinned in requirements.txt).
+$(VENV)/.installed: requirements.txt
+	python3 -m venv $(VENV)
+	$(VENV)/bin/pip install --quiet --disable-pip-version-check -r requirements.txt
+	touch $@
+
+run: build $(VENV)/.installed
+	$(BIN) run examples/tracers.toml --out out/flagship
+	$(PY) examples/plot_vacf.py out/flagship
+
+# The fluid-only demo: thermalise, relax a shear wave, compare kT and viscosity.
+run-fluid: build
 	$(BIN) run examples/fluid_demo.toml --out out/demo
 
-test: build test-rust lint
+test: build $(VENV)/.installed test-rust lint
 
 test-rust:
 	$(CARGO) test --release --locked
@@ -36,4 +49,4 @@ bench: build
 
 clean:
 	$(CARGO) clean
-	rm -rf out
+	rm -rf out $(VENV)

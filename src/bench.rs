@@ -88,3 +88,70 @@ pub fn copy_bandwidth(threads: usize, mib: usize, repeats: usize) -> f64 {
         best
     })
 }
+
+/// Cost of the particle coupling: ns per particle per MD step of `Coupling::forces`
+/// (interpolation, friction, noise, spreading) for `n` random particles in a thermal `size`³
+/// fluid, and ms per LB step of the node-velocity pass the coupling needs once per LB step.
+pub fn coupling_cost(
+    n: usize,
+    size: usize,
+    threads: usize,
+    min_seconds: f64,
+) -> Result<(f64, f64)> {
+    use crate::coupling::{Coupling, CouplingParams, Particles};
+    let mut fluid = Fluid::new(FluidParams {
+        shape: [size; 3],
+        kt: 1e-4,
+        ..Default::default()
+    })?;
+    fluid.set_threads(threads)?;
+    let c = Coupling::new(
+        &fluid,
+        CouplingParams {
+            friction: 0.2,
+            dt: 1.0,
+            ..Default::default()
+        },
+    )?;
+    let l = size as f64;
+    let pos: Vec<[f64; 3]> = (0..n as u64)
+        .map(|i| {
+            std::array::from_fn(|a| {
+                crate::rng::open01(
+                    crate::rng::block(3, crate::rng::Stream::Particle, 0, i, a as u32)[0],
+                ) * l
+            })
+        })
+        .collect();
+    let vel = vec![[1e-3, 0.0, 0.0]; n];
+    let mut out = vec![[0.0; 3]; n];
+    let p = Particles {
+        positions: &pos,
+        velocities: &vel,
+        ids: None,
+        friction: None,
+        coupled: None,
+    };
+    c.forces(&mut fluid, p, &mut out)?; // fills the velocity cache
+    let (mut calls, t0) = (0u64, Instant::now());
+    while t0.elapsed().as_secs_f64() < min_seconds {
+        c.forces(&mut fluid, p, &mut out)?;
+        calls += 1;
+    }
+    let per_particle = t0.elapsed().as_secs_f64() / (calls as f64 * n as f64) * 1e9;
+    // A fresh fluid (the calls above queued far more momentum than one MD step would).
+    let mut fluid = Fluid::new(fluid.params().clone())?;
+    fluid.set_threads(threads)?;
+    let (mut passes, t1) = (0u64, Instant::now());
+    while t1.elapsed().as_secs_f64() < min_seconds {
+        fluid.step()?; // drops the cache
+        std::hint::black_box(fluid.node_velocities());
+        passes += 1;
+    }
+    // Subtract the fluid steps themselves, timed separately.
+    let with = t1.elapsed().as_secs_f64() / passes as f64;
+    let t2 = Instant::now();
+    fluid.run(passes)?;
+    let without = t2.elapsed().as_secs_f64() / passes as f64;
+    Ok((per_particle, (with - without).max(0.0) * 1e3))
+}

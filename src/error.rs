@@ -17,7 +17,7 @@ pub enum Error {
         valid: String,
     },
     /// The simulation went unstable (non-finite or negative density, supersonic flow).
-    #[error("simulation unstable at LB step {step}: {reason}")]
+    #[error("simulation unstable at {reason}")]
     Unstable { step: u64, reason: String },
     /// A configuration file could not be read or parsed.
     #[error("configuration error: {0}")]

@@ -157,5 +157,5 @@ fn unstable_run_names_the_step() {
         }
         other => panic!("{other:?}"),
     }
-    assert!(e.to_string().contains("unstable at LB step"));
+    assert!(e.to_string().contains("unstable at LB step"), "{e}");
 }

@@ -154,3 +154,105 @@ fn bench_prints_mlups_and_bytes() {
     assert!(s.contains("bytes moved per node update: 304"), "{s}");
     assert!(s.contains("fluct-uniform") && s.contains("of bound"), "{s}");
 }
+
+#[test]
+fn particle_runs_write_csv_and_vacf() {
+    let d = tmpdir("particles");
+    let xyz = d.join("p.xyz");
+    std::fs::write(
+        &xyz,
+        "3\ncomment\n0 1.0 1.0 1.0\n0 4.5 2.0 3.0\n1 7.0 7.0 7.0\n",
+    )
+    .unwrap();
+    let configs = [
+        ("tracers", "kind = \"tracers\"\nn = 40\nmass = 0.5\nfriction = 0.4\ndt = 0.5\n[analysis]\ntail_window = [2.0, 6.0]\n"),
+        ("polymer", "kind = \"polymer\"\nn = 6\nmass = 1.0\nfriction = 0.4\ndt = 1.0\nbond = \"harmonic\"\nbond_k = 0.5\nwca = false\n"),
+        ("single", "kind = \"single\"\nposition = [2.0, 2.0, 2.0]\nvelocity = [0.01, 0.0, 0.0]\nfriction = 0.4\ndt = 1.0\n"),
+        ("xyz", &format!("kind = \"xyz\"\nfile = \"{}\"\nfriction = 0.4\ndt = 1.0\n", xyz.display())),
+        ("langevin", "kind = \"tracers\"\nn = 16\nfriction = 0.4\ndt = 1.0\nsolvent = \"langevin\"\n"),
+    ];
+    for (name, particles) in configs {
+        let cfg = d.join(format!("{name}.toml"));
+        std::fs::write(
+            &cfg,
+            format!("[fluid]\nshape = [8, 8, 8]\nviscosity = 0.16666666666666666\nkT = 1e-4\n[particles]\n{particles}[run]\nsteps = 60\noutput_every = 5\n"),
+        )
+        .unwrap();
+        let o = d.join(name);
+        let out = bin()
+            .args([
+                "run",
+                cfg.to_str().unwrap(),
+                "--out",
+                o.to_str().unwrap(),
+                "--quiet",
+            ])
+            .output()
+            .unwrap();
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success(),
+            "{name}: {stdout}\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(stdout.contains("particle kT: measured"), "{name}: {stdout}");
+        let csv = std::fs::read_to_string(o.join("particles.csv")).unwrap();
+        assert_eq!(csv.lines().count(), 1 + 12, "{name}");
+        assert!(csv.starts_with("step,time,kT_particles,momentum_x"));
+        let vacf = std::fs::read_to_string(o.join("vacf.csv")).unwrap();
+        assert!(vacf.starts_with("lag,vacf,stderr,tail_theory"), "{name}");
+        if name == "tracers" {
+            assert!(stdout.contains("VACF tail over t in [2, 6]"), "{stdout}");
+        }
+    }
+}
+
+#[test]
+fn particle_config_errors_are_named() {
+    let d = tmpdir("pbad");
+    let cases = [
+        (
+            "kind = \"gas\"\nfriction = 0.4\ndt = 1.0\n",
+            &["particles.kind = gas", "tracers"][..],
+        ),
+        (
+            "kind = \"tracers\"\nfriction = 9.0\ndt = 1.0\n",
+            &["particles.friction = 9", "unstable"][..],
+        ),
+        (
+            "kind = \"tracers\"\nfriction = 0.4\ndt = 0.3\n",
+            &["particles.dt = 0.3", "whole number"][..],
+        ),
+        (
+            "kind = \"tracers\"\nfriction = 0.4\ndt = 1.0\nsolvent = \"dpd\"\n",
+            &["particles.solvent = dpd", "langevin"][..],
+        ),
+        (
+            "kind = \"tracers\"\nfriction = 0.4\ndt = 1.0\nmass = 0.1\n",
+            &["particles.mass[0] = 0.1", "below 2"][..],
+        ),
+    ];
+    for (i, (p, parts)) in cases.iter().enumerate() {
+        let cfg = d.join(format!("c{i}.toml"));
+        std::fs::write(
+            &cfg,
+            format!("[fluid]\nshape = [8, 8, 8]\nviscosity = 0.1\n[particles]\n{p}"),
+        )
+        .unwrap();
+        let out = bin()
+            .args([
+                "run",
+                cfg.to_str().unwrap(),
+                "--out",
+                d.join("o").to_str().unwrap(),
+                "--quiet",
+            ])
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "case {i} accepted");
+        let err = String::from_utf8_lossy(&out.stderr);
+        for part in *parts {
+            assert!(err.contains(part), "case {i}: {err:?} lacks {part:?}");
+        }
+    }
+}

@@ -10,6 +10,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use fluctlb::analysis;
 use fluctlb::bench::{self, Kernel, BYTES_PER_NODE};
 use fluctlb::io::{config::Config, npy};
+use fluctlb::md::observables::{self as md_obs, Correlator};
 use fluctlb::{Error, Fluid, NoiseKind, Result};
 
 #[derive(Parser)]
@@ -54,6 +55,9 @@ enum Command {
         /// Size of each copy buffer in MiB (must exceed the last-level cache).
         #[arg(long, default_value_t = 1024)]
         copy_mib: usize,
+        /// Also time the particle coupling with this many particles in a 32³ fluid (0 = skip).
+        #[arg(long, default_value_t = 0)]
+        particles: usize,
     },
 }
 
@@ -72,7 +76,8 @@ fn main() -> ExitCode {
             kernels,
             seconds,
             copy_mib,
-        } => bench_cmd(&sizes, &threads, &kernels, seconds, copy_mib),
+            particles,
+        } => bench_cmd(&sizes, &threads, &kernels, seconds, copy_mib, particles),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,
@@ -107,6 +112,9 @@ fn write_fields(fluid: &Fluid, dir: &Path) -> Result<()> {
 
 fn run(config: &Path, out: &Path, threads: Option<usize>, quiet: bool) -> Result<()> {
     let cfg = Config::load(config)?;
+    if cfg.particles.is_some() {
+        return run_particles(&cfg, out, threads, quiet);
+    }
     let params = cfg.fluid_params()?;
     let mut fluid = Fluid::new(params.clone()).map_err(|e| e.in_section("fluid"))?;
     for (face, v) in cfg.walls()? {
@@ -231,12 +239,214 @@ fn run(config: &Path, out: &Path, threads: Option<usize>, quiet: bool) -> Result
     Ok(())
 }
 
+fn progress(quiet: bool, n: u64, unit: &str) -> ProgressBar {
+    let bar = if quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(n)
+    };
+    bar.set_style(
+        ProgressStyle::with_template(&format!(
+            "{{bar:40}} {{pos}}/{{len}} {unit}  {{per_sec}}  eta {{eta}}"
+        ))
+        .expect("template"),
+    );
+    bar
+}
+
+/// Groups of particles with their own correlators, so the VACF has an error bar.
+const VACF_GROUPS: usize = 8;
+
+fn run_particles(cfg: &Config, out: &Path, threads: Option<usize>, quiet: bool) -> Result<()> {
+    let pc = cfg.particles.as_ref().expect("particles section");
+    let params = cfg.fluid_params()?;
+    let mut fluid = Fluid::new(params.clone()).map_err(|e| e.in_section("fluid"))?;
+    for (face, v) in cfg.walls()? {
+        fluid.add_wall(face, v).map_err(|e| e.in_section("wall"))?;
+    }
+    fluid.set_threads(threads.unwrap_or(cfg.run.threads))?;
+    for w in fluid.warnings() {
+        eprintln!("fluctlb: warning: {w}");
+    }
+    let mut sys = pc.build(fluid)?;
+    if let fluctlb::md::Solvent::Lattice { coupling, .. } = &sys.solvent {
+        for w in coupling.warnings() {
+            eprintln!("fluctlb: warning: {w}");
+        }
+    }
+    std::fs::create_dir_all(out).map_err(io_err(out))?;
+    let csv_path = out.join("particles.csv");
+    let mut csv =
+        std::io::BufWriter::new(std::fs::File::create(&csv_path).map_err(io_err(&csv_path))?);
+    writeln!(
+        csv,
+        "step,time,kT_particles,momentum_x,momentum_y,momentum_z,msd"
+    )
+    .map_err(io_err(&csv_path))?;
+    let steps = cfg.run.steps;
+    let dt = sys.dt();
+    let n = sys.len();
+    let groups = VACF_GROUPS.min(n).max(1);
+    let per = n / groups;
+    let levels = ((steps.max(32) as f64 / 16.0).log2().ceil() as usize + 1).max(2);
+    let mut corr: Vec<Correlator> = (0..groups)
+        .map(|_| Correlator::new(3 * per, 16, levels, dt))
+        .collect();
+    let mut buf = vec![0.0; 3 * per];
+    let start = sys.unwrapped.clone();
+    let mut samples: Vec<(f64, f64, f64)> = Vec::new(); // (time, kT, msd)
+    let mut group_msd: Vec<Vec<f64>> = vec![Vec::new(); groups];
+    let bar = progress(quiet, steps, "MD steps");
+    for step in 1..=steps {
+        sys.step()?;
+        if cfg.analysis.vacf && per > 0 {
+            for (g, c) in corr.iter_mut().enumerate() {
+                for p in 0..per {
+                    buf[3 * p..3 * p + 3].copy_from_slice(&sys.velocities[g * per + p]);
+                }
+                c.push(&buf);
+            }
+        }
+        if step % cfg.run.output_every == 0 {
+            let t = step as f64 * dt;
+            let (kt, msd) = (
+                sys.particle_temperature(),
+                md_obs::msd(&start, &sys.unwrapped),
+            );
+            let p = sys.total_momentum();
+            writeln!(
+                csv,
+                "{step},{t},{kt:.10e},{:.10e},{:.10e},{:.10e},{msd:.10e}",
+                p[0], p[1], p[2]
+            )
+            .map_err(io_err(&csv_path))?;
+            samples.push((t, kt, msd));
+            for (g, gm) in group_msd.iter_mut().enumerate() {
+                let r = g * per..(g + 1) * per;
+                gm.push(md_obs::msd(&start[r.clone()], &sys.unwrapped[r]));
+            }
+        }
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    csv.flush().map_err(io_err(&csv_path))?;
+    println!("wrote {}", csv_path.display());
+    let kt_in = params.kt;
+    if samples.len() >= 4 {
+        let half = &samples[samples.len() / 2..];
+        let kts: Vec<f64> = half.iter().map(|s| s.1).collect();
+        let (m, se) = analysis::block_mean_stderr(&kts, kts.len().clamp(2, 10));
+        println!(
+            "particle kT: measured {m:.5e} ± {se:.1e}, input {kt_in:.5e} ({:+.2} %)",
+            100.0 * (m / kt_in - 1.0)
+        );
+        let (t, msd): (Vec<f64>, Vec<f64>) = half.iter().map(|s| (s.0, s.2)).unzip();
+        let d = analysis::linear_fit(&t, &msd).1 / 6.0;
+        // Standard error from the spread of the slopes of the particle groups.
+        let h0 = samples.len() / 2;
+        let dg: Vec<f64> = group_msd
+            .iter()
+            .map(|gm| analysis::linear_fit(&t, &gm[h0..]).1 / 6.0)
+            .collect();
+        let dse = if groups > 1 {
+            let m = dg.iter().sum::<f64>() / groups as f64;
+            (dg.iter().map(|x| (x - m).powi(2)).sum::<f64>() / ((groups - 1) * groups) as f64)
+                .sqrt()
+        } else {
+            f64::NAN
+        };
+        print!("self-diffusion D from the MSD (second half): {d:.4e} ± {dse:.1e}");
+        let cubic = params.shape[0] == params.shape[1] && params.shape[1] == params.shape[2];
+        if cfg.analysis.measure_friction && pc.solvent == "lb" && cubic {
+            let eta = params.viscosity;
+            let probe = fluctlb::FluidParams {
+                shape: [16; 3],
+                kt: 0.0,
+                seed: 0,
+                ..params.clone()
+            };
+            let cp = fluctlb::CouplingParams {
+                friction: pc.friction,
+                dt,
+                ..Default::default()
+            };
+            let mob16 = analysis::drag_mobility(
+                &probe,
+                &cp,
+                pc.mass.max(10.0 * pc.friction * dt),
+                0.02 * pc.friction,
+            )?;
+            let g = analysis::fitted_g(mob16, pc.friction, eta, params.agrid, 16.0 * params.agrid);
+            let l = params.shape[0] as f64 * params.agrid;
+            let inv = 1.0 / pc.friction + 1.0 / (g * eta * params.agrid)
+                - analysis::HASIMOTO / (6.0 * std::f64::consts::PI * eta * l);
+            println!(
+                "; predicted kT/Gamma_eff(L) = {:.4e} ({:+.1} %) with g = {g:.3} measured by dragging a particle in a 16^3 box",
+                kt_in * inv,
+                100.0 * (d / (kt_in * inv) - 1.0)
+            );
+        } else {
+            println!();
+        }
+    }
+    if cfg.analysis.vacf && per > 0 {
+        let results: Vec<Vec<(f64, f64)>> = corr.iter().map(|c| c.result()).collect();
+        let vpath = out.join("vacf.csv");
+        let mut v = std::io::BufWriter::new(std::fs::File::create(&vpath).map_err(io_err(&vpath))?);
+        let rho = params.density;
+        let nu = params.viscosity / rho;
+        let d_tail = samples.last().map_or(0.0, |s| s.2 / (6.0 * s.0));
+        writeln!(v, "lag,vacf,stderr,tail_theory").map_err(io_err(&vpath))?;
+        for (li, &(lag, _)) in results[0].iter().enumerate() {
+            let vals: Vec<f64> = results.iter().map(|r| r[li].1).collect();
+            let m = vals.iter().sum::<f64>() / groups as f64;
+            let se = if groups > 1 {
+                (vals.iter().map(|x| (x - m).powi(2)).sum::<f64>() / ((groups - 1) * groups) as f64)
+                    .sqrt()
+            } else {
+                0.0
+            };
+            let th = if lag > 0.0 {
+                analysis::vacf_tail(kt_in, rho, d_tail, nu, lag)
+            } else {
+                f64::NAN
+            };
+            writeln!(v, "{lag},{m:.8e},{se:.3e},{th:.8e}").map_err(io_err(&vpath))?;
+        }
+        v.flush().map_err(io_err(&vpath))?;
+        println!("wrote {}", vpath.display());
+        if let Some([t1, t2]) = cfg.analysis.tail_window {
+            let ratios: Vec<f64> = results
+                .iter()
+                .map(|r| {
+                    let pts: Vec<&(f64, f64)> =
+                        r.iter().filter(|(t, _)| *t >= t1 && *t <= t2).collect();
+                    pts.iter().map(|p| p.1).sum::<f64>()
+                        / pts
+                            .iter()
+                            .map(|p| analysis::vacf_tail(kt_in, rho, d_tail, nu, p.0))
+                            .sum::<f64>()
+                })
+                .collect();
+            let m = ratios.iter().sum::<f64>() / groups as f64;
+            let se = (ratios.iter().map(|x| (x - m).powi(2)).sum::<f64>()
+                / ((groups.max(2) - 1) * groups) as f64)
+                .sqrt();
+            println!(
+                "VACF tail over t in [{t1}, {t2}]: measured / (kT/12rho)[pi (D+nu) t]^(-3/2) = {m:.3} ± {se:.3}"
+            );
+        }
+    }
+    Ok(())
+}
+
 fn bench_cmd(
     sizes: &[usize],
     threads: &[usize],
     kernels: &[String],
     seconds: f64,
     copy_mib: usize,
+    particles: usize,
 ) -> Result<()> {
     let kernels: Vec<Kernel> = kernels
         .iter()
@@ -271,6 +481,15 @@ fn bench_cmd(
                     m / b
                 );
             }
+        }
+    }
+    if particles > 0 {
+        for &t in threads {
+            let (ns, ms) = bench::coupling_cost(particles, 32, t, seconds)?;
+            println!(
+                "coupling, {particles} particles in 32^3, {t} thread(s): {ns:.1} ns per particle per MD step \
+                 + {ms:.2} ms per LB step for the node velocities"
+            );
         }
     }
     Ok(())

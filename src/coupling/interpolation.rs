@@ -10,6 +10,8 @@ use crate::lattice::Block;
 pub struct Stencil {
     /// Local linear node indices.
     pub nodes: [usize; 8],
+    /// Their (x, y, z) coordinates.
+    pub coords: [[usize; 3]; 8],
     pub weights: [f64; 8],
 }
 
@@ -31,6 +33,7 @@ pub fn stencil(block: &Block, r: [f64; 3]) -> Stencil {
         hi[a] = if i0 + 1 == n { 0 } else { i0 + 1 };
     }
     let mut nodes = [0; 8];
+    let mut coords = [[0; 3]; 8];
     let mut weights = [0.0; 8];
     for c in 0..8 {
         let pick = |a: usize| (c >> a) & 1 == 1;
@@ -50,9 +53,14 @@ pub fn stencil(block: &Block, r: [f64; 3]) -> Stencil {
             (lo[2], 1.0 - d[2])
         };
         nodes[c] = block.node(x, y, z);
+        coords[c] = [x, y, z];
         weights[c] = wx * wy * wz;
     }
-    Stencil { nodes, weights }
+    Stencil {
+        nodes,
+        coords,
+        weights,
+    }
 }
 
 /// Σ_c w_c `field[node_c]`: the interpolated value of a node field.

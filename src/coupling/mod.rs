@@ -25,6 +25,8 @@
 
 pub mod interpolation;
 
+use rayon::prelude::*;
+
 use crate::error::{Error, Result};
 use crate::fluid::Fluid;
 use crate::lattice::MAX_NODES;
@@ -241,26 +243,31 @@ impl Coupling {
         let a = self.agrid;
         let (u_scale, p_scale) = (self.u_from_lattice, self.p_to_lattice);
         let u_nodes = fluid.node_velocities();
-        // Pass 1: forces from the fluid as it is (order independent).
-        for i in 0..n {
-            if p.coupled.is_some_and(|c| !c[i]) {
-                out[i] = [0.0; 3];
-                continue;
-            }
-            let g = p.friction.map_or(self.params.friction, |f| f[i]);
-            let r = p.positions[i];
-            let st = stencil(&block, [r[0] / a, r[1] / a, r[2] / a]);
-            let u = interpolate(&st, u_nodes);
-            let xi = if self.kt > 0.0 {
-                let id = p.ids.map_or(i as u64, |ids| ids[i]);
-                let amp = (2.0 * self.kt * g / dt).sqrt();
-                rng::three(kind, seed, Stream::Particle, self.md_step, id).map(|z| amp * z)
-            } else {
-                [0.0; 3]
-            };
-            let v = p.velocities[i];
-            out[i] = std::array::from_fn(|c| -g * (v[c] - u_scale * u[c]) + xi[c]);
-        }
+        // Pass 1: forces from the fluid as it is (order independent, so in parallel).
+        let friction = self.params.friction;
+        let (kt, md_step) = (self.kt, self.md_step);
+        out.par_iter_mut()
+            .enumerate()
+            .with_min_len(256)
+            .for_each(|(i, o)| {
+                if p.coupled.is_some_and(|c| !c[i]) {
+                    *o = [0.0; 3];
+                    return;
+                }
+                let g = p.friction.map_or(friction, |f| f[i]);
+                let r = p.positions[i];
+                let st = stencil(&block, [r[0] / a, r[1] / a, r[2] / a]);
+                let u = interpolate(&st, u_nodes);
+                let xi = if kt > 0.0 {
+                    let id = p.ids.map_or(i as u64, |ids| ids[i]);
+                    let amp = (2.0 * kt * g / dt).sqrt();
+                    rng::three(kind, seed, Stream::Particle, md_step, id).map(|z| amp * z)
+                } else {
+                    [0.0; 3]
+                };
+                let v = p.velocities[i];
+                *o = std::array::from_fn(|c| -g * (v[c] - u_scale * u[c]) + xi[c]);
+            });
         // Pass 2: −F Δt onto the same nodes with the same weights (lattice momentum).
         for i in 0..n {
             if p.coupled.is_some_and(|c| !c[i]) {
@@ -271,7 +278,7 @@ impl Coupling {
             let mom = out[i].map(|f| -f * dt * p_scale);
             for c in 0..8 {
                 let w = st.weights[c];
-                fluid.add_node_momentum_lattice(st.nodes[c], mom.map(|m| w * m));
+                fluid.add_node_momentum_lattice(st.coords[c], mom.map(|m| w * m));
             }
         }
         Ok(())

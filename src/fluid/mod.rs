@@ -448,13 +448,12 @@ impl Fluid {
         }
     }
 
-    /// Add momentum (lattice units) to local node `node` for the next step: the hot path of the
+    /// Add momentum (lattice units) to local node (x, y, z) for the next step: the hot path of the
     /// particle coupling, without unit conversion.
     #[inline]
-    pub(crate) fn add_node_momentum_lattice(&mut self, node: usize, p: [f64; 3]) {
+    pub(crate) fn add_node_momentum_lattice(&mut self, [x, y, z]: [usize; 3], p: [f64; 3]) {
         let [nx, ny, _] = self.block.shape;
         let len = 3 * self.block.len();
-        let [x, y, z] = self.block.coords(node);
         let ff = self.force_field.get_or_insert_with(|| vec![0.0; len]);
         for a in 0..3 {
             ff[((z * 3 + a) * ny + y) * nx + x] += p[a];
@@ -550,7 +549,7 @@ impl Fluid {
             return Err(Error::Unstable {
                 step,
                 reason: format!(
-                    "node density became non-finite or non-positive (minimum {:e})",
+                    "LB step {step}: node density became non-finite or non-positive (minimum {:e})",
                     stats.min_rho
                 ),
             });
@@ -559,7 +558,7 @@ impl Fluid {
             return Err(Error::Unstable {
                 step,
                 reason: format!(
-                    "flow speed {:.3} (lattice units) exceeds the speed of sound {:.3}",
+                    "LB step {step}: flow speed {:.3} (lattice units) exceeds the speed of sound {:.3}",
                     stats.max_u2.sqrt(),
                     CS2.sqrt()
                 ),

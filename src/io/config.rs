@@ -46,6 +46,89 @@ pub struct Config {
     pub init: InitSection,
     #[serde(default)]
     pub run: RunSection,
+    pub particles: Option<ParticlesSection>,
+    #[serde(default)]
+    pub analysis: AnalysisSection,
+}
+
+/// `[particles]`: what to put in the fluid and how it is coupled (MD units). With particles,
+/// `run.steps` counts MD steps.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ParticlesSection {
+    /// "tracers" (random ideal gas), "polymer" (bead–spring chain), "single", "xyz".
+    pub kind: String,
+    /// Number of tracers or polymer beads.
+    #[serde(default = "one_usize")]
+    pub n: usize,
+    #[serde(default = "one")]
+    pub mass: f64,
+    /// Bare friction Γ.
+    pub friction: f64,
+    /// MD time step; tau/dt must be a whole number.
+    pub dt: f64,
+    #[serde(default)]
+    pub seed: u64,
+    /// "lb" (coupled to the fluid) or "langevin" (same Γ and kT, no hydrodynamics).
+    #[serde(default = "lb")]
+    pub solvent: String,
+    /// Constant external force on every particle.
+    #[serde(default)]
+    pub force: [f64; 3],
+    /// `single`: initial position and velocity.
+    pub position: Option<[f64; 3]>,
+    #[serde(default)]
+    pub velocity: [f64; 3],
+    /// `xyz`: file with "N", a comment line, then "TYPE x y z" per particle.
+    pub file: Option<String>,
+    /// `polymer`: "fene" (default, k = 30, r0 = 1.5) or "harmonic" (k, r0 = bond length).
+    pub bond: Option<String>,
+    pub bond_k: Option<f64>,
+    pub bond_r0: Option<f64>,
+    /// `polymer`: initial bond length.
+    #[serde(default = "bond_length")]
+    pub bond_length: f64,
+    /// WCA repulsion between all particles (default: on for polymers, off otherwise).
+    pub wca: Option<bool>,
+    #[serde(default = "one")]
+    pub epsilon: f64,
+    #[serde(default = "one")]
+    pub sigma: f64,
+}
+
+/// `[analysis]`: what the run measures besides the CSV time series.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AnalysisSection {
+    /// Write vacf.csv (multiple-tau correlator of all particle velocities).
+    #[serde(default = "yes")]
+    pub vacf: bool,
+    /// Window (MD time) over which the VACF is compared with the hydrodynamic tail.
+    pub tail_window: Option<[f64; 2]>,
+    /// Measure g (and Γ_eff) by dragging one particle through a 16³ copy of the fluid, to
+    /// predict the diffusion coefficient.
+    #[serde(default)]
+    pub measure_friction: bool,
+}
+
+impl Default for AnalysisSection {
+    fn default() -> Self {
+        AnalysisSection {
+            vacf: true,
+            tail_window: None,
+            measure_friction: false,
+        }
+    }
+}
+
+fn lb() -> String {
+    "lb".into()
+}
+fn yes() -> bool {
+    true
+}
+fn bond_length() -> f64 {
+    0.97
 }
 
 #[derive(Debug, Deserialize)]
@@ -201,6 +284,165 @@ impl Config {
                     .map_err(|e| e.in_section("wall"))
             })
             .collect()
+    }
+}
+
+impl ParticlesSection {
+    /// Build the particle system on `fluid` (or, for `solvent = "langevin"`, in a box of the
+    /// fluid's size without it). Errors name the `particles.` key.
+    pub fn build(&self, fluid: crate::Fluid) -> Result<crate::System> {
+        use crate::md::forces::{BondKind, PairPotential};
+        use crate::rng::{block, open01, Stream};
+        let fp = fluid.params().clone();
+        let box_l: [f64; 3] = std::array::from_fn(|a| fp.shape[a] as f64 * fp.agrid);
+        let mut s = match self.solvent.as_str() {
+            "lb" => crate::System::new(
+                fluid,
+                crate::CouplingParams {
+                    friction: self.friction,
+                    dt: self.dt,
+                    kt: None,
+                    seed: self.seed,
+                    noise: fp.noise,
+                },
+            ),
+            "langevin" => crate::System::langevin(box_l, self.dt, self.friction, fp.kt, self.seed),
+            other => Err(Error::param(
+                "solvent",
+                other,
+                "one of \"lb\", \"langevin\"",
+            )),
+        }
+        .map_err(|e| e.in_section("particles"))?;
+        let uniform =
+            |i: u64, j: u32| open01(block(self.seed, Stream::Particle, u64::MAX >> 30, i, j)[0]);
+        let add = |s: &mut crate::System, r: [f64; 3], v: [f64; 3]| {
+            s.add_particle(0, self.mass, r, v)
+                .map_err(|e| e.in_section("particles"))
+        };
+        match self.kind.as_str() {
+            "tracers" => {
+                for i in 0..self.n as u64 {
+                    add(
+                        &mut s,
+                        std::array::from_fn(|a| uniform(i, a as u32) * box_l[a]),
+                        [0.0; 3],
+                    )?;
+                }
+            }
+            "single" => {
+                let r = self.position.unwrap_or(box_l.map(|l| 0.5 * l));
+                add(&mut s, r, self.velocity)?;
+            }
+            "polymer" => {
+                // Self-avoiding random walk with fixed bond length, centred in the box.
+                let b = self.bond_length;
+                let mut r = box_l.map(|l| 0.5 * l);
+                let mut placed: Vec<[f64; 3]> = Vec::new();
+                for i in 0..self.n as u64 {
+                    if i > 0 {
+                        let mut tries = 0u32;
+                        loop {
+                            let (u, w) =
+                                (2.0 * uniform(i, 2 * tries) - 1.0, uniform(i, 2 * tries + 1));
+                            let phi = std::f64::consts::TAU * w;
+                            let st = (1.0 - u * u).sqrt();
+                            let c = [
+                                r[0] + b * st * phi.cos(),
+                                r[1] + b * st * phi.sin(),
+                                r[2] + b * u,
+                            ];
+                            let clear = placed.iter().all(|p| {
+                                (0..3).map(|k| (p[k] - c[k]).powi(2)).sum::<f64>()
+                                    > (0.9 * self.sigma).powi(2)
+                            });
+                            tries += 1;
+                            if clear || tries > 60 {
+                                r = c;
+                                break;
+                            }
+                        }
+                    }
+                    placed.push(r);
+                    add(&mut s, r, [0.0; 3])?;
+                }
+                let kind = match self.bond.as_deref().unwrap_or("fene") {
+                    "fene" => BondKind::Fene {
+                        k: self.bond_k.unwrap_or(30.0),
+                        r0: self.bond_r0.unwrap_or(1.5),
+                    },
+                    "harmonic" => BondKind::Harmonic {
+                        k: self.bond_k.unwrap_or(100.0),
+                        r0: self.bond_r0.unwrap_or(b),
+                    },
+                    other => {
+                        return Err(Error::param(
+                            "particles.bond",
+                            other,
+                            "one of \"fene\", \"harmonic\"",
+                        ))
+                    }
+                };
+                for i in 1..self.n {
+                    s.add_bond(i - 1, i, kind)
+                        .map_err(|e| e.in_section("particles"))?;
+                }
+            }
+            "xyz" => {
+                let path = self.file.as_deref().ok_or_else(|| {
+                    Error::param("particles.file", "missing", "kind = \"xyz\" needs a file")
+                })?;
+                let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
+                    path: path.to_string(),
+                    source,
+                })?;
+                let mut lines = text.lines();
+                let n: usize = lines
+                    .next()
+                    .and_then(|l| l.trim().parse().ok())
+                    .ok_or_else(|| {
+                        Error::Config(format!("{path}: first line must be the particle count"))
+                    })?;
+                lines.next();
+                for (k, line) in lines.take(n).enumerate() {
+                    let f: Vec<&str> = line.split_whitespace().collect();
+                    let xyz: Vec<f64> = f
+                        .iter()
+                        .skip(1)
+                        .take(3)
+                        .filter_map(|v| v.parse().ok())
+                        .collect();
+                    if xyz.len() != 3 {
+                        return Err(Error::Config(format!(
+                            "{path}: line {} must be \"TYPE x y z\"",
+                            k + 3
+                        )));
+                    }
+                    add(&mut s, [xyz[0], xyz[1], xyz[2]], [0.0; 3])?;
+                }
+                if s.len() != n {
+                    return Err(Error::Config(format!(
+                        "{path}: expected {n} particles, found {}",
+                        s.len()
+                    )));
+                }
+            }
+            other => {
+                return Err(Error::param(
+                    "particles.kind",
+                    other,
+                    "one of \"tracers\", \"polymer\", \"single\", \"xyz\"",
+                ))
+            }
+        }
+        if self.wca.unwrap_or(self.kind == "polymer") {
+            s.set_pair(PairPotential::wca(self.epsilon, self.sigma))
+                .map_err(|e| e.in_section("particles"))?;
+        }
+        for e in s.external.iter_mut() {
+            *e = self.force;
+        }
+        Ok(s)
     }
 }
 

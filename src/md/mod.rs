@@ -289,7 +289,10 @@ impl System {
             let r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
             let s = kind.force_over_r(r2).map_err(|r| Error::Unstable {
                 step: self.steps,
-                reason: format!("FENE bond ({i}, {j}) stretched to {r:.4}, beyond its maximum"),
+                reason: format!(
+                    "MD step {}: FENE bond ({i}, {j}) stretched to {r:.4}, beyond its maximum",
+                    self.steps
+                ),
             })?;
             for a in 0..3 {
                 self.forces[i][a] += s * d[a];

@@ -26,7 +26,7 @@ impl Correlator {
     /// `n` components per sample, `p` lags per level (even, ≥ 4), `levels` levels, samples
     /// `dt` apart.
     pub fn new(n: usize, p: usize, levels: usize, dt: f64) -> Self {
-        assert!(p >= 4 && p % 2 == 0 && levels >= 1 && n >= 1);
+        assert!(p >= 4 && p.is_multiple_of(2) && levels >= 1 && n >= 1);
         Correlator {
             p,
             n,

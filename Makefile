@@ -2,14 +2,14 @@
 #   make run    build (release), set up .venv, run the flagship example (tracers + VACF plot)
 #   make test   build, then every test and the lint checks
 #   make bench  MLUPS table against the measured copy-bandwidth bound
-#   make lint   rustfmt, clippy and rustdoc, all with warnings as errors
+#   make lint   rustfmt, clippy and rustdoc (warnings are errors), ruff on the Python
 
 CARGO ?= cargo
 BIN   := target/release/fluctlb
 VENV  := .venv
 PY    := $(VENV)/bin/python
 
-.PHONY: all build run run-fluid test test-rust test-long lint bench clean
+.PHONY: all build run run-fluid test test-rust test-long lint smoke bench clean
 
 all: build
 
@@ -30,7 +30,13 @@ run: build $(VENV)/.installed
 run-fluid: build
 	$(BIN) run examples/fluid_demo.toml --out out/demo
 
-test: build $(VENV)/.installed test-rust lint
+test: build $(VENV)/.installed test-rust lint smoke
+
+# The flagship pipeline in seconds: CLI with particles, vacf.csv, the plot.
+smoke: build $(VENV)/.installed
+	$(BIN) run examples/tracers_smoke.toml --out out/smoke --quiet
+	$(PY) examples/plot_vacf.py out/smoke
+	test -s out/smoke/vacf.png
 
 test-rust:
 	$(CARGO) test --release --locked
@@ -39,7 +45,9 @@ test-rust:
 test-long: build
 	$(CARGO) test --release --locked -- --ignored
 
-lint:
+lint: $(VENV)/.installed
+	$(VENV)/bin/ruff check examples
+	$(VENV)/bin/ruff format --check examples
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --release --locked --all-targets -- -D warnings
 	RUSTDOCFLAGS="-D warnings" $(CARGO) doc --release --locked --no-deps

@@ -7,8 +7,8 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
 
 def main(out: Path) -> None:
@@ -17,7 +17,9 @@ def main(out: Path) -> None:
     keep = lag > 0
     fig, ax = plt.subplots(figsize=(6, 4.5))
     pos = keep & (c > 0)
-    ax.errorbar(lag[pos], c[pos], yerr=se[pos], fmt="o", ms=3, label="tracer VACF per component")
+    ax.errorbar(
+        lag[pos], c[pos], yerr=se[pos], fmt="o", ms=3, label="tracer VACF per component"
+    )
     ax.plot(lag[keep], tail[keep], "k--", label=r"$(k_BT/12\rho)[\pi(D+\nu)t]^{-3/2}$")
     ax.set_xscale("log")
     ax.set_yscale("log")

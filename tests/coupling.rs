@@ -240,3 +240,149 @@ fn particle_temperature_for_k_1_2_5() {
         );
     }
 }
+
+/// Per-particle friction and exclusion: F_i = −Γ_i v_i in a fluid at rest; an excluded particle
+/// gets no force and gives none to the fluid. Thermal noise keyed by particle id: the forces do
+/// not depend on the order in which the particles are passed.
+#[test]
+fn per_particle_friction_exclusion_and_order_independence() {
+    let mut fl = fluid([6, 6, 6], 0.0, 1);
+    let c = Coupling::new(
+        &fl,
+        CouplingParams {
+            friction: 1.0,
+            dt: 0.2,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let r = [[0.4, 1.1, 2.2], [2.0, 0.3, 1.7], [1.5, 2.5, 0.9]];
+    let v = [[0.1, 0.0, 0.0], [0.0, 0.2, 0.0], [0.0, 0.0, -0.3]];
+    let g = [0.5, 2.0, 1.0];
+    let coupled = [true, true, false];
+    let mut f = [[9.0; 3]; 3];
+    c.forces(
+        &mut fl,
+        Particles {
+            positions: &r,
+            velocities: &v,
+            ids: None,
+            friction: Some(&g),
+            coupled: Some(&coupled),
+        },
+        &mut f,
+    )
+    .unwrap();
+    for i in 0..3 {
+        for a in 0..3 {
+            let want = if coupled[i] { -g[i] * v[i][a] } else { 0.0 };
+            assert!((f[i][a] - want).abs() < 1e-15, "particle {i}");
+        }
+    }
+    let pend = fl.pending_momentum();
+    for a in 0..3 {
+        assert!((pend[a] + 0.2 * (f[0][a] + f[1][a])).abs() < 1e-15);
+    }
+    // Order independence with noise (ids carried along with the particles).
+    let mut th = fluid([6, 6, 6], 1e-3, 2);
+    th.run(5).unwrap();
+    let c = Coupling::new(
+        &th,
+        CouplingParams {
+            friction: 1.0,
+            dt: 0.2,
+            seed: 3,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let ids = [10u64, 20, 30];
+    let mut f1 = [[0.0; 3]; 3];
+    c.forces(
+        &mut th,
+        Particles {
+            positions: &r,
+            velocities: &v,
+            ids: Some(&ids),
+            friction: None,
+            coupled: None,
+        },
+        &mut f1,
+    )
+    .unwrap();
+    let perm = [2usize, 0, 1];
+    let (rp, vp, ip): (Vec<_>, Vec<_>, Vec<_>) = (
+        perm.map(|k| r[k]).to_vec(),
+        perm.map(|k| v[k]).to_vec(),
+        perm.map(|k| ids[k]).to_vec(),
+    );
+    let mut f2 = [[0.0; 3]; 3];
+    c.forces(
+        &mut th,
+        Particles {
+            positions: &rp,
+            velocities: &vp,
+            ids: Some(&ip),
+            friction: None,
+            coupled: None,
+        },
+        &mut f2,
+    )
+    .unwrap();
+    for (j, &k) in perm.iter().enumerate() {
+        assert_eq!(f2[j], f1[k], "particle id {}", ids[k]);
+    }
+}
+
+/// Maxwell distribution of the particle velocities (k = 1, 2, 5): χ² of 24 bins of
+/// v_α √(m/kT) over [−3, 3] plus two tails against the standard normal; samples 40 MD·k steps
+/// apart (≫ m/Γ_eff) are independent; accept χ² < 25 + 5√50.
+#[test]
+fn particle_velocities_are_maxwellian() {
+    for k in [1u64, 2, 5] {
+        let mut s = ideal_gas(k, 300, 0.5, 40 + k);
+        s.run(500 * k).unwrap();
+        let mut counts = [0u64; 26];
+        let sigma = 1e-2f64.sqrt();
+        for _ in 0..100 {
+            s.run(40 * k).unwrap();
+            for v in &s.velocities {
+                for &va in v {
+                    let z = va / sigma;
+                    let bin = if z < -3.0 {
+                        0
+                    } else if z >= 3.0 {
+                        25
+                    } else {
+                        1 + ((z + 3.0) / 0.25) as usize
+                    };
+                    counts[bin] += 1;
+                }
+            }
+        }
+        let total: u64 = counts.iter().sum();
+        let cdf = |z: f64| 0.5 * (1.0 + erf(z / 2f64.sqrt()));
+        let mut chi2 = 0.0;
+        for (b, &c) in counts.iter().enumerate() {
+            let p = match b {
+                0 => cdf(-3.0),
+                25 => 1.0 - cdf(3.0),
+                _ => cdf(-3.0 + 0.25 * b as f64) - cdf(-3.0 + 0.25 * (b - 1) as f64),
+            };
+            let e = p * total as f64;
+            chi2 += (c as f64 - e).powi(2) / e;
+        }
+        println!("particle Maxwell histogram, k={k}: chi2 = {chi2:.1} (25 dof)");
+        assert!(chi2 < 25.0 + 5.0 * 50f64.sqrt(), "k={k}: chi2 = {chi2}");
+    }
+}
+
+/// Error function (Maclaurin series; |x| ≤ 3 here, where 60 terms reach 1e-15).
+fn erf(x: f64) -> f64 {
+    let (mut term, mut sum) = (x, x);
+    for n in 1..80 {
+        term *= -x * x / n as f64;
+        sum += term / (2 * n + 1) as f64;
+    }
+    sum * 2.0 / std::f64::consts::PI.sqrt()
+}

@@ -175,9 +175,12 @@ fn check(n: usize, steps: u64, t1: f64, t2: f64, seed: u64, max_rel_se: f64, tol
         if t <= 3.0 || li % 4 == 0 {
             println!("t = {t:4}: kicked {km:.5} ± {ks:.5}, normalised VACF {m:.5} ± {sd:.5}");
         }
+        // Besides the statistics, the discrete scheme leaves a small equal-time correlation
+        // between a thermal particle's velocity and the fluid around it, which the kicked
+        // particle (fluid at rest) lacks: measured 4.4e-4 at t = 1 in the long run. Allow 1e-3.
         let err = (sd * sd + ks * ks).sqrt();
         assert!(
-            (km - m).abs() < 4.0 * err + 1e-12,
+            (km - m).abs() < 4.0 * err + 1e-3,
             "t = {t}: kicked {km} ± {ks} vs VACF {m} ± {sd}"
         );
     }

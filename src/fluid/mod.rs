@@ -46,6 +46,7 @@ pub struct Fluid {
     /// Hydrodynamic node velocities (j + f_body/2)/ρ in lattice units, computed on demand for
     /// the particle coupling; dropped whenever the populations change.
     velocity_cache: Option<Vec<[f64; 3]>>,
+    velocity_valid: bool,
     /// The per-node forces applied in the last step (same layout as `force_field`); the
     /// coupling's predictor of the coming step's force (see `node_velocities`).
     last_force_field: Option<Vec<f64>>,
@@ -177,6 +178,7 @@ impl Fluid {
             walls,
             links,
             velocity_cache: None,
+            velocity_valid: false,
             last_force_field: None,
             steps_done: 0,
             pool: None,
@@ -276,7 +278,7 @@ impl Fluid {
     }
 
     fn rebuild_geometry(&mut self) -> Result<()> {
-        self.velocity_cache = None;
+        self.velocity_valid = false;
         self.links = self.walls.build_links(&self.block, self.lp.rho);
         let w = self.check_flow()?;
         self.warnings.extend(w);
@@ -364,7 +366,7 @@ impl Fluid {
     /// Set the pre-collision populations n_i(x, t) of local fluid node (x, y, z) (lattice
     /// units, mass per node). Writing to a solid node is refused.
     pub fn set_populations_at(&mut self, x: usize, y: usize, z: usize, n: &[f64; Q]) -> Result<()> {
-        self.velocity_cache = None;
+        self.velocity_valid = false;
         let node = self.block.node(x, y, z);
         if self.walls.is_solid(node) {
             return Err(Error::param(
@@ -488,9 +490,11 @@ impl Fluid {
     /// without the f_last term the particle temperature runs 1.7 % hot at Γτ/(ρa³) = 0.1; with
     /// it, within 0.2 %.)
     pub fn node_velocities(&mut self) -> &[[f64; 3]] {
-        if self.velocity_cache.is_none() {
-            let [nx, ny, nz] = self.block.shape;
-            let mut v = vec![[0.0; 3]; self.block.len()];
+        if !self.velocity_valid {
+            let [nx, ny, _] = self.block.shape;
+            // Reuse the buffer of the last step: no allocation per LB step.
+            let mut v = std::mem::take(&mut self.velocity_cache).unwrap_or_default();
+            v.resize(self.block.len(), [0.0; 3]);
             let body = self.lp.force;
             let this = &*self;
             let fill = |(z, plane): (usize, &mut [[f64; 3]])| {
@@ -499,6 +503,7 @@ impl Fluid {
                     this.gather_row(&this.f, y, z, &mut buf);
                     for x in 0..nx {
                         if this.walls.is_solid(this.block.node(x, y, z)) {
+                            plane[y * nx + x] = [0.0; 3];
                             continue;
                         }
                         let n: [f64; Q] = std::array::from_fn(|i| buf[i * nx + x]);
@@ -518,8 +523,8 @@ impl Fluid {
                 Some(pool) => pool.install(|| v.par_chunks_mut(nx * ny).enumerate().for_each(fill)),
                 None => v.par_chunks_mut(nx * ny).enumerate().for_each(fill),
             }
-            let _ = nz;
             self.velocity_cache = Some(v);
+            self.velocity_valid = true;
         }
         self.velocity_cache.as_deref().expect("just filled")
     }
@@ -536,7 +541,7 @@ impl Fluid {
             None => self.step_kernel(),
         };
         std::mem::swap(&mut self.f, &mut self.f_next);
-        self.velocity_cache = None;
+        self.velocity_valid = false;
         if let Some(ff) = self.force_field.take() {
             let mut old = self.last_force_field.replace(ff).unwrap_or_default();
             old.resize(3 * self.block.len(), 0.0);

@@ -134,3 +134,52 @@ pub fn fitted_g(mobility: f64, friction: f64, eta: f64, agrid: f64, box_l: f64) 
 pub fn vacf_tail(kt: f64, rho: f64, d: f64, nu: f64, t: f64) -> f64 {
     kt / (12.0 * rho) * (std::f64::consts::PI * (d + nu) * t).powf(-1.5)
 }
+
+/// Histogram of samples that should be standard normal: 24 bins of width ¼ over [−3, 3] plus
+/// the two tails, and the χ² of the counts against the normal probabilities (25 degrees of
+/// freedom for independent samples: mean 25, standard deviation √50).
+#[derive(Clone, Debug, Default)]
+pub struct NormalHistogram {
+    counts: [u64; 26],
+}
+
+impl NormalHistogram {
+    pub fn add(&mut self, z: f64) {
+        let bin = if z < -3.0 {
+            0
+        } else if z >= 3.0 {
+            25
+        } else {
+            (1 + ((z + 3.0) / 0.25) as usize).min(24)
+        };
+        self.counts[bin] += 1;
+    }
+
+    pub fn chi2(&self) -> f64 {
+        let total: u64 = self.counts.iter().sum();
+        let cdf = |z: f64| 0.5 * (1.0 + erf(z / std::f64::consts::SQRT_2));
+        self.counts
+            .iter()
+            .enumerate()
+            .map(|(b, &c)| {
+                let p = match b {
+                    0 => cdf(-3.0),
+                    25 => 1.0 - cdf(3.0),
+                    _ => cdf(-3.0 + 0.25 * b as f64) - cdf(-3.0 + 0.25 * (b - 1) as f64),
+                };
+                let e = p * total as f64;
+                (c as f64 - e).powi(2) / e
+            })
+            .sum()
+    }
+}
+
+/// Error function by its Maclaurin series, accurate to ~1e-15 for |x| ≤ 3 (the range used).
+pub fn erf(x: f64) -> f64 {
+    let (mut term, mut sum) = (x, x);
+    for n in 1..100 {
+        term *= -x * x / n as f64;
+        sum += term / (2 * n + 1) as f64;
+    }
+    sum * 2.0 / std::f64::consts::PI.sqrt()
+}

@@ -342,47 +342,18 @@ fn particle_velocities_are_maxwellian() {
     for k in [1u64, 2, 5] {
         let mut s = ideal_gas(k, 300, 0.5, 40 + k);
         s.run(500 * k).unwrap();
-        let mut counts = [0u64; 26];
+        let mut h = fluctlb::analysis::NormalHistogram::default();
         let sigma = 1e-2f64.sqrt();
         for _ in 0..100 {
             s.run(40 * k).unwrap();
             for v in &s.velocities {
                 for &va in v {
-                    let z = va / sigma;
-                    let bin = if z < -3.0 {
-                        0
-                    } else if z >= 3.0 {
-                        25
-                    } else {
-                        1 + ((z + 3.0) / 0.25) as usize
-                    };
-                    counts[bin] += 1;
+                    h.add(va / sigma);
                 }
             }
         }
-        let total: u64 = counts.iter().sum();
-        let cdf = |z: f64| 0.5 * (1.0 + erf(z / 2f64.sqrt()));
-        let mut chi2 = 0.0;
-        for (b, &c) in counts.iter().enumerate() {
-            let p = match b {
-                0 => cdf(-3.0),
-                25 => 1.0 - cdf(3.0),
-                _ => cdf(-3.0 + 0.25 * b as f64) - cdf(-3.0 + 0.25 * (b - 1) as f64),
-            };
-            let e = p * total as f64;
-            chi2 += (c as f64 - e).powi(2) / e;
-        }
+        let chi2 = h.chi2();
         println!("particle Maxwell histogram, k={k}: chi2 = {chi2:.1} (25 dof)");
         assert!(chi2 < 25.0 + 5.0 * 50f64.sqrt(), "k={k}: chi2 = {chi2}");
     }
-}
-
-/// Error function (Maclaurin series; |x| ≤ 3 here, where 60 terms reach 1e-15).
-fn erf(x: f64) -> f64 {
-    let (mut term, mut sum) = (x, x);
-    for n in 1..80 {
-        term *= -x * x / n as f64;
-        sum += term / (2 * n + 1) as f64;
-    }
-    sum * 2.0 / std::f64::consts::PI.sqrt()
 }

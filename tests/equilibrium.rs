@@ -153,67 +153,18 @@ fn mean_pressure_tensor() {
 #[test]
 fn node_velocities_are_maxwellian() {
     let mut run = thermal_fluid(1.0, 1e-4, NoiseKind::Gaussian, GhostModes::Zero, 31);
-    let mut counts = [0u64; 26];
+    let mut h = fluctlb::analysis::NormalHistogram::default();
     let sigma = (run.kt_l / run.rho_l).sqrt();
-    let mut total = 0u64;
     for _ in 0..60 {
         run.fluid.run(20).unwrap();
         run.fluid.for_each_fluid_node(|v| {
             let (r, j) = v.rho_j();
             for ja in j {
-                let z = ja / r / sigma;
-                let bin = if z < -3.0 {
-                    0
-                } else if z >= 3.0 {
-                    25
-                } else {
-                    1 + ((z + 3.0) / 0.25) as usize
-                };
-                counts[bin] += 1;
-                total += 1;
+                h.add(ja / r / sigma);
             }
         });
     }
-    let cdf = |z: f64| 0.5 * (1.0 + erf(z / 2f64.sqrt()));
-    let mut chi2 = 0.0;
-    for (b, &c) in counts.iter().enumerate() {
-        let p = match b {
-            0 => cdf(-3.0),
-            25 => 1.0 - cdf(3.0),
-            _ => cdf(-3.0 + 0.25 * b as f64) - cdf(-3.0 + 0.25 * (b - 1) as f64),
-        };
-        let e = p * total as f64;
-        chi2 += (c as f64 - e).powi(2) / e;
-    }
+    let chi2 = h.chi2();
     println!("Maxwell histogram: chi2 = {chi2:.1} for 25 degrees of freedom");
     assert!(chi2 < 25.0 + 5.0 * 50f64.sqrt(), "chi2 = {chi2}");
-}
-
-/// Error function: Maclaurin series for |x| < 2.5, continued fraction of erfc beyond
-/// (accurate to ~1e-12 on the range used).
-fn erf(x: f64) -> f64 {
-    if x.abs() < 2.5 {
-        // Maclaurin series.
-        let mut term = x;
-        let mut sum = x;
-        let x2 = x * x;
-        for n in 1..200 {
-            term *= -x2 / n as f64;
-            let add = term / (2 * n + 1) as f64;
-            sum += add;
-            if add.abs() < 1e-17 {
-                break;
-            }
-        }
-        sum * 2.0 / std::f64::consts::PI.sqrt()
-    } else {
-        // Continued fraction for erfc (Lentz), converges fast for |x| ≥ 2.5.
-        let ax = x.abs();
-        let mut f = ax;
-        for n in (1..60).rev() {
-            f = ax + (n as f64 / 2.0) / f;
-        }
-        let erfc = (-ax * ax).exp() / (f * std::f64::consts::PI.sqrt());
-        x.signum() * (1.0 - erfc)
-    }
 }

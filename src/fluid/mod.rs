@@ -78,54 +78,25 @@ impl RowScratch {
     }
 }
 
-/// `[f(0), f(1), …, f(18)]` as a literal, so that the 19 values stay in registers (an index
+/// `[f(i₀), f(i₁), …]` as an array literal, so that the values stay in registers (an index
 /// loop over a stack array defeats that).
-macro_rules! per_direction {
-    ($f:expr) => {
-        [
-            $f(0),
-            $f(1),
-            $f(2),
-            $f(3),
-            $f(4),
-            $f(5),
-            $f(6),
-            $f(7),
-            $f(8),
-            $f(9),
-            $f(10),
-            $f(11),
-            $f(12),
-            $f(13),
-            $f(14),
-            $f(15),
-            $f(16),
-            $f(17),
-            $f(18),
-        ]
+macro_rules! indexed {
+    ($f:expr; $($i:literal)*) => {
+        [$($f($i)),*]
     };
 }
 
-/// Same for the NOISY = 15 thermalised modes.
+/// [`indexed!`] over the 19 directions.
+macro_rules! per_direction {
+    ($f:expr) => {
+        indexed!($f; 0 1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16 17 18)
+    };
+}
+
+/// [`indexed!`] over the NOISY = 15 thermalised modes.
 macro_rules! per_noisy_mode {
     ($f:expr) => {
-        [
-            $f(0),
-            $f(1),
-            $f(2),
-            $f(3),
-            $f(4),
-            $f(5),
-            $f(6),
-            $f(7),
-            $f(8),
-            $f(9),
-            $f(10),
-            $f(11),
-            $f(12),
-            $f(13),
-            $f(14),
-        ]
+        indexed!($f; 0 1 2 3 4 5 6 7 8 9 10 11 12 13 14)
     };
 }
 

@@ -200,9 +200,11 @@ fn total_momentum_conserved_for_k_1_2_5() {
         let mut s = ideal_gas(k, 200, 0.5, 3);
         let p0 = s.total_momentum();
         let scale = (1728.0f64 * 1e-2).sqrt() * 2.0;
+        let mut worst = 0.0f64;
         for step in 0..(100 * k) {
             s.step().unwrap();
             let p = s.total_momentum();
+            worst = worst.max((0..3).map(|a| (p[a] - p0[a]).abs()).fold(0.0, f64::max) / scale);
             for a in 0..3 {
                 assert!(
                     (p[a] - p0[a]).abs() < 1e-12 * scale,
@@ -211,7 +213,37 @@ fn total_momentum_conserved_for_k_1_2_5() {
                 );
             }
         }
+        println!("k={k}: largest momentum drift {worst:.1e} of sqrt(N m kT)");
     }
+}
+
+/// Γτ/(ρa³) above 0.3 warns (particle temperature off by ≳ 1 %), above 2 is refused; a time
+/// step that does not divide τ is refused.
+#[test]
+fn friction_and_time_step_checks() {
+    let fl = fluid([4, 4, 4], 0.0, 1);
+    let c = |friction: f64, dt: f64| {
+        Coupling::new(
+            &fl,
+            CouplingParams {
+                friction,
+                dt,
+                ..Default::default()
+            },
+        )
+    };
+    assert!(c(0.2, 0.1).unwrap().warnings().is_empty());
+    let warn = c(2.0, 0.1).unwrap(); // Γτ/(ρa³) = 2.0·0.2/1
+    assert!(
+        warn.warnings()[0].contains("0.500 > 0.3"),
+        "{:?}",
+        warn.warnings()
+    );
+    let e = c(11.0, 0.1).unwrap_err().to_string();
+    assert!(e.contains("friction = 11") && e.contains("unstable"), "{e}");
+    let e = c(0.2, 0.07).unwrap_err().to_string();
+    assert!(e.contains("dt = 0.07") && e.contains("whole number"), "{e}");
+    assert_eq!(c(0.2, 0.04).unwrap().steps_per_lb(), 5);
 }
 
 /// Particle temperature m⟨v_α²⟩ = k_BT from full-step velocities (physics.md §7), within 2 %,

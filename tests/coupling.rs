@@ -235,7 +235,7 @@ fn friction_and_time_step_checks() {
     assert!(c(0.2, 0.1).unwrap().warnings().is_empty());
     let warn = c(2.0, 0.1).unwrap(); // Γτ/(ρa³) = 2.0·0.2/1
     assert!(
-        warn.warnings()[0].contains("0.500 > 0.3"),
+        warn.warnings()[0].contains("0.400 > 0.3"),
         "{:?}",
         warn.warnings()
     );

@@ -34,8 +34,8 @@ impl Kernel {
     }
 }
 
-/// Million lattice-node updates per second of a cubic `size`³ fluid on `threads` threads,
-/// timed over at least `min_seconds` after two warm-up steps.
+/// Million lattice-node updates per second of a cubic `size`³ fluid on `threads` threads:
+/// the best of three segments of `min_seconds`/3 each, after two warm-up steps.
 pub fn mlups(size: usize, threads: usize, kernel: Kernel, min_seconds: f64) -> Result<f64> {
     let (kt, noise) = match kernel {
         Kernel::Deterministic => (0.0, NoiseKind::Uniform),
@@ -49,16 +49,22 @@ pub fn mlups(size: usize, threads: usize, kernel: Kernel, min_seconds: f64) -> R
     })?;
     fluid.set_threads(threads)?;
     fluid.run(2)?;
-    let mut steps = 0u64;
-    let t0 = Instant::now();
-    let mut batch = 1u64;
-    while t0.elapsed().as_secs_f64() < min_seconds {
-        fluid.run(batch)?;
-        steps += batch;
-        batch = (batch * 2).min(64);
+    // Best of three timed segments (as the copy bandwidth is the best of five): on a shared
+    // machine the slowest segments measure the neighbours, not the kernel.
+    let mut best = 0.0f64;
+    for _ in 0..3 {
+        let mut steps = 0u64;
+        let t0 = Instant::now();
+        let mut batch = 1u64;
+        while t0.elapsed().as_secs_f64() < min_seconds / 3.0 {
+            fluid.run(batch)?;
+            steps += batch;
+            batch = (batch * 2).min(64);
+        }
+        let dt = t0.elapsed().as_secs_f64();
+        best = best.max((size * size * size) as f64 * steps as f64 / dt / 1e6);
     }
-    let dt = t0.elapsed().as_secs_f64();
-    Ok((size * size * size) as f64 * steps as f64 / dt / 1e6)
+    Ok(best)
 }
 
 /// Copy bandwidth (GB/s, counting read + write) of `threads` threads over two buffers of

@@ -3,12 +3,13 @@
 //! Storage: post-collision populations n*(x, t−1) as a structure of arrays of x-rows, the 19
 //! direction rows of one (y, z) side by side: index ((z·ny + y)·19 + i)·nx + x. A step writes
 //! one contiguous block per row and reads nine neighbouring blocks, few enough streams for the
-//! hardware prefetchers. A step pulls
-//! n_i(x, t) = n*_i(x − c_i, t−1) row by row into a small buffer (periodic wrap; bounced links
-//! patched from a precomputed table), collides every node of the row, and writes the row of the
-//! other grid. z-planes are independent, so rayon splits them over threads; the random numbers
-//! depend only on (seed, step, global node), so the result is bitwise the same for any split.
-//! Traffic: 19 doubles read + 19 written = 304 B per node update.
+//! hardware prefetchers. A step pulls n_i(x, t) = n*_i(x − c_i, t−1) row by row: rows away
+//! from walls read their sources in place (±x directions from a copy padded with the periodic
+//! neighbours), rows next to a wall or solid are gathered into a buffer and their bounced links
+//! patched from a precomputed table; the row is collided eight nodes at a time and written to
+//! the other grid. z-planes are independent, so rayon splits them over threads; the random
+//! numbers depend only on (seed, step, global node), so the result is bitwise the same for any
+//! split. Traffic: 19 doubles read + 19 written = 304 B per node update.
 
 pub mod boundaries;
 pub mod collision;
@@ -243,7 +244,8 @@ impl Fluid {
                 "needs at least one fluid node",
             ));
         }
-        // Nodes that turn solid lose their fluid; nodes that turn fluid start at rest.
+        // Nodes that turn solid lose their fluid; nodes that turn fluid start from the near-rest
+        // populations solid nodes carry (rest equilibrium plus one step of noise).
         self.walls.solid = mask;
         self.rebuild_geometry()
     }

@@ -8,6 +8,20 @@ fn bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_fluctlb"))
 }
 
+/// `fluctlb run CONFIG --out OUT --quiet`.
+fn run_cfg(cfg: &std::path::Path, out: &std::path::Path) -> std::process::Output {
+    bin()
+        .args([
+            "run",
+            cfg.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--quiet",
+        ])
+        .output()
+        .unwrap()
+}
+
 fn tmpdir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("fluctlb_cli_{name}_{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
@@ -37,16 +51,7 @@ output_every = 4
 "#,
     )
     .unwrap();
-    let out = bin()
-        .args([
-            "run",
-            cfg.to_str().unwrap(),
-            "--out",
-            d.join("o").to_str().unwrap(),
-            "--quiet",
-        ])
-        .output()
-        .unwrap();
+    let out = run_cfg(&cfg, &d.join("o"));
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success(),
@@ -113,16 +118,7 @@ fn config_errors_name_key_value_and_range() {
     for (i, (text, parts)) in cases.iter().enumerate() {
         let cfg = d.join(format!("c{i}.toml"));
         std::fs::write(&cfg, text).unwrap();
-        let out = bin()
-            .args([
-                "run",
-                cfg.to_str().unwrap(),
-                "--out",
-                d.join("o").to_str().unwrap(),
-                "--quiet",
-            ])
-            .output()
-            .unwrap();
+        let out = run_cfg(&cfg, &d.join("o"));
         assert!(!out.status.success());
         let err = String::from_utf8_lossy(&out.stderr);
         for p in *parts {
@@ -179,16 +175,7 @@ fn particle_runs_write_csv_and_vacf() {
         )
         .unwrap();
         let o = d.join(name);
-        let out = bin()
-            .args([
-                "run",
-                cfg.to_str().unwrap(),
-                "--out",
-                o.to_str().unwrap(),
-                "--quiet",
-            ])
-            .output()
-            .unwrap();
+        let out = run_cfg(&cfg, &o);
         let stdout = String::from_utf8_lossy(&out.stdout);
         assert!(
             out.status.success(),
@@ -239,16 +226,7 @@ fn particle_config_errors_are_named() {
             format!("[fluid]\nshape = [8, 8, 8]\nviscosity = 0.1\n[particles]\n{p}"),
         )
         .unwrap();
-        let out = bin()
-            .args([
-                "run",
-                cfg.to_str().unwrap(),
-                "--out",
-                d.join("o").to_str().unwrap(),
-                "--quiet",
-            ])
-            .output()
-            .unwrap();
+        let out = run_cfg(&cfg, &d.join("o"));
         assert!(!out.status.success(), "case {i} accepted");
         let err = String::from_utf8_lossy(&out.stderr);
         for part in *parts {

@@ -19,6 +19,17 @@ fn fluid(shape: [usize; 3], kt: f64, seed: u64) -> Fluid {
     .unwrap()
 }
 
+/// Particles with positions and velocities only (ids = index, global Γ, all coupled).
+fn plain<'a>(positions: &'a [[f64; 3]], velocities: &'a [[f64; 3]]) -> Particles<'a> {
+    Particles {
+        positions,
+        velocities,
+        ids: None,
+        friction: None,
+        coupled: None,
+    }
+}
+
 fn one(pos: [f64; 3], vel: [f64; 3]) -> ([[f64; 3]; 1], [[f64; 3]; 1]) {
     ([pos], [vel])
 }
@@ -41,18 +52,7 @@ fn drag_in_a_fluid_at_rest_is_exact() {
         let (r, v) = one(pos, [0.3, -0.1, 0.05]);
         let mut f = [[0.0; 3]];
         let before = fl.pending_momentum();
-        c.forces(
-            &mut fl,
-            Particles {
-                positions: &r,
-                velocities: &v,
-                ids: None,
-                friction: None,
-                coupled: None,
-            },
-            &mut f,
-        )
-        .unwrap();
+        c.forces(&mut fl, plain(&r, &v), &mut f).unwrap();
         let after = fl.pending_momentum();
         for a in 0..3 {
             assert!((f[0][a] + 2.5 * v[0][a]).abs() < 1e-15, "force {a}");
@@ -81,18 +81,7 @@ fn co_moving_particle_feels_no_force() {
     .unwrap();
     let (r, v) = one([1.7, 0.1, 2.95], u0);
     let mut f = [[1.0; 3]];
-    c.forces(
-        &mut fl,
-        Particles {
-            positions: &r,
-            velocities: &v,
-            ids: None,
-            friction: None,
-            coupled: None,
-        },
-        &mut f,
-    )
-    .unwrap();
+    c.forces(&mut fl, plain(&r, &v), &mut f).unwrap();
     assert!(f[0].iter().all(|x| x.abs() < 1e-15), "{:?}", f[0]);
 }
 
@@ -128,18 +117,7 @@ fn interpolation_and_spreading_are_adjoint() {
         fl.run(30).unwrap();
         let (r, v) = one(*pos, [0.1 * k as f64, -0.2, 0.3]);
         let mut f = [[0.0; 3]];
-        c.forces(
-            &mut fl,
-            Particles {
-                positions: &r,
-                velocities: &v,
-                ids: None,
-                friction: None,
-                coupled: None,
-            },
-            &mut f,
-        )
-        .unwrap();
+        c.forces(&mut fl, plain(&r, &v), &mut f).unwrap();
         let ur: Vec<f64> = (0..3).map(|a| v[0][a] + f[0][a] / 1.5).collect();
         let mut lhs = 0.0;
         for x in 0..nx {

@@ -9,7 +9,7 @@ BIN   := target/release/fluctlb
 VENV  := .venv
 PY    := $(VENV)/bin/python
 
-.PHONY: all build run run-fluid test test-rust test-long lint smoke bench clean
+.PHONY: all build run run-fluid test test-rust test-long python test-python lint smoke bench clean
 
 all: build
 
@@ -30,7 +30,14 @@ run: build $(VENV)/.installed
 run-fluid: build
 	$(BIN) run examples/fluid_demo.toml --out out/demo
 
-test: build $(VENV)/.installed test-rust lint smoke
+test: build $(VENV)/.installed test-rust python test-python lint smoke
+
+# The Python package: fluctlb._native built by maturin (release) and installed editable into .venv.
+python: $(VENV)/.installed
+	VIRTUAL_ENV=$(abspath $(VENV)) $(VENV)/bin/maturin develop --release --locked --quiet
+
+test-python: python build
+	$(VENV)/bin/python -m pytest -q tests/python
 
 # The flagship pipeline in seconds: CLI with particles, vacf.csv, the plot.
 smoke: build $(VENV)/.installed
@@ -46,10 +53,11 @@ test-long: build
 	$(CARGO) test --release --locked -- --ignored
 
 lint: $(VENV)/.installed
-	$(VENV)/bin/ruff check examples
-	$(VENV)/bin/ruff format --check examples
+	$(VENV)/bin/ruff check examples python tests/python
+	$(VENV)/bin/ruff format --check examples python tests/python
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --release --locked --all-targets -- -D warnings
+	$(CARGO) clippy --release --locked --lib --features python -- -D warnings
 	RUSTDOCFLAGS="-D warnings" $(CARGO) doc --release --locked --no-deps
 
 bench: build

@@ -46,6 +46,8 @@ pub mod fluid;
 pub mod io;
 pub mod lattice;
 pub mod md;
+#[cfg(feature = "python")]
+pub mod python;
 pub mod rng;
 pub mod units;
 

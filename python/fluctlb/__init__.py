@@ -1,0 +1,25 @@
+"""fluctlb: a fluctuating lattice Boltzmann solvent for molecular dynamics.
+
+Keyword arguments are in MD units, as in the Rust engine; fields are numpy arrays with x slowest.
+"""
+
+from ._errors import (
+    ConfigError,
+    FluctlbError,
+    FluctlbIOError,
+    ParameterError,
+    UnstableError,
+)
+from ._native import D3Q19_VELOCITIES, D3Q19_WEIGHTS, Coupling, Fluid
+
+__all__ = [
+    "D3Q19_VELOCITIES",
+    "D3Q19_WEIGHTS",
+    "ConfigError",
+    "Coupling",
+    "FluctlbError",
+    "FluctlbIOError",
+    "Fluid",
+    "ParameterError",
+    "UnstableError",
+]

@@ -10,7 +10,7 @@ from ._errors import (
     ParameterError,
     UnstableError,
 )
-from ._native import D3Q19_VELOCITIES, D3Q19_WEIGHTS, Coupling, Fluid
+from ._native import D3Q19_VELOCITIES, D3Q19_WEIGHTS, Coupling, Fluid, System
 
 __all__ = [
     "D3Q19_VELOCITIES",
@@ -21,5 +21,6 @@ __all__ = [
     "FluctlbIOError",
     "Fluid",
     "ParameterError",
+    "System",
     "UnstableError",
 ]

@@ -374,6 +374,7 @@ impl PyCoupling {
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyFluid>()?;
     m.add_class::<PyCoupling>()?;
+    m.add_class::<PySystem>()?;
     let vel: Vec<f64> = C.iter().flat_map(|c| c.map(f64::from)).collect();
     m.add(
         "D3Q19_VELOCITIES",
@@ -381,4 +382,256 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     )?;
     m.add("D3Q19_WEIGHTS", PyArray1::from_slice(m.py(), &W))?;
     Ok(())
+}
+
+/// A one-node fluid that holds the place of the user's `Fluid` inside a `System` between calls
+/// (the Python `Fluid` object owns the real one; `System` swaps it in for each call).
+fn placeholder() -> PyResult<Fluid> {
+    Fluid::new(FluidParams {
+        shape: [1, 1, 1],
+        ..Default::default()
+    })
+    .map_err(to_pyerr)
+}
+
+/// The native MD (velocity Verlet, LB coupling between the half kicks) on a `Fluid`.
+#[pyclass(name = "System", module = "fluctlb._native")]
+pub struct PySystem {
+    fluid: Py<PyFluid>,
+    inner: crate::md::System,
+    /// Set once numpy views of the particle arrays exist: the arrays must not move then.
+    exported: bool,
+}
+
+impl PySystem {
+    /// Run `f` with the user's fluid swapped into the engine.
+    fn with_fluid<R>(&mut self, py: Python<'_>, f: impl FnOnce(&mut crate::md::System) -> R) -> R {
+        let mut pf = self.fluid.borrow_mut(py);
+        std::mem::swap(
+            self.inner.fluid_mut().expect("lattice solvent"),
+            &mut pf.inner,
+        );
+        let r = f(&mut self.inner);
+        std::mem::swap(
+            self.inner.fluid_mut().expect("lattice solvent"),
+            &mut pf.inner,
+        );
+        r
+    }
+}
+
+#[pymethods]
+impl PySystem {
+    #[new]
+    #[pyo3(signature = (fluid, dt, friction, kT=None, seed=0, noise="gaussian"))]
+    #[allow(non_snake_case)]
+    fn new(
+        py: Python<'_>,
+        fluid: Bound<'_, PyFluid>,
+        dt: f64,
+        friction: f64,
+        kT: Option<f64>,
+        seed: u64,
+        noise: &str,
+    ) -> PyResult<Self> {
+        let params = CouplingParams {
+            friction,
+            dt,
+            kt: kT,
+            seed,
+            noise: NoiseKind::parse(noise, "noise").map_err(to_pyerr)?,
+        };
+        // Validate first, so that an error leaves the user's fluid where it is.
+        Coupling::new(&fluid.borrow().inner, params.clone()).map_err(to_pyerr)?;
+        let real = std::mem::replace(&mut fluid.borrow_mut().inner, placeholder()?);
+        let mut inner = crate::md::System::new(real, params).map_err(to_pyerr)?;
+        // The engine keeps a placeholder; the Python Fluid keeps the real fluid.
+        std::mem::swap(
+            inner.fluid_mut().expect("lattice solvent"),
+            &mut fluid.borrow_mut().inner,
+        );
+        let _ = py;
+        Ok(PySystem {
+            fluid: fluid.unbind(),
+            inner,
+            exported: false,
+        })
+    }
+
+    /// Add particles from (N, 3) positions (and velocities); `masses` and `types` scalars or (N,).
+    #[pyo3(signature = (positions, velocities=None, masses=1.0, types=0))]
+    fn add_particles(
+        &mut self,
+        positions: PyReadonlyArray2<'_, f64>,
+        velocities: Option<PyReadonlyArray2<'_, f64>>,
+        masses: f64,
+        types: usize,
+    ) -> PyResult<Vec<usize>> {
+        if self.exported {
+            return Err(param_err(
+                "add_particles",
+                "called after positions/velocities/forces were read",
+                "add all particles before taking numpy views of the particle arrays",
+            ));
+        }
+        let r = rows3("positions", &positions)?;
+        let v: Vec<[f64; 3]> = match &velocities {
+            Some(a) => {
+                let v = rows3("velocities", a)?;
+                if v.len() != r.len() {
+                    return Err(param_err(
+                        "velocities",
+                        format!("length {}", v.len()),
+                        &format!("must equal the number of positions {}", r.len()),
+                    ));
+                }
+                v.to_vec()
+            }
+            None => vec![[0.0; 3]; r.len()],
+        };
+        r.iter()
+            .zip(&v)
+            .map(|(ri, vi)| {
+                self.inner
+                    .add_particle(types, masses, *ri, *vi)
+                    .map_err(to_pyerr)
+            })
+            .collect()
+    }
+
+    /// WCA (default) or shifted LJ between all particles.
+    #[pyo3(signature = (epsilon=1.0, sigma=1.0, cutoff=None))]
+    fn set_pair(&mut self, epsilon: f64, sigma: f64, cutoff: Option<f64>) -> PyResult<()> {
+        let mut p = crate::md::forces::PairPotential::wca(epsilon, sigma);
+        if let Some(c) = cutoff {
+            p.cutoff = c;
+        }
+        self.inner.set_pair(p).map_err(to_pyerr)
+    }
+
+    /// Bonds from an (M, 2) integer array: kind "fene" or "harmonic" with k and r0.
+    #[pyo3(signature = (pairs, kind="fene", k=30.0, r0=1.5))]
+    fn add_bonds(
+        &mut self,
+        pairs: PyReadonlyArray2<'_, i64>,
+        kind: &str,
+        k: f64,
+        r0: f64,
+    ) -> PyResult<()> {
+        use crate::md::forces::BondKind;
+        let b = match kind {
+            "fene" => BondKind::Fene { k, r0 },
+            "harmonic" => BondKind::Harmonic { k, r0 },
+            other => return Err(param_err("kind", other, "one of \"fene\", \"harmonic\"")),
+        };
+        let a = pairs.as_array();
+        if a.ncols() != 2 {
+            return Err(param_err(
+                "pairs",
+                format!("shape {:?}", pairs.shape()),
+                "must have shape (M, 2)",
+            ));
+        }
+        for row in a.rows() {
+            let (i, j) = (row[0], row[1]);
+            if i < 0 || j < 0 {
+                return Err(param_err(
+                    "pairs",
+                    format!("({i}, {j})"),
+                    "indices must be >= 0",
+                ));
+            }
+            self.inner
+                .add_bond(i as usize, j as usize, b)
+                .map_err(to_pyerr)?;
+        }
+        Ok(())
+    }
+
+    /// `n` MD steps with the GIL released (Ctrl-C between chunks); `progress` shows a bar.
+    #[pyo3(signature = (n, progress=false))]
+    fn run(&mut self, py: Python<'_>, n: u64, progress: bool) -> PyResult<()> {
+        let bar = if progress {
+            indicatif::ProgressBar::new(n)
+        } else {
+            indicatif::ProgressBar::hidden()
+        };
+        let chunk = 1000u64; // MD steps between Ctrl-C checks
+        let mut left = n;
+        while left > 0 {
+            let k = left.min(chunk);
+            let fluid = self.fluid.clone_ref(py);
+            let mut pf = fluid.borrow_mut(py);
+            let sys = &mut self.inner;
+            std::mem::swap(sys.fluid_mut().expect("lattice solvent"), &mut pf.inner);
+            let r = py.detach(|| sys.run(k));
+            std::mem::swap(sys.fluid_mut().expect("lattice solvent"), &mut pf.inner);
+            drop(pf);
+            r.map_err(to_pyerr)?;
+            bar.inc(k);
+            left -= k;
+            py.check_signals()?;
+        }
+        bar.finish_and_clear();
+        Ok(())
+    }
+
+    fn __len__(&self) -> usize {
+        self.inner.len()
+    }
+
+    /// Read-only numpy view (N, 3) of the live positions (wrapped into the box).
+    #[getter]
+    fn positions<'py>(slf: Bound<'py, Self>) -> PyResult<Bound<'py, PyAny>> {
+        view(slf, |s| &s.positions)
+    }
+    /// Read-only numpy view (N, 3) of the live (full-step) velocities.
+    #[getter]
+    fn velocities<'py>(slf: Bound<'py, Self>) -> PyResult<Bound<'py, PyAny>> {
+        view(slf, |s| &s.velocities)
+    }
+    /// Read-only numpy view (N, 3) of the conservative + external forces of the last step.
+    #[getter]
+    fn forces<'py>(slf: Bound<'py, Self>) -> PyResult<Bound<'py, PyAny>> {
+        view(slf, |s| &s.forces)
+    }
+
+    fn particle_temperature(&self) -> f64 {
+        self.inner.particle_temperature()
+    }
+
+    /// Conserved total momentum of fluid + particles.
+    fn total_momentum(&mut self, py: Python<'_>) -> (f64, f64, f64) {
+        let p = self.with_fluid(py, |s| s.total_momentum());
+        (p[0], p[1], p[2])
+    }
+
+    #[getter]
+    fn fluid(&self, py: Python<'_>) -> Py<PyFluid> {
+        self.fluid.clone_ref(py)
+    }
+}
+
+/// A read-only numpy array viewing one of the system's particle arrays; it keeps the System
+/// alive, and the System refuses to add particles (which would move the arrays) from then on.
+fn view<'py>(
+    slf: Bound<'py, PySystem>,
+    which: fn(&crate::md::System) -> &Vec<[f64; 3]>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let (ptr, n) = {
+        let mut me = slf.borrow_mut();
+        me.exported = true;
+        let v = which(&me.inner);
+        (v.as_ptr() as *const f64, v.len())
+    };
+    // SAFETY: the Vec lives inside the pyclass object passed as the array's base, so it outlives
+    // the view; `exported` stops add_particles from reallocating it; nothing else resizes it.
+    let arr = unsafe {
+        let a = numpy::ndarray::ArrayView2::from_shape_ptr((n, 3), ptr);
+        numpy::PyArray2::borrow_from_array(&a, slf.into_any())
+    };
+    let kw = pyo3::types::PyDict::new(arr.py());
+    kw.set_item("write", false)?;
+    arr.call_method("setflags", (), Some(&kw))?;
+    Ok(arr.into_any())
 }

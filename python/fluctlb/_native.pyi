@@ -1,0 +1,104 @@
+"""Type stub of the native module fluctlb._native (pyo3). Units: MD units throughout."""
+
+from typing import Optional
+
+import numpy as np
+import numpy.typing as npt
+
+D3Q19_VELOCITIES: npt.NDArray[np.float64]  # (19, 3), the direction order of `populations`
+D3Q19_WEIGHTS: npt.NDArray[np.float64]  # (19,)
+
+class Fluid:
+    def __init__(
+        self,
+        shape: tuple[int, int, int],
+        agrid: float = 1.0,
+        tau: float = 1.0,
+        density: float = 1.0,
+        viscosity: float = 1.0 / 6.0,
+        bulk_viscosity: Optional[float] = None,
+        kT: float = 0.0,
+        seed: int = 0,
+        force_density: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        ghost_modes: str = "zero",
+        noise: str = "gaussian",
+        threads: int = 0,
+    ) -> None: ...
+    def step(self, n: int = 1) -> None: ...
+    @property
+    def shape(self) -> tuple[int, int, int]: ...
+    @property
+    def steps_done(self) -> int: ...
+    @property
+    def density(self) -> npt.NDArray[np.float64]: ...  # (nx, ny, nz)
+    @property
+    def velocity(self) -> npt.NDArray[np.float64]: ...  # (nx, ny, nz, 3)
+    @property
+    def pressure_tensor(self) -> npt.NDArray[np.float64]: ...  # (nx, ny, nz, 3, 3)
+    @property
+    def populations(self) -> npt.NDArray[np.float64]: ...  # (nx, ny, nz, 19), a copy
+    @populations.setter
+    def populations(self, value: npt.NDArray[np.float64]) -> None: ...
+    @property
+    def warnings(self) -> list[str]: ...
+    def total_mass(self) -> float: ...
+    def total_momentum(self) -> tuple[float, float, float]: ...
+    def pending_momentum(self) -> tuple[float, float, float]: ...
+    def kinetic_temperature(self) -> float: ...
+    def add_wall(self, face: str, velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None: ...
+    def set_solid(self, mask: npt.NDArray[np.bool_]) -> None: ...
+
+class Coupling:
+    def __init__(
+        self,
+        fluid: Fluid,
+        friction: float,
+        dt: float,
+        kT: Optional[float] = None,
+        seed: int = 0,
+        noise: str = "gaussian",
+    ) -> None: ...
+    def forces(
+        self,
+        positions: npt.NDArray[np.float64],
+        velocities: npt.NDArray[np.float64],
+        ids: Optional[npt.NDArray[np.uint64]] = None,
+        friction: Optional[npt.NDArray[np.float64]] = None,
+    ) -> npt.NDArray[np.float64]: ...
+    def end_step(self) -> bool: ...
+    @property
+    def steps_per_lb(self) -> int: ...
+    @property
+    def warnings(self) -> list[str]: ...
+
+class System:
+    def __init__(
+        self,
+        fluid: Fluid,
+        dt: float,
+        friction: float,
+        kT: Optional[float] = None,
+        seed: int = 0,
+        noise: str = "gaussian",
+    ) -> None: ...
+    def add_particles(
+        self,
+        positions: npt.NDArray[np.float64],
+        velocities: Optional[npt.NDArray[np.float64]] = None,
+        masses: float = 1.0,
+        types: int = 0,
+    ) -> list[int]: ...
+    def set_pair(self, epsilon: float = 1.0, sigma: float = 1.0, cutoff: Optional[float] = None) -> None: ...
+    def add_bonds(self, pairs: npt.NDArray[np.int64], kind: str = "fene", k: float = 30.0, r0: float = 1.5) -> None: ...
+    def run(self, n: int, progress: bool = False) -> None: ...
+    def __len__(self) -> int: ...
+    @property
+    def positions(self) -> npt.NDArray[np.float64]: ...  # read-only live view (N, 3)
+    @property
+    def velocities(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def forces(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def fluid(self) -> Fluid: ...
+    def particle_temperature(self) -> float: ...
+    def total_momentum(self) -> tuple[float, float, float]: ...

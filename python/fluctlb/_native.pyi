@@ -1,11 +1,11 @@
 """Type stub of the native module fluctlb._native (pyo3). Units: MD units throughout."""
 
-from typing import Optional
-
 import numpy as np
 import numpy.typing as npt
 
-D3Q19_VELOCITIES: npt.NDArray[np.float64]  # (19, 3), the direction order of `populations`
+D3Q19_VELOCITIES: npt.NDArray[
+    np.float64
+]  # (19, 3), the direction order of `populations`
 D3Q19_WEIGHTS: npt.NDArray[np.float64]  # (19,)
 
 class Fluid:
@@ -16,7 +16,7 @@ class Fluid:
         tau: float = 1.0,
         density: float = 1.0,
         viscosity: float = 1.0 / 6.0,
-        bulk_viscosity: Optional[float] = None,
+        bulk_viscosity: float | None = None,
         kT: float = 0.0,
         seed: int = 0,
         force_density: tuple[float, float, float] = (0.0, 0.0, 0.0),
@@ -45,7 +45,9 @@ class Fluid:
     def total_momentum(self) -> tuple[float, float, float]: ...
     def pending_momentum(self) -> tuple[float, float, float]: ...
     def kinetic_temperature(self) -> float: ...
-    def add_wall(self, face: str, velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None: ...
+    def add_wall(
+        self, face: str, velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    ) -> None: ...
     def set_solid(self, mask: npt.NDArray[np.bool_]) -> None: ...
 
 class Coupling:
@@ -54,7 +56,7 @@ class Coupling:
         fluid: Fluid,
         friction: float,
         dt: float,
-        kT: Optional[float] = None,
+        kT: float | None = None,
         seed: int = 0,
         noise: str = "gaussian",
     ) -> None: ...
@@ -62,8 +64,8 @@ class Coupling:
         self,
         positions: npt.NDArray[np.float64],
         velocities: npt.NDArray[np.float64],
-        ids: Optional[npt.NDArray[np.uint64]] = None,
-        friction: Optional[npt.NDArray[np.float64]] = None,
+        ids: npt.NDArray[np.uint64] | None = None,
+        friction: npt.NDArray[np.float64] | None = None,
     ) -> npt.NDArray[np.float64]: ...
     def end_step(self) -> bool: ...
     @property
@@ -77,19 +79,27 @@ class System:
         fluid: Fluid,
         dt: float,
         friction: float,
-        kT: Optional[float] = None,
+        kT: float | None = None,
         seed: int = 0,
         noise: str = "gaussian",
     ) -> None: ...
     def add_particles(
         self,
         positions: npt.NDArray[np.float64],
-        velocities: Optional[npt.NDArray[np.float64]] = None,
+        velocities: npt.NDArray[np.float64] | None = None,
         masses: float = 1.0,
         types: int = 0,
     ) -> list[int]: ...
-    def set_pair(self, epsilon: float = 1.0, sigma: float = 1.0, cutoff: Optional[float] = None) -> None: ...
-    def add_bonds(self, pairs: npt.NDArray[np.int64], kind: str = "fene", k: float = 30.0, r0: float = 1.5) -> None: ...
+    def set_pair(
+        self, epsilon: float = 1.0, sigma: float = 1.0, cutoff: float | None = None
+    ) -> None: ...
+    def add_bonds(
+        self,
+        pairs: npt.NDArray[np.int64],
+        kind: str = "fene",
+        k: float = 30.0,
+        r0: float = 1.5,
+    ) -> None: ...
     def run(self, n: int, progress: bool = False) -> None: ...
     def __len__(self) -> int: ...
     @property

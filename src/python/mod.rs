@@ -45,6 +45,20 @@ fn param_err(name: &str, value: impl std::fmt::Display, valid: &str) -> PyErr {
     to_pyerr(Error::param(name, value, valid))
 }
 
+/// A float64 2-d numpy array from any object, or a `TypeError` naming the argument, the type,
+/// shape and dtype it got (no silent conversion of other dtypes).
+fn array2<'py>(name: &str, obj: &Bound<'py, PyAny>) -> PyResult<PyReadonlyArray2<'py, f64>> {
+    obj.extract::<PyReadonlyArray2<'py, f64>>().map_err(|_| {
+        let attr = |a: &str| obj.getattr(a).and_then(|v| v.str().map(|s| s.to_string())).unwrap_or_else(|_| "?".into());
+        let ty = obj.get_type().name().map(|n| n.to_string()).unwrap_or_else(|_| "?".into());
+        pyo3::exceptions::PyTypeError::new_err(format!(
+            "{name} must be a float64 numpy array of shape (N, 3); got {ty} with shape {} and dtype {}",
+            attr("shape"),
+            attr("dtype")
+        ))
+    })
+}
+
 /// An (N, 3) float64 C-contiguous array as a slice of [f64; 3], or a clear error naming it.
 fn rows3<'a>(name: &str, a: &'a PyReadonlyArray2<'_, f64>) -> PyResult<&'a [[f64; 3]]> {
     let shape = a.shape();
@@ -105,9 +119,15 @@ impl PyFluid {
         Ok(PyFluid { inner })
     }
 
-    /// Advance `n` LB steps with the GIL released; Ctrl-C stops between chunks of steps.
-    #[pyo3(signature = (n=1))]
-    fn step(&mut self, py: Python<'_>, n: u64) -> PyResult<()> {
+    /// Advance `n` LB steps with the GIL released; Ctrl-C stops between chunks of steps;
+    /// `progress` shows a bar.
+    #[pyo3(signature = (n=1, progress=false))]
+    fn step(&mut self, py: Python<'_>, n: u64, progress: bool) -> PyResult<()> {
+        let bar = if progress {
+            indicatif::ProgressBar::new(n)
+        } else {
+            indicatif::ProgressBar::hidden()
+        };
         let chunk = (1u64 << 22) / self.inner.block().len() as u64 + 1;
         let mut left = n;
         while left > 0 {
@@ -115,8 +135,10 @@ impl PyFluid {
             let fluid = &mut self.inner;
             py.detach(|| fluid.run(k)).map_err(to_pyerr)?;
             left -= k;
+            bar.inc(k);
             py.check_signals()?;
         }
+        bar.finish_and_clear();
         Ok(())
     }
 
@@ -316,11 +338,15 @@ impl PyCoupling {
     fn forces<'py>(
         &self,
         py: Python<'py>,
-        positions: PyReadonlyArray2<'py, f64>,
-        velocities: PyReadonlyArray2<'py, f64>,
+        positions: &Bound<'py, PyAny>,
+        velocities: &Bound<'py, PyAny>,
         ids: Option<PyReadonlyArray1<'py, u64>>,
         friction: Option<PyReadonlyArray1<'py, f64>>,
     ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        let (positions, velocities) = (
+            array2("positions", positions)?,
+            array2("velocities", velocities)?,
+        );
         let r = rows3("positions", &positions)?;
         let v = rows3("velocities", &velocities)?;
         let ids_s = match &ids {
@@ -462,11 +488,13 @@ impl PySystem {
     #[pyo3(signature = (positions, velocities=None, masses=1.0, types=0))]
     fn add_particles(
         &mut self,
-        positions: PyReadonlyArray2<'_, f64>,
-        velocities: Option<PyReadonlyArray2<'_, f64>>,
+        positions: &Bound<'_, PyAny>,
+        velocities: Option<&Bound<'_, PyAny>>,
         masses: f64,
         types: usize,
     ) -> PyResult<Vec<usize>> {
+        let positions = array2("positions", positions)?;
+        let velocities = velocities.map(|v| array2("velocities", v)).transpose()?;
         if self.exported {
             return Err(param_err(
                 "add_particles",
@@ -584,6 +612,11 @@ impl PySystem {
     #[getter]
     fn positions<'py>(slf: Bound<'py, Self>) -> PyResult<Bound<'py, PyAny>> {
         view(slf, |s| &s.positions)
+    }
+    /// Read-only numpy view (N, 3) of the live positions without periodic wrapping (for MSDs).
+    #[getter]
+    fn unwrapped<'py>(slf: Bound<'py, Self>) -> PyResult<Bound<'py, PyAny>> {
+        view(slf, |s| &s.unwrapped)
     }
     /// Read-only numpy view (N, 3) of the live (full-step) velocities.
     #[getter]

@@ -137,8 +137,13 @@ def test_forces_checks_arrays():
         c.forces(np.zeros((5, 3)), np.zeros((4, 3)))
     with pytest.raises(ValueError, match="must be finite"):
         c.forces(np.full((1, 3), np.nan), np.zeros((1, 3)))
-    with pytest.raises(TypeError):
+    with pytest.raises(
+        TypeError,
+        match=r"positions must be a float64 .* shape \(2, 3\) and dtype float32",
+    ):
         c.forces(np.zeros((2, 3), dtype=np.float32), np.zeros((2, 3)))
+    with pytest.raises(TypeError, match="velocities must be a float64 .* got list"):
+        c.forces(np.zeros((2, 3)), [[0, 0, 0], [0, 0, 0]])
 
 
 @settings(max_examples=40, deadline=None)

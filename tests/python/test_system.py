@@ -33,6 +33,7 @@ def test_views_are_zero_copy_read_only_and_live():
     with pytest.raises(ValueError, match="add all particles before taking numpy views"):
         s.add_particles(np.zeros((1, 3)))
     assert len(s) == 50 and s.fluid is f
+    assert np.allclose(s.unwrapped % 10.0, s.positions)
 
 
 def test_momentum_and_temperature_through_system():

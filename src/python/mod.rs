@@ -317,13 +317,7 @@ impl PyCoupling {
         seed: u64,
         noise: &str,
     ) -> PyResult<Self> {
-        let params = CouplingParams {
-            friction,
-            dt,
-            kt: kT,
-            seed,
-            noise: NoiseKind::parse(noise, "noise").map_err(to_pyerr)?,
-        };
+        let params = coupling_params(friction, dt, kT, seed, noise)?;
         let inner = Coupling::new(&fluid.borrow().inner, params).map_err(to_pyerr)?;
         Ok(PyCoupling {
             fluid: fluid.unbind(),
@@ -410,6 +404,23 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     Ok(())
 }
 
+/// The coupling keywords shared by `Coupling` and `System`.
+fn coupling_params(
+    friction: f64,
+    dt: f64,
+    kt: Option<f64>,
+    seed: u64,
+    noise: &str,
+) -> PyResult<CouplingParams> {
+    Ok(CouplingParams {
+        friction,
+        dt,
+        kt,
+        seed,
+        noise: NoiseKind::parse(noise, "noise").map_err(to_pyerr)?,
+    })
+}
+
 /// A one-node fluid that holds the place of the user's `Fluid` inside a `System` between calls
 /// (the Python `Fluid` object owns the real one; `System` swaps it in for each call).
 fn placeholder() -> PyResult<Fluid> {
@@ -452,7 +463,6 @@ impl PySystem {
     #[pyo3(signature = (fluid, dt, friction, kT=None, seed=0, noise="gaussian"))]
     #[allow(non_snake_case)]
     fn new(
-        py: Python<'_>,
         fluid: Bound<'_, PyFluid>,
         dt: f64,
         friction: f64,
@@ -460,13 +470,7 @@ impl PySystem {
         seed: u64,
         noise: &str,
     ) -> PyResult<Self> {
-        let params = CouplingParams {
-            friction,
-            dt,
-            kt: kT,
-            seed,
-            noise: NoiseKind::parse(noise, "noise").map_err(to_pyerr)?,
-        };
+        let params = coupling_params(friction, dt, kT, seed, noise)?;
         // Validate first, so that an error leaves the user's fluid where it is.
         Coupling::new(&fluid.borrow().inner, params.clone()).map_err(to_pyerr)?;
         let real = std::mem::replace(&mut fluid.borrow_mut().inner, placeholder()?);
@@ -476,7 +480,6 @@ impl PySystem {
             inner.fluid_mut().expect("lattice solvent"),
             &mut fluid.borrow_mut().inner,
         );
-        let _ = py;
         Ok(PySystem {
             fluid: fluid.unbind(),
             inner,

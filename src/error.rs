@@ -29,6 +29,9 @@ pub enum Error {
         #[source]
         source: std::io::Error,
     },
+    /// A bug in fluctlb caught at a language boundary (a panic); the message says where.
+    #[error("internal error (please report): {0}")]
+    Internal(String),
 }
 
 /// Shorthand for `std::result::Result<T, fluctlb::Error>`.
@@ -55,6 +58,7 @@ impl Error {
             Error::Unstable { .. } => 2,
             Error::Config(_) => 3,
             Error::Io { .. } => 4,
+            Error::Internal(_) => 5,
         }
     }
 

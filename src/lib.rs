@@ -40,6 +40,7 @@
 
 pub mod analysis;
 pub mod bench;
+pub mod capi;
 pub mod coupling;
 pub mod error;
 pub mod fluid;

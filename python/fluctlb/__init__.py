@@ -7,6 +7,7 @@ from ._errors import (
     ConfigError,
     FluctlbError,
     FluctlbIOError,
+    InternalError,
     ParameterError,
     UnstableError,
 )
@@ -20,6 +21,7 @@ __all__ = [
     "FluctlbError",
     "FluctlbIOError",
     "Fluid",
+    "InternalError",
     "ParameterError",
     "System",
     "UnstableError",

@@ -23,3 +23,7 @@ class ConfigError(FluctlbError):
 
 class FluctlbIOError(FluctlbError, OSError):
     """File output failed."""
+
+
+class InternalError(FluctlbError, RuntimeError):
+    """A bug in fluctlb caught at a language boundary; please report it."""

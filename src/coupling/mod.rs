@@ -23,6 +23,7 @@
 //!   next LB step; the noise is sized by the MD time step Δt.
 //! * **Noise** is keyed by (seed, MD step, particle id), independent of the particle order.
 
+pub mod host;
 pub mod interpolation;
 
 use rayon::prelude::*;
@@ -31,6 +32,7 @@ use crate::error::{Error, Result};
 use crate::fluid::Fluid;
 use crate::lattice::MAX_NODES;
 use crate::rng::{self, NoiseKind, Stream};
+pub use host::HostCoupling;
 use interpolation::{interpolate, stencil};
 
 /// Γτ/(ρa³) above which the explicit coupling is refused (it diverges near 2 for a particle

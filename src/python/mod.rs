@@ -26,6 +26,7 @@ pub fn to_pyerr(e: Error) -> PyErr {
             Error::Unstable { .. } => "UnstableError",
             Error::Config(_) => "ConfigError",
             Error::Io { .. } => "FluctlbIOError",
+            Error::Internal(_) => "InternalError",
         };
         let made = py
             .import("fluctlb._errors")

@@ -1,0 +1,57 @@
+/* fix lb/fluct: couples the atoms of a group to the fluctuating lattice Boltzmann fluid of
+   fluctlb. Only argument parsing, unit conversion and forwarding live here; the physics is the
+   Rust engine behind include/fluctlb.h. */
+#ifndef FLUCTLB_FIX_LB_FLUCT_H
+#define FLUCTLB_FIX_LB_FLUCT_H
+
+#include "fix.h"
+
+#include <cstdint>
+#include <cstdio>
+#include <string>
+#include <vector>
+
+#include "fluctlb.h"
+
+namespace LAMMPS_NS {
+
+class FixLbFluct : public Fix {
+ public:
+  FixLbFluct(class LAMMPS *, int, char **);
+  ~FixLbFluct() override;
+  int setmask() override;
+  void init() override;
+  void setup(int) override;
+  void post_force(int) override;
+  void end_of_step() override;
+  double compute_vector(int) override;
+
+ private:
+  FluctlbSolvent *solvent = nullptr;
+  FluctlbParams params;
+  struct Wall {
+    int face;
+    double v[3];
+  };
+  std::vector<Wall> walls_;
+  double tau = 0.0;
+  double mvv2e = 1.0, ftm2v = 1.0;
+  uint64_t host_step = 0;    // force computations done (the engine's step key)
+  int output_every = 0;
+  std::string output_file;
+  FILE *out = nullptr;
+  std::vector<double> xs, vs, fs, ms;
+  std::vector<uint64_t> ids;
+  double vector[7] = {0, 0, 0, 0, 0, 0, 0};
+  bigint vector_step = -1;    // timestep at which vector was computed
+
+  void create();
+  void check(int status, const char *what);
+  void gather();
+  void add_forces();
+  void observables(double *v7);
+};
+
+}    // namespace LAMMPS_NS
+
+#endif

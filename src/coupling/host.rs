@@ -1,0 +1,186 @@
+//! Coupling driven by a host MD code (LAMMPS, OpenMM) that asks for forces by step number.
+//!
+//! Hosts evaluate forces more often than once per step (LAMMPS `setup` at every `run`, OpenMM
+//! reporters and `getState(getEnergy=True)`). [`HostCoupling::forces`] keys every call by the
+//! host's step number: the first call at a step computes the forces and spreads −FΔt onto the
+//! fluid; every further call at the same step returns the same forces with no side effect;
+//! a call at the next step first closes the previous MD step ([`Coupling::end_step`], which
+//! advances the fluid every k = τ/Δt MD steps) unless the host closed it already with
+//! [`HostCoupling::end_step`]. The fluid thus takes momentum and steps exactly
+//! once per MD step, and the particle noise, keyed by (seed, MD step, particle id), is the same
+//! however often the host asks.
+
+use std::collections::HashMap;
+
+use super::{Coupling, CouplingParams, Particles};
+use crate::error::{Error, Result};
+use crate::fluid::Fluid;
+
+/// A [`Coupling`] with the step bookkeeping of a host MD code.
+#[derive(Clone, Debug)]
+pub struct HostCoupling {
+    coupling: Coupling,
+    /// Host step of the last force computation.
+    last_step: Option<u64>,
+    /// Whether that MD step was closed already ([`HostCoupling::end_step`]).
+    closed: bool,
+    /// Particle ids and forces of that computation (MD units).
+    ids: Vec<u64>,
+    forces: Vec<[f64; 3]>,
+}
+
+impl HostCoupling {
+    /// Validate `params` against `fluid` (see [`Coupling::new`]).
+    pub fn new(fluid: &Fluid, params: CouplingParams) -> Result<Self> {
+        Ok(HostCoupling {
+            coupling: Coupling::new(fluid, params)?,
+            last_step: None,
+            closed: false,
+            ids: Vec::new(),
+            forces: Vec::new(),
+        })
+    }
+
+    pub fn coupling(&self) -> &Coupling {
+        &self.coupling
+    }
+
+    /// Host step of the last force computation (`None` before the first).
+    pub fn last_step(&self) -> Option<u64> {
+        self.last_step
+    }
+
+    /// MD steps closed so far (each moved the fluid's clock by Δt).
+    pub fn md_steps(&self) -> u64 {
+        self.coupling.md_step()
+    }
+
+    /// Coupling forces at host step `step` into `out` (MD units); `p.ids` is required (it keys
+    /// the noise and the reuse of forces). `step` must be the step of the last call (forces
+    /// returned again, no side effect, matched by id; an id not seen then gets zero) or the one
+    /// after it (a new MD step).
+    pub fn forces(
+        &mut self,
+        fluid: &mut Fluid,
+        step: u64,
+        p: Particles,
+        out: &mut [[f64; 3]],
+    ) -> Result<()> {
+        let Some(ids) = p.ids else {
+            return Err(Error::param(
+                "ids",
+                "None",
+                "a host coupling needs particle ids",
+            ));
+        };
+        match self.last_step {
+            Some(last) if last == step => return self.repeat(ids, out),
+            Some(last) if step == last + 1 => {
+                if !self.closed {
+                    self.coupling.end_step(fluid)?;
+                }
+            }
+            Some(last) => {
+                return Err(Error::param(
+                    "step",
+                    step,
+                    format!(
+                        "must be {last} (the last step, forces repeated) or {} (the next MD \
+                         step); the fluid cannot go back or skip steps",
+                        last + 1
+                    ),
+                ));
+            }
+            None => {}
+        }
+        self.coupling.forces(fluid, p, out)?;
+        self.last_step = Some(step);
+        self.closed = false;
+        self.ids.clear();
+        self.ids.extend_from_slice(ids);
+        self.forces.clear();
+        self.forces.extend_from_slice(out);
+        Ok(())
+    }
+
+    /// Close the MD step of the last force computation now (a host with an end-of-step hook,
+    /// LAMMPS, calls it, so the fluid is up to date when it is observed); without it the next
+    /// step's [`HostCoupling::forces`] closes it. Returns whether the fluid took an LB step;
+    /// a second call, or one before any forces, does nothing.
+    pub fn end_step(&mut self, fluid: &mut Fluid) -> Result<bool> {
+        if self.last_step.is_none() || self.closed {
+            return Ok(false);
+        }
+        self.closed = true;
+        self.coupling.end_step(fluid)
+    }
+
+    fn repeat(&self, ids: &[u64], out: &mut [[f64; 3]]) -> Result<()> {
+        if out.len() != ids.len() {
+            return Err(Error::param(
+                "forces",
+                format!("length {}", out.len()),
+                format!("must equal the number of ids {}", ids.len()),
+            ));
+        }
+        if ids == self.ids.as_slice() {
+            out.copy_from_slice(&self.forces);
+            return Ok(());
+        }
+        // The host reordered its particles (LAMMPS sorting, migration): match by id.
+        let by_id: HashMap<u64, [f64; 3]> = self
+            .ids
+            .iter()
+            .copied()
+            .zip(self.forces.iter().copied())
+            .collect();
+        for (o, id) in out.iter_mut().zip(ids) {
+            *o = by_id.get(id).copied().unwrap_or([0.0; 3]);
+        }
+        Ok(())
+    }
+
+    /// Coupling force of the last computation on each particle of `ids` (zero for ids not
+    /// coupled then, or before the first computation).
+    pub fn last_forces(&self, ids: &[u64], out: &mut [[f64; 3]]) -> Result<()> {
+        self.repeat(ids, out)
+    }
+
+    /// Conserved total momentum of fluid and particles (MD units). `velocities` and `masses`
+    /// are those of all particles of the host. With `owed_half_kick` (velocity Verlet after a
+    /// full step: LAMMPS, the native MD) the half kick ½FΔt of the last coupling forces, which
+    /// the particles receive at the start of the next step, is counted; a leapfrog host
+    /// (OpenMM, half-step velocities that already hold the whole kick) passes false. The fluid
+    /// part is Σ(j + f/2) plus half the momentum queued for its next step (physics.md §4).
+    pub fn total_momentum(
+        &self,
+        fluid: &Fluid,
+        masses: &[f64],
+        velocities: &[[f64; 3]],
+        owed_half_kick: bool,
+    ) -> Result<[f64; 3]> {
+        if masses.len() != velocities.len() {
+            return Err(Error::param(
+                "masses",
+                format!("length {}", masses.len()),
+                format!("must equal the number of velocities {}", velocities.len()),
+            ));
+        }
+        let (pf, pending) = (fluid.total_momentum(), fluid.pending_momentum());
+        let mut p: [f64; 3] = std::array::from_fn(|a| pf[a] + 0.5 * pending[a]);
+        for (m, v) in masses.iter().zip(velocities) {
+            for a in 0..3 {
+                p[a] += m * v[a];
+            }
+        }
+        if owed_half_kick {
+            let dt = self.coupling.params().dt;
+            for f in &self.forces {
+                for a in 0..3 {
+                    p[a] += 0.5 * dt * f[a];
+                }
+            }
+        }
+        Ok(p)
+    }
+}

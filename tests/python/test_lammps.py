@@ -1,0 +1,366 @@
+"""fix lb/fluct in the pip LAMMPS (lammps[mpi]==2025.7.22.4.0) with the plugin of `make plugin`:
+same trajectory as the native MD, momentum conservation, temperature, a FENE polymer, errors."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import fluctlb
+import numpy as np
+import pytest
+
+fl = pytest.importorskip("fluctlb.lammps")
+VENV_BIN = Path(sys.executable).parent
+
+if not os.path.exists(os.path.join(fl.plugin_dir(), fl.PLUGIN_NAME)):
+    pytest.skip("the LAMMPS plugin is not built (make plugin)", allow_module_level=True)
+
+
+def new_lammps():
+    return fl.lammps(cmdargs=["-log", "none", "-screen", "none", "-nocite"])
+
+
+def ideal_gas(lmp, x, v, box, dt, lbfix, mass=1.0):
+    """Atoms with given positions and velocities, no pair forces, fix nve + `lbfix`."""
+    lmp.commands_string(
+        f"""
+        units lj
+        atom_style atomic
+        atom_modify map array
+        region b block 0 {box} 0 {box} 0 {box}
+        create_box 1 b
+        mass 1 {mass}
+        pair_style zero 1.0
+        pair_coeff * *
+        timestep {dt}
+        """
+    )
+    n = len(x)
+    lmp.create_atoms(
+        n, list(range(1, n + 1)), [1] * n, x.ravel().tolist(), v.ravel().tolist()
+    )
+    lmp.commands_string(
+        f"""
+        fix nve all nve
+        fix lb all lb/fluct {lbfix}
+        compute T all temp
+        compute_modify T extra/dof 0
+        thermo_style custom step c_T f_lb[1] f_lb[5] f_lb[6] f_lb[7]
+        """
+    )
+
+
+def by_tag(lmp, name):
+    n = lmp.extract_global("nlocal")
+    tag = np.array(lmp.numpy.extract_atom("id"))[:n]
+    a = np.array(lmp.numpy.extract_atom(name))[:n]
+    return a[np.argsort(tag)]
+
+
+@pytest.mark.parametrize("k", [1, 2])
+def test_same_trajectory_as_native_md(k):
+    """Ideal gas through fix lb/fluct + fix nve vs fluctlb.System with the same seed, Γ, dt, τ:
+    the same engine calls in the same order, so positions agree to round-off (1e-9; the
+    particle order handed to the engine and the box wrapping differ only in the last bits)."""
+    box, n, dt, seed = 6, 40, 0.01, 11
+    rng = np.random.default_rng(5)
+    x = rng.uniform(0, box, (n, 3))
+    v = rng.normal(0, 1, (n, 3))
+    tau = k * dt
+    lmp = new_lammps()
+    ideal_gas(
+        lmp,
+        x,
+        v,
+        box,
+        dt,
+        f"agrid 1.0 tau {tau} density 1.0 viscosity 2.0 kT 1.0 friction 5.0 seed {seed}",
+    )
+    lmp.command("run 150")
+    lmp.command("run 150")  # a second run: setup must not double-count the coupling
+    fluid = fluctlb.Fluid(
+        (box,) * 3, tau=tau, density=1.0, viscosity=2.0, kT=1.0, seed=seed
+    )
+    s = fluctlb.System(fluid, dt=dt, friction=5.0, seed=seed)
+    s.add_particles(x, velocities=v, masses=1.0)
+    s.run(300)
+    d = (by_tag(lmp, "x") - s.positions + box / 2) % box - box / 2
+    assert np.abs(d).max() < 1e-9
+    assert np.abs(by_tag(lmp, "v") - s.velocities).max() < 1e-9
+    p_lmp = [lmp.extract_fix("lb", 0, 1, i) for i in (4, 5, 6)]
+    assert np.allclose(p_lmp, s.total_momentum(), atol=1e-9)
+    lmp.close()
+
+
+@pytest.mark.parametrize("k", [1, 2])
+def test_momentum_and_temperature(k):
+    """Fluid + atom momentum constant to round-off (1e-10 against √(N m kT) ≈ 22); atom kT from
+    the full-step velocities at the end of a step equals kT. 500 atoms, 300 samples 40 steps
+    apart (> 5 velocity relaxation times m/Γ = 0.2 = 20 steps): one sample has relative SE
+    √(2/3N) = 3.7 %, the mean ≈ 0.2 %; tolerance 4 block SE (≈ 0.8 %), inside the issue's 2 %."""
+    box, n, dt = 8, 500, 0.01
+    rng = np.random.default_rng(9)
+    x = rng.uniform(0, box, (n, 3))
+    v = rng.normal(0, 1, (n, 3))
+    v -= v.mean(axis=0)
+    lmp = new_lammps()
+    ideal_gas(
+        lmp,
+        x,
+        v,
+        box,
+        dt,
+        f"agrid 1.0 tau {k * dt} density 1.0 viscosity 2.0 kT 1.0 friction 5.0 seed 3",
+    )
+    lmp.command("run 0")
+    p0 = np.array([lmp.extract_fix("lb", 0, 1, i) for i in (4, 5, 6)])
+    lmp.command("run 1000")  # equilibrate
+    temps, fluid_kt, drift = [], [], 0.0
+    for _ in range(300):
+        lmp.command("run 40 pre no post no")
+        temps.append(temperature(lmp))
+        fluid_kt.append(lmp.extract_fix("lb", 0, 1, 0))
+        p = np.array([lmp.extract_fix("lb", 0, 1, i) for i in (4, 5, 6)])
+        drift = max(drift, np.abs(p - p0).max())
+    assert drift < 1e-10
+    mean, se = fluctlb_block_stats(np.array(temps))
+    print(f"k={k}: kT = {mean:.4f} ± {se:.4f} (1.0), momentum drift {drift:.1e}")
+    assert abs(mean - 1.0) < 4 * se
+    assert abs(mean - 1.0) < 0.02
+    # The fluid's kT (global vector element 1): 512 nodes, SE of one snapshot √(2/1536) = 3.6 %.
+    fmean, fse = fluctlb_block_stats(np.array(fluid_kt))
+    print(f"fluid kT = {fmean:.4f} ± {fse:.4f}")
+    assert abs(fmean - 1.0) < 4 * fse
+    lmp.close()
+
+
+def temperature(lmp):
+    """Kinetic temperature Σ m v² / 3N of the full-step velocities at the end of a step (m = 1)."""
+    v = by_tag(lmp, "v")
+    return (v**2).sum() / (3 * len(v))
+
+
+def fluctlb_block_stats(a, blocks=10):
+    """Mean and its standard error from `blocks` block means (blocks longer than correlations)."""
+    m = a[: len(a) // blocks * blocks].reshape(blocks, -1).mean(axis=1)
+    return a.mean(), m.std(ddof=1) / np.sqrt(blocks)
+
+
+POLYMER_DATA = """fene chain
+
+{n} atoms
+{nb} bonds
+1 atom types
+1 bond types
+
+0 {box} xlo xhi
+0 {box} ylo yhi
+0 {box} zlo zhi
+
+Masses
+
+1 1.0
+
+Atoms # bond
+
+{atoms}
+
+Bonds
+
+{bonds}
+"""
+
+
+def polymer_lammps(tmp_path, n, box, lbfix=None, langevin=None, seed=3):
+    """A FENE + WCA bead-spring chain (Kremer–Grest) in LAMMPS, coupled by `lbfix` or
+    thermostatted by `fix langevin` with damping `langevin`."""
+    atoms = "\n".join(
+        f"{i + 1} 1 1 {2.0 + 0.97 * i * 0.5:.6f} {box / 2 + 0.84 * (i % 2):.6f} {box / 2}"
+        for i in range(n)
+    )
+    bonds = "\n".join(f"{i + 1} 1 {i + 1} {i + 2}" for i in range(n - 1))
+    data = tmp_path / "chain.data"
+    data.write_text(
+        POLYMER_DATA.format(n=n, nb=n - 1, box=box, atoms=atoms, bonds=bonds)
+    )
+    lmp = new_lammps()
+    lmp.commands_string(
+        f"""
+        units lj
+        atom_style bond
+        read_data {data}
+        bond_style fene
+        bond_coeff 1 30.0 1.5 1.0 1.0
+        special_bonds fene
+        pair_style lj/cut 1.122462048309373
+        pair_coeff * * 1.0 1.0
+        pair_modify shift yes
+        timestep 0.01
+        velocity all create 1.0 {seed} dist gaussian
+        fix nve all nve
+        """
+    )
+    if lbfix:
+        lmp.command(f"fix lb all lb/fluct {lbfix}")
+    if langevin:
+        lmp.command(f"fix lang all langevin 1.0 1.0 {langevin} {seed}")
+    lmp.commands_string(
+        "compute T all temp\ncompute_modify T extra/dof 0\nthermo_style custom step c_T"
+    )
+    return lmp
+
+
+def test_fene_polymer_stable_at_kt(tmp_path):
+    """A 30-bead FENE/WCA chain coupled through fix lb/fluct stays bonded and its temperature
+    is kT: 400 samples 25 steps apart; one sample SE √(2/90) = 15 %, the mean ≈ 0.8 %; tolerance
+    4 block SE."""
+    lmp = polymer_lammps(
+        tmp_path,
+        30,
+        16,
+        lbfix="agrid 1.0 tau 0.01 density 1.0 viscosity 2.0 kT 1.0 friction 5.0 seed 4",
+    )
+    lmp.command("run 2000")
+    temps = []
+    for _ in range(400):
+        lmp.command("run 25 pre no post no")
+        temps.append(temperature(lmp))
+    x = by_tag(lmp, "x")
+    bl = np.linalg.norm((np.diff(x, axis=0) + 8) % 16 - 8, axis=1)
+    assert bl.max() < 1.5  # FENE maximum extension
+    mean, se = fluctlb_block_stats(np.array(temps))
+    print(f"polymer kT = {mean:.4f} ± {se:.4f}")
+    assert abs(mean - 1.0) < 4 * se
+    lmp.close()
+
+
+BASE = "agrid 1.0 tau 0.01 density 1.0 viscosity 2.0 kT 1.0 friction 5.0 seed 1"
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (
+            "agrid 1.0 tau 0.01 density 1.0 viscosity 2.0 kT 1.0 friction 5.0",
+            "missing required keyword seed",
+        ),
+        (
+            BASE.replace("viscosity 2.0", "viscosity abc"),
+            "viscosity expects a number, got 'abc'",
+        ),
+        (BASE.replace("viscosity 2.0", "viscosity -1"), "viscosity = -1"),
+        (BASE.replace("density 1.0", "density 0"), "density = 0"),
+        (BASE.replace("kT 1.0", "kT -1"), "kT = -1"),
+        (BASE.replace("agrid 1.0", "agrid 0.7"), "not a whole number of agrid = 0.7"),
+        (BASE.replace("tau 0.01", "tau 0.015"), "tau/dt = 1.5 must be a whole number"),
+        (
+            BASE.replace("friction 5.0", "friction 500"),
+            "friction*tau/(density*agrid^3) = 5.000 > 2",
+        ),
+        (
+            BASE.replace("seed 1", "seed -3"),
+            "seed expects a whole number >= 0, got '-3'",
+        ),
+        (BASE + " ghost nine", "ghost must be zero or trt, got 'nine'"),
+        (BASE + " noise pink", "noise must be gaussian or uniform, got 'pink'"),
+        (BASE + " wall zlo", "a wall along z needs a non-periodic z boundary"),
+        (BASE + " force_density 1 2", "force_density needs 3 value(s)"),
+        (BASE + " colour blue", "unknown keyword 'colour'"),
+        (BASE + " output 0 f.csv", "output N must be >= 1, got '0'"),
+    ],
+)
+def test_bad_arguments(args, message):
+    lmp = new_lammps()
+    lmp.commands_string(
+        "units lj\nregion b block 0 6 0 6 0 6\ncreate_box 1 b\nmass 1 1.0\ntimestep 0.01"
+    )
+    with pytest.raises(Exception, match=_re(message)):
+        lmp.command(f"fix lb all lb/fluct {args}")
+    lmp.close()
+
+
+def _re(s):
+    import re
+
+    return re.escape(s)
+
+
+def test_timestep_after_fix_and_change_during_run():
+    """A `timestep` after the fix rebuilds the fluid before the first step; a change after the
+    fluid started is refused."""
+    lmp = new_lammps()
+    lmp.commands_string(
+        "units lj\nregion b block 0 6 0 6 0 6\ncreate_box 1 b\nmass 1 1.0\n"
+        "create_atoms 1 random 10 1 NULL\nfix nve all nve\n"
+        f"fix lb all lb/fluct {BASE.replace('tau 0.01', 'tau 0.02')}\ntimestep 0.01\nrun 10"
+    )
+    lmp.command("timestep 0.005")
+    with pytest.raises(
+        Exception, match="timestep changed from 0.01 to 0.005 after the fluid"
+    ):
+        lmp.command("run 10")
+    lmp.close()
+
+
+def test_walls_and_output(tmp_path):
+    """A channel with walls at zlo/zhi (boundary p p f) runs; the output file gets a line every
+    N steps holding the fix's global vector (the walls take momentum: no conservation here)."""
+    out = tmp_path / "lb.csv"
+    lmp = new_lammps()
+    lmp.commands_string(
+        "units lj\nboundary p p f\nregion b block 0 6 0 6 0 6\ncreate_box 1 b\nmass 1 1.0\n"
+        "create_atoms 1 random 20 1 NULL\nvelocity all create 1.0 2\nfix nve all nve\n"
+        "fix w all wall/reflect zlo EDGE zhi EDGE\ntimestep 0.01\n"
+        f"fix lb all lb/fluct {BASE} wall zlo wall zhi output 10 {out}\nrun 100"
+    )
+    last = [lmp.extract_fix("lb", 0, 1, i) for i in range(7)]
+    lmp.close()
+    rows = np.loadtxt(out, delimiter=",", skiprows=1)
+    assert rows.shape == (10, 8) and rows[-1, 0] == 100
+    assert np.allclose(rows[-1, 1:], last, rtol=1e-15, atol=0)
+
+
+def test_two_ranks_refused(tmp_path):
+    """With mpiexec -n 2 the fix refuses at creation with a clear message, on every rank."""
+    script = tmp_path / "in.two"
+    script.write_text(
+        "units lj\nregion b block 0 6 0 6 0 6\ncreate_box 1 b\nmass 1 1.0\ntimestep 0.01\n"
+        f"fix lb all lb/fluct {BASE}\n"
+    )
+    r = subprocess.run(
+        [
+            str(VENV_BIN / "mpiexec"),
+            "-n",
+            "2",
+            str(VENV_BIN / "lmp"),
+            "-in",
+            str(script),
+            "-log",
+            "none",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    out = r.stdout + r.stderr
+    assert r.returncode != 0
+    assert "Fix lb/fluct runs on one MPI rank only (this run has 2)" in out
+
+
+def test_lmp_finds_plugin_without_plugin_load(tmp_path):
+    """`lmp -in` (the wheel's wrapper) loads the plugin from the lammps.plugins entry point."""
+    script = tmp_path / "in.one"
+    script.write_text(
+        "units lj\nregion b block 0 6 0 6 0 6\ncreate_box 1 b\nmass 1 1.0\n"
+        "create_atoms 1 random 10 1 NULL\ntimestep 0.01\nfix nve all nve\n"
+        f"fix lb all lb/fluct {BASE}\nrun 20\n"
+    )
+    r = subprocess.run(
+        [str(VENV_BIN / "lmp"), "-in", str(script), "-log", "none"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "Loop time" in r.stdout

@@ -2,6 +2,7 @@
 same trajectory as the native MD, momentum conservation, temperature, a FENE polymer, errors."""
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -281,8 +282,6 @@ def test_bad_arguments(args, message):
 
 
 def _re(s):
-    import re
-
     return re.escape(s)
 
 
@@ -342,6 +341,7 @@ def test_two_ranks_refused(tmp_path):
         capture_output=True,
         text=True,
         timeout=120,
+        check=False,
     )
     out = r.stdout + r.stderr
     assert r.returncode != 0
@@ -361,6 +361,7 @@ def test_lmp_finds_plugin_without_plugin_load(tmp_path):
         capture_output=True,
         text=True,
         timeout=120,
+        check=False,
     )
     assert r.returncode == 0, r.stdout + r.stderr
     assert "Loop time" in r.stdout

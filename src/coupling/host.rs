@@ -75,11 +75,10 @@ impl HostCoupling {
         };
         match self.last_step {
             Some(last) if last == step => return self.repeat(ids, out),
-            Some(last) if step == last + 1 => {
-                if !self.closed {
-                    self.coupling.end_step(fluid)?;
-                }
+            Some(last) if step == last + 1 && !self.closed => {
+                self.coupling.end_step(fluid)?;
             }
+            Some(last) if step == last + 1 => {}
             Some(last) => {
                 return Err(Error::param(
                     "step",

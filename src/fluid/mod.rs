@@ -472,23 +472,39 @@ impl Fluid {
             let this = &*self;
             let fill = |(z, plane): (usize, &mut [[f64; 3]])| {
                 let mut buf = vec![0.0; Q * nx];
+                // ρ, j_x, j_y, j_z of one row, summed population by population over x (the
+                // loops vectorise; this pass reads every population once per LB step).
+                let mut acc = vec![0.0; 4 * nx];
                 for y in 0..ny {
                     this.gather_row(&this.f, y, z, &mut buf);
-                    for x in 0..nx {
-                        if this.walls.is_solid(this.block.node(x, y, z)) {
-                            plane[y * nx + x] = [0.0; 3];
-                            continue;
+                    acc.fill(0.0);
+                    let (rho, j) = acc.split_at_mut(nx);
+                    let (jx, j) = j.split_at_mut(nx);
+                    let (jy, jz) = j.split_at_mut(nx);
+                    for i in 0..Q {
+                        let row = &buf[i * nx..(i + 1) * nx];
+                        let [cx, cy, cz] = C[i].map(f64::from);
+                        for x in 0..nx {
+                            let n = row[x];
+                            rho[x] += n;
+                            jx[x] += cx * n;
+                            jy[x] += cy * n;
+                            jz[x] += cz * n;
                         }
-                        let n: [f64; Q] = std::array::from_fn(|i| buf[i * nx + x]);
-                        let m = modes::to_modes(&n);
-                        let inv = 1.0 / m[0];
-                        let last = |a: usize| {
-                            this.last_force_field
-                                .as_ref()
-                                .map_or(0.0, |ff| ff[((z * 3 + a) * ny + y) * nx + x])
+                    }
+                    let last = |a: usize, x: usize| {
+                        this.last_force_field
+                            .as_ref()
+                            .map_or(0.0, |ff| ff[((z * 3 + a) * ny + y) * nx + x])
+                    };
+                    for x in 0..nx {
+                        plane[y * nx + x] = if this.walls.is_solid(this.block.node(x, y, z)) {
+                            [0.0; 3]
+                        } else {
+                            let inv = 1.0 / rho[x];
+                            let j = [jx[x], jy[x], jz[x]];
+                            std::array::from_fn(|a| (j[a] + 0.5 * (body[a] + last(a, x))) * inv)
                         };
-                        plane[y * nx + x] =
-                            std::array::from_fn(|a| (m[1 + a] + 0.5 * (body[a] + last(a))) * inv);
                     }
                 }
             };

@@ -1,0 +1,290 @@
+//! The C ABI (src/capi): status codes and messages, null pointers, the step bookkeeping of
+//! `HostCoupling` (repeated calls without side effect, one LB step per τ/Δt MD steps),
+//! conservation, and bitwise agreement with the native MD.
+
+use std::ffi::CStr;
+use std::ptr::{null, null_mut};
+
+use fluctlb::capi::*;
+use fluctlb::{CouplingParams, Fluid, FluidParams, System};
+
+fn params() -> FluctlbParams {
+    let mut p = std::mem::MaybeUninit::<FluctlbParams>::uninit();
+    assert_eq!(unsafe { fluctlb_params_default(p.as_mut_ptr()) }, 0);
+    let mut p = unsafe { p.assume_init() };
+    p.shape = [6, 6, 6];
+    p.tau = 0.02;
+    p.dt = 0.01;
+    p.viscosity = 2.0;
+    p.kt = 1.0;
+    p.friction = 5.0;
+    p.seed = 11;
+    p.threads = 1;
+    p
+}
+
+fn new(p: &FluctlbParams) -> Result<*mut FluctlbSolvent, (i32, String)> {
+    let mut h = null_mut();
+    let rc = unsafe { fluctlb_solvent_new(p, &mut h) };
+    if rc == 0 {
+        Ok(h)
+    } else {
+        assert!(h.is_null());
+        let msg = unsafe { CStr::from_ptr(fluctlb_last_error(null())) };
+        Err((rc, msg.to_string_lossy().into_owned()))
+    }
+}
+
+fn message(h: *mut FluctlbSolvent) -> String {
+    unsafe { CStr::from_ptr(fluctlb_last_error(h)) }
+        .to_string_lossy()
+        .into_owned()
+}
+
+#[test]
+fn bad_parameters_give_code_and_message() {
+    let mut p = params();
+    p.viscosity = -1.0;
+    let (rc, msg) = new(&p).unwrap_err();
+    assert_eq!(rc, FluctlbStatus::FLUCTLB_INVALID_PARAMETER as i32);
+    assert!(msg.contains("viscosity = -1"), "{msg}");
+    let mut p = params();
+    p.dt = 0.015;
+    let (_, msg) = new(&p).unwrap_err();
+    assert!(msg.contains("tau/dt = 1.333"), "{msg}");
+    let mut p = params();
+    p.ghost = 7;
+    let (_, msg) = new(&p).unwrap_err();
+    assert!(msg.contains("ghost = 7: 0 (zero) or 1 (trt)"), "{msg}");
+    // NULL arguments are refused, never dereferenced.
+    assert_eq!(
+        unsafe { fluctlb_solvent_new(null(), &mut null_mut()) },
+        1,
+        "NULL params"
+    );
+    assert_eq!(unsafe { fluctlb_solvent_new(&params(), null_mut()) }, 1);
+    let msg = unsafe { CStr::from_ptr(fluctlb_last_error(null())) };
+    assert!(msg.to_str().unwrap().contains("out = NULL"));
+    assert_eq!(unsafe { fluctlb_params_default(null_mut()) }, 1);
+    unsafe { fluctlb_solvent_free(null_mut()) };
+}
+
+#[test]
+fn null_arrays_and_zero_particles() {
+    let h = new(&params()).unwrap();
+    // A rank with no atoms passes n = 0 and NULL arrays: fine.
+    let rc = unsafe { fluctlb_solvent_forces(h, 0, 0, null(), null(), null(), null(), null_mut()) };
+    assert_eq!(rc, 0, "{}", message(h));
+    // n > 0 with NULL is refused with the argument named, and the handle keeps the message.
+    let x = [1.0; 3];
+    let rc =
+        unsafe { fluctlb_solvent_forces(h, 1, 1, x.as_ptr(), null(), null(), null(), null_mut()) };
+    assert_eq!(rc, 1);
+    assert!(
+        message(h).contains("v = NULL: must point to 3 values"),
+        "{}",
+        message(h)
+    );
+    let rc = unsafe { fluctlb_solvent_add_wall(h, 9, null()) };
+    assert_eq!(rc, 1);
+    assert!(message(h).contains("face = 9"));
+    assert_eq!(
+        unsafe {
+            fluctlb_solvent_forces(null_mut(), 0, 0, null(), null(), null(), null(), null_mut())
+        },
+        1
+    );
+    unsafe { fluctlb_solvent_free(h) };
+}
+
+struct Gas {
+    x: Vec<f64>,
+    v: Vec<f64>,
+    ids: Vec<u64>,
+}
+
+fn gas(n: usize) -> Gas {
+    // Deterministic scattered positions and velocities.
+    let x = (0..3 * n)
+        .map(|i| (i as f64 * 0.618_033_988_75).fract() * 6.0)
+        .collect();
+    let v = (0..3 * n)
+        .map(|i| (i as f64 * 0.414_213_562).fract() - 0.5)
+        .collect();
+    Gas {
+        x,
+        v,
+        ids: (0..n as u64).collect(),
+    }
+}
+
+#[test]
+fn repeated_calls_have_no_side_effect_and_steps_are_consecutive() {
+    let h = new(&params()).unwrap();
+    let g = gas(20);
+    let mut f1 = vec![0.0; 60];
+    let mut f2 = vec![0.0; 60];
+    let call = |step: u64, out: &mut [f64]| unsafe {
+        fluctlb_solvent_forces(
+            h,
+            step,
+            20,
+            g.x.as_ptr(),
+            g.v.as_ptr(),
+            g.ids.as_ptr(),
+            null(),
+            out.as_mut_ptr(),
+        )
+    };
+    let obs = || {
+        let (mut p, mut kt, mut lb, mut md) = ([0.0; 3], 0.0, 0, 0);
+        assert_eq!(
+            unsafe { fluctlb_solvent_observables(h, p.as_mut_ptr(), &mut kt, &mut lb, &mut md) },
+            0
+        );
+        (p, lb, md)
+    };
+    assert_eq!(call(5, &mut f1), 0);
+    let after_first = obs();
+    for _ in 0..3 {
+        assert_eq!(call(5, &mut f2), 0);
+    }
+    assert_eq!(f1, f2, "repeated call returns the same forces");
+    assert_eq!(obs(), after_first, "and has no side effect on the fluid");
+    // Reordered particles get their own forces back (matched by id).
+    let mut rev = vec![0.0; 3];
+    let (xr, vr, idr) = (&g.x[57..60], &g.v[57..60], [19u64]);
+    assert_eq!(
+        unsafe {
+            fluctlb_solvent_forces(
+                h,
+                5,
+                1,
+                xr.as_ptr(),
+                vr.as_ptr(),
+                idr.as_ptr(),
+                null(),
+                rev.as_mut_ptr(),
+            )
+        },
+        0
+    );
+    assert_eq!(rev, f1[57..60]);
+    // k = τ/Δt = 2: the fluid steps after every second MD step.
+    assert_eq!(call(6, &mut f2), 0);
+    assert_eq!(obs().1, 0);
+    assert_eq!(call(7, &mut f2), 0);
+    assert_eq!((obs().1, obs().2), (1, 2));
+    assert_eq!(unsafe { fluctlb_solvent_end_step(h) }, 0);
+    assert_eq!(
+        unsafe { fluctlb_solvent_end_step(h) },
+        0,
+        "a second close is a no-op"
+    );
+    assert_eq!((obs().1, obs().2), (1, 3));
+    assert_eq!(call(8, &mut f2), 0);
+    assert_eq!(
+        obs().2,
+        3,
+        "the step closed by end_step is not closed again"
+    );
+    // Skipping or going back is refused with the steps named.
+    assert_eq!(call(10, &mut f2), 1);
+    assert!(
+        message(h).contains("step = 10: must be 8"),
+        "{}",
+        message(h)
+    );
+    assert_eq!(call(3, &mut f2), 1);
+    unsafe { fluctlb_solvent_free(h) };
+}
+
+#[test]
+fn same_trajectory_as_native_md_and_momentum_conserved() {
+    // Velocity Verlet written against the C ABI, as the LAMMPS fix drives it, vs fluctlb::System.
+    let p = params();
+    let h = new(&p).unwrap();
+    let n = 30;
+    let g = gas(n);
+    let (mut x, mut v) = (g.x.clone(), g.v.clone());
+    let mut f = vec![0.0; 3 * n];
+    let mass = vec![1.0; n];
+    let dt = p.dt;
+    let total = |v: &[f64]| {
+        let mut out = [0.0; 3];
+        assert_eq!(
+            unsafe {
+                fluctlb_solvent_total_momentum(h, n, mass.as_ptr(), v.as_ptr(), 1, out.as_mut_ptr())
+            },
+            0
+        );
+        out
+    };
+    let p0 = total(&v);
+    for step in 0..100u64 {
+        for k in 0..3 * n {
+            v[k] += 0.5 * dt * f[k];
+            x[k] += dt * v[k];
+        }
+        let rc = unsafe {
+            fluctlb_solvent_forces(
+                h,
+                step,
+                n,
+                x.as_ptr(),
+                v.as_ptr(),
+                g.ids.as_ptr(),
+                null(),
+                f.as_mut_ptr(),
+            )
+        };
+        assert_eq!(rc, 0, "{}", message(h));
+        for k in 0..3 * n {
+            v[k] += 0.5 * dt * f[k];
+        }
+        assert_eq!(unsafe { fluctlb_solvent_end_step(h) }, 0);
+        let pt = total(&v);
+        for a in 0..3 {
+            assert!((pt[a] - p0[a]).abs() < 1e-12, "momentum {pt:?} vs {p0:?}");
+        }
+    }
+    let fluid = Fluid::new(FluidParams {
+        shape: [6, 6, 6],
+        tau: p.tau,
+        viscosity: p.viscosity,
+        kt: p.kt,
+        seed: p.seed,
+        ..Default::default()
+    })
+    .unwrap();
+    let mut sys = System::new(
+        fluid,
+        CouplingParams {
+            friction: p.friction,
+            dt,
+            seed: p.seed,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    for i in 0..n {
+        let r = [g.x[3 * i], g.x[3 * i + 1], g.x[3 * i + 2]];
+        let u = [g.v[3 * i], g.v[3 * i + 1], g.v[3 * i + 2]];
+        sys.add_particle(0, 1.0, r, u).unwrap();
+    }
+    sys.run(100).unwrap();
+    let mut worst: f64 = 0.0;
+    for i in 0..n {
+        for a in 0..3 {
+            let d = (x[3 * i + a] - sys.unwrapped[i][a]).abs();
+            worst = worst.max(d);
+        }
+    }
+    assert!(worst < 1e-11, "positions differ by {worst}");
+    let ps = sys.total_momentum();
+    let pc = total(&v);
+    for a in 0..3 {
+        assert!((ps[a] - pc[a]).abs() < 1e-11);
+    }
+    unsafe { fluctlb_solvent_free(h) };
+}

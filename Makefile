@@ -11,7 +11,7 @@ VENV  := .venv
 PY    := $(VENV)/bin/python
 
 .PHONY: all build run run-fluid test test-rust test-long python plugin header header-check \
-	test-python lint smoke bench clean
+	bench-lammps test-python lint smoke bench clean
 
 all: build
 
@@ -86,6 +86,10 @@ lint: $(VENV)/.installed header-check
 
 bench: build
 	$(BIN) bench --size 32 --size 64 --size 128 --threads 1 --threads 2
+
+# Steps/s of LAMMPS alone, LAMMPS + fix lb/fluct and the engine alone (10^3, 10^4 atoms, 32^3).
+bench-lammps: plugin
+	$(PY) examples/lammps/bench_fix.py
 
 clean:
 	$(CARGO) clean

@@ -66,8 +66,10 @@ def main():
     ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--threads", type=int, default=2)
     a = ap.parse_args()
-    print(f"{'atoms':>6} {'LAMMPS+langevin':>16} {'LAMMPS+lb/fluct':>16} {'engine alone':>13}"
-          "  (steps/s)   fix/LAMMPS  fix/engine")
+    print(
+        f"{'atoms':>6} {'LAMMPS+langevin':>16} {'LAMMPS+lb/fluct':>16} {'engine alone':>13}"
+        "  (steps/s)   fix/LAMMPS  fix/engine"
+    )
     for n in (1000, 10000):
         lmp = lammps_system(n, None)
         alone = time_lammps(lmp, a.steps)
@@ -77,8 +79,10 @@ def main():
         with_fix = time_lammps(lmp, a.steps)
         lmp.close()
         native = time_native(x, a.threads, a.steps)
-        print(f"{n:>6} {alone:>16.0f} {with_fix:>16.0f} {native:>13.0f}"
-              f"  {'':10} {alone / with_fix:>10.2f}x {native / with_fix:>10.2f}x")
+        print(
+            f"{n:>6} {alone:>16.0f} {with_fix:>16.0f} {native:>13.0f}"
+            f"  {'':10} {alone / with_fix:>10.2f}x {native / with_fix:>10.2f}x"
+        )
 
 
 if __name__ == "__main__":

@@ -365,3 +365,30 @@ def test_lmp_finds_plugin_without_plugin_load(tmp_path):
     )
     assert r.returncode == 0, r.stdout + r.stderr
     assert "Loop time" in r.stdout
+
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "lammps"
+
+
+@pytest.mark.parametrize(
+    "script, variables",
+    [
+        ("in.polymer", ["thermostat", "lb"]),
+        ("in.polymer", ["thermostat", "langevin"]),
+        ("in.colloid_pppm", []),
+    ],
+)
+def test_examples_run(tmp_path, script, variables):
+    """The example inputs run a few hundred steps (smoke test; the physics runs are long)."""
+    r = subprocess.run(
+        [str(VENV_BIN / "lmp"), "-in", str(EXAMPLES / script), "-log", "none"]
+        + ["-var", "steps", "200", "-var", "dir", str(EXAMPLES)]
+        + (["-var", *variables] if variables else []),
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    assert "Loop time" in r.stdout

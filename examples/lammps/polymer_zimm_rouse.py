@@ -65,7 +65,7 @@ def diffusion(path, blocks=5):
 
 def mean_inverse_distance(path):
     frames, xyz = [], []
-    for line in open(path):
+    for line in Path(path).read_text().splitlines():
         parts = line.split()
         if len(parts) == 4 and parts[0].isdigit():
             xyz.append([float(p) for p in parts[1:]])

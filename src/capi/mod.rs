@@ -510,7 +510,7 @@ pub unsafe extern "C" fn fluctlb_solvent_total_momentum(
         let out = slice_mut("out", out, 3)?;
         let mut bv = std::mem::take(&mut s.vs);
         to_vec3(&mut bv, vs);
-        let r = s.host.total_momentum(&s.fluid, m, &bv, owed_half_kick != 0);
+        let r = s.host.total_momentum(&s.fluid, m, &bv, if owed_half_kick != 0 { 0.5 } else { 0.0 });
         s.vs = bv;
         out.copy_from_slice(&r?);
         Ok(())
@@ -534,7 +534,7 @@ pub unsafe extern "C" fn fluctlb_solvent_observables(
     with_handle(h, |s| {
         if !momentum.is_null() {
             let m = slice_mut("momentum", momentum, 3)?;
-            m.copy_from_slice(&s.host.total_momentum(&s.fluid, &[], &[], false)?);
+            m.copy_from_slice(&s.host.total_momentum(&s.fluid, &[], &[], 0.0)?);
         }
         if !kt.is_null() {
             // SAFETY: non-null, writable by contract.

@@ -145,18 +145,51 @@ impl HostCoupling {
         self.repeat(ids, out)
     }
 
+    pub(crate) fn state(&self) -> crate::io::state::HostState {
+        let (md_step, substep) = self.coupling.counters();
+        crate::io::state::HostState {
+            k: self.coupling.steps_per_lb(),
+            md_step,
+            substep,
+            last_step: self.last_step,
+            closed: self.closed,
+            ids: self.ids.clone(),
+            forces: self.forces.clone(),
+        }
+    }
+
+    pub(crate) fn set_state(
+        &mut self,
+        s: crate::io::state::HostState,
+    ) -> std::result::Result<(), String> {
+        if s.k != self.coupling.steps_per_lb() {
+            return Err(format!(
+                "tau/dt = {}, this run has {}",
+                s.k,
+                self.coupling.steps_per_lb()
+            ));
+        }
+        self.coupling.set_counters(s.md_step, s.substep);
+        self.last_step = s.last_step;
+        self.closed = s.closed;
+        self.ids = s.ids;
+        self.forces = s.forces;
+        Ok(())
+    }
+
     /// Conserved total momentum of fluid and particles (MD units). `velocities` and `masses`
-    /// are those of all particles of the host. With `owed_half_kick` (velocity Verlet after a
-    /// full step: LAMMPS, the native MD) the half kick ½FΔt of the last coupling forces, which
-    /// the particles receive at the start of the next step, is counted; a leapfrog host
-    /// (OpenMM, half-step velocities that already hold the whole kick) passes false. The fluid
-    /// part is Σ(j + f/2) plus half the momentum queued for its next step (physics.md §4).
+    /// are those of all particles of the host. `owed_kick` is the part of the last coupling
+    /// kick FΔt the particles have yet to receive, while the fluid already has its −FΔt:
+    /// ½ for velocity Verlet after a full step (LAMMPS, the native MD: the first half kick of
+    /// the next step), 1 for leapfrog (OpenMM) when the forces of the current step were
+    /// computed but not yet applied, 0 when they were. The fluid part is Σ(j + f/2) plus half
+    /// the momentum queued for its next step (physics.md §4).
     pub fn total_momentum(
         &self,
         fluid: &Fluid,
         masses: &[f64],
         velocities: &[[f64; 3]],
-        owed_half_kick: bool,
+        owed_kick: f64,
     ) -> Result<[f64; 3]> {
         if masses.len() != velocities.len() {
             return Err(Error::param(
@@ -172,11 +205,11 @@ impl HostCoupling {
                 p[a] += m * v[a];
             }
         }
-        if owed_half_kick {
+        if owed_kick != 0.0 {
             let dt = self.coupling.params().dt;
             for f in &self.forces {
                 for a in 0..3 {
-                    p[a] += 0.5 * dt * f[a];
+                    p[a] += owed_kick * dt * f[a];
                 }
             }
         }

@@ -286,6 +286,24 @@ impl Coupling {
         Ok(())
     }
 
+    /// Check per-particle frictions as [`Coupling::forces`] will (finite, > 0, Γτ/ρa³ ≤ 2).
+    pub fn check_frictions(&self, friction: &[f64]) -> Result<()> {
+        for (i, &g) in friction.iter().enumerate() {
+            check_friction(&format!("friction[{i}]"), g, self.tau, self.rho_node)?;
+        }
+        Ok(())
+    }
+
+    /// (MD steps done, MD steps since the last LB step): the state a checkpoint keeps.
+    pub(crate) fn counters(&self) -> (u64, u64) {
+        (self.md_step, self.substep)
+    }
+
+    pub(crate) fn set_counters(&mut self, md_step: u64, substep: u64) {
+        self.md_step = md_step;
+        self.substep = substep;
+    }
+
     /// Close an MD step: after every k-th call the fluid advances one LB step (returns true).
     pub fn end_step(&mut self, fluid: &mut Fluid) -> Result<bool> {
         self.md_step += 1;

@@ -518,6 +518,27 @@ impl Fluid {
         self.velocity_cache.as_deref().expect("just filled")
     }
 
+    /// The dynamic state, for [`crate::io::state`].
+    pub(crate) fn state(&self) -> crate::io::state::FluidState {
+        crate::io::state::FluidState {
+            shape: self.block.shape,
+            steps: self.steps_done,
+            populations: self.f.clone(),
+            force_field: self.force_field.clone(),
+            last_force_field: self.last_force_field.clone(),
+        }
+    }
+
+    /// Restore a state taken by [`Fluid::state`] from a fluid of the same shape.
+    pub(crate) fn set_state(&mut self, s: crate::io::state::FluidState) {
+        debug_assert_eq!(s.shape, self.block.shape);
+        self.f = s.populations;
+        self.force_field = s.force_field;
+        self.last_force_field = s.last_force_field;
+        self.steps_done = s.steps;
+        self.velocity_valid = false;
+    }
+
     /// Advance by one LB step. On an instability (non-finite or non-positive density, or a
     /// node faster than the speed of sound) the step is done but an [`Error::Unstable`] names it.
     pub fn step(&mut self) -> Result<()> {

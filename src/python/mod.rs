@@ -3,6 +3,8 @@
 //! numpy arrays (x slowest); `step` releases the GIL and checks for Ctrl-C between chunks of
 //! steps. Errors map once, in [`to_pyerr`], onto the exception tree of `fluctlb._errors`.
 
+mod openmm;
+
 use numpy::{
     IntoPyArray, PyArray1, PyArrayDyn, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2,
     PyReadonlyArray3, PyUntypedArrayMethods,
@@ -396,6 +398,9 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyFluid>()?;
     m.add_class::<PyCoupling>()?;
     m.add_class::<PySystem>()?;
+    m.add_class::<openmm::PyHostCoupling>()?;
+    m.add_function(wrap_pyfunction!(openmm::openmm_register, m)?)?;
+    m.add_function(wrap_pyfunction!(openmm::openmm_callbacks, m)?)?;
     let vel: Vec<f64> = C.iter().flat_map(|c| c.map(f64::from)).collect();
     m.add(
         "D3Q19_VELOCITIES",

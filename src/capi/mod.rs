@@ -510,7 +510,12 @@ pub unsafe extern "C" fn fluctlb_solvent_total_momentum(
         let out = slice_mut("out", out, 3)?;
         let mut bv = std::mem::take(&mut s.vs);
         to_vec3(&mut bv, vs);
-        let r = s.host.total_momentum(&s.fluid, m, &bv, if owed_half_kick != 0 { 0.5 } else { 0.0 });
+        let r = s.host.total_momentum(
+            &s.fluid,
+            m,
+            &bv,
+            if owed_half_kick != 0 { 0.5 } else { 0.0 },
+        );
         s.vs = bv;
         out.copy_from_slice(&r?);
         Ok(())

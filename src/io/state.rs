@@ -95,7 +95,9 @@ impl R<'_> {
     fn f64s(&mut self, expect: usize) -> Result<Vec<f64>> {
         let n = self.u64()? as usize;
         if n != expect {
-            return Err(self.bad(format!("an array of {n} values where {expect} were expected")));
+            return Err(self.bad(format!(
+                "an array of {n} values where {expect} were expected"
+            )));
         }
         let mut buf = vec![0u8; 8 * n];
         self.r.read_exact(&mut buf).map_err(|source| Error::Io {

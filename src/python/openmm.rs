@@ -171,9 +171,10 @@ impl PyHostCoupling {
             .ok_or_else(|| Error::param("LBForce", "not in a Context", "no Context attached"))?
             .borrow_mut(py);
         box_matches(&fluid.inner, box_l)?;
-        let host = self.host.as_mut().ok_or_else(|| {
-            Error::param("LBForce", "not in a Context", "no Context attached")
-        })?;
+        let host = self
+            .host
+            .as_mut()
+            .ok_or_else(|| Error::param("LBForce", "not in a Context", "no Context attached"))?;
         self.xs.clear();
         self.vs.clear();
         self.ids.clear();
@@ -486,7 +487,10 @@ extern "C" fn cb_attach(
         let obj = lookup(key)?;
         // SAFETY: the C++ side passes 3 box lengths.
         let b = unsafe { std::slice::from_raw_parts(box_l, 3) };
-        Python::attach(|py| obj.borrow_mut(py).attach_impl(py, dt, [b[0], b[1], b[2]], n))
+        Python::attach(|py| {
+            obj.borrow_mut(py)
+                .attach_impl(py, dt, [b[0], b[1], b[2]], n)
+        })
     })
 }
 

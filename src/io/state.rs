@@ -16,6 +16,14 @@ use crate::error::{Error, Result};
 use crate::fluid::Fluid;
 
 const MAGIC: &[u8; 8] = b"FLUCTLBS";
+
+/// The I/O error of `path`, for `map_err`.
+fn io_error(path: &Path) -> impl Fn(std::io::Error) -> Error + '_ {
+    move |source| Error::Io {
+        path: path.display().to_string(),
+        source,
+    }
+}
 const VERSION: u32 = 1;
 
 /// The dynamic state of a fluid, as moved in and out by [`save`] and [`load`].
@@ -45,10 +53,7 @@ struct W<'a> {
 
 impl W<'_> {
     fn bytes(&mut self, b: &[u8]) -> Result<()> {
-        self.w.write_all(b).map_err(|source| Error::Io {
-            path: self.path.display().to_string(),
-            source,
-        })
+        self.w.write_all(b).map_err(io_error(self.path))
     }
     fn u64(&mut self, v: u64) -> Result<()> {
         self.bytes(&v.to_le_bytes())
@@ -80,10 +85,7 @@ struct R<'a> {
 impl R<'_> {
     fn bytes<const N: usize>(&mut self) -> Result<[u8; N]> {
         let mut b = [0u8; N];
-        self.r.read_exact(&mut b).map_err(|source| Error::Io {
-            path: self.path.display().to_string(),
-            source,
-        })?;
+        self.r.read_exact(&mut b).map_err(io_error(self.path))?;
         Ok(b)
     }
     fn u64(&mut self) -> Result<u64> {
@@ -100,10 +102,7 @@ impl R<'_> {
             )));
         }
         let mut buf = vec![0u8; 8 * n];
-        self.r.read_exact(&mut buf).map_err(|source| Error::Io {
-            path: self.path.display().to_string(),
-            source,
-        })?;
+        self.r.read_exact(&mut buf).map_err(io_error(self.path))?;
         Ok(buf
             .chunks_exact(8)
             .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")))
@@ -127,10 +126,7 @@ impl R<'_> {
 
 /// Write the state of `fluid` (and of `host`, if given) to `path`.
 pub fn save(path: &Path, fluid: &Fluid, host: Option<&HostCoupling>) -> Result<()> {
-    let file = File::create(path).map_err(|source| Error::Io {
-        path: path.display().to_string(),
-        source,
-    })?;
+    let file = File::create(path).map_err(io_error(path))?;
     let mut w = W {
         w: BufWriter::new(file),
         path,
@@ -163,19 +159,13 @@ pub fn save(path: &Path, fluid: &Fluid, host: Option<&HostCoupling>) -> Result<(
             w.f64s(&flat)?;
         }
     }
-    w.w.flush().map_err(|source| Error::Io {
-        path: path.display().to_string(),
-        source,
-    })
+    w.w.flush().map_err(io_error(path))
 }
 
 /// Restore a state written by [`save`] into `fluid` (and `host`), which must have been built
 /// with the same shape (and the same τ/Δt). Nothing is changed if the file does not fit.
 pub fn load(path: &Path, fluid: &mut Fluid, host: Option<&mut HostCoupling>) -> Result<()> {
-    let file = File::open(path).map_err(|source| Error::Io {
-        path: path.display().to_string(),
-        source,
-    })?;
+    let file = File::open(path).map_err(io_error(path))?;
     let mut r = R {
         r: BufReader::new(file),
         path,

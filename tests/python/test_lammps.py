@@ -392,3 +392,38 @@ def test_examples_run(tmp_path, script, variables):
     )
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     assert "Loop time" in r.stdout
+
+
+def test_plugin_load_line(tmp_path):
+    """`plugin load PATH` works too: the wheel's lmp binary without the entry-point wrapper
+    (so LAMMPS_PLUGIN_PATH is unset) and libmpi found through LD_LIBRARY_PATH."""
+    from importlib import metadata
+
+    import lammps
+
+    binary = Path(lammps.__file__).parent / "lmp"
+    mpi_dir = (
+        next(f for f in metadata.files("mpich") if f.name == "libmpi.so.12")
+        .locate()
+        .parent
+    )
+    script = tmp_path / "in.load"
+    script.write_text(
+        f"plugin load {fl.plugin_path()}\n"
+        "units lj\nregion b block 0 6 0 6 0 6\ncreate_box 1 b\nmass 1 1.0\n"
+        "create_atoms 1 random 10 1 NULL\ntimestep 0.01\nfix nve all nve\n"
+        f"fix lb all lb/fluct {BASE}\nrun 20\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "LAMMPS_PLUGIN_PATH"}
+    env["LD_LIBRARY_PATH"] = str(mpi_dir)
+    r = subprocess.run(
+        [str(binary), "-in", str(script), "-log", "none"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+        env=env,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "Loading plugin: fluctuating lattice Boltzmann solvent" in r.stdout
+    assert "Loop time" in r.stdout

@@ -492,19 +492,32 @@ impl Fluid {
                             jz[x] += cz * n;
                         }
                     }
-                    let last = |a: usize, x: usize| {
-                        this.last_force_field
-                            .as_ref()
-                            .map_or(0.0, |ff| ff[((z * 3 + a) * ny + y) * nx + x])
-                    };
-                    for x in 0..nx {
-                        plane[y * nx + x] = if this.walls.is_solid(this.block.node(x, y, z)) {
-                            [0.0; 3]
-                        } else {
-                            let inv = 1.0 / rho[x];
-                            let j = [jx[x], jy[x], jz[x]];
-                            std::array::from_fn(|a| (j[a] + 0.5 * (body[a] + last(a, x))) * inv)
-                        };
+                    let out = &mut plane[y * nx..(y + 1) * nx];
+                    let j = [&*jx, &*jy, &*jz];
+                    match &this.last_force_field {
+                        Some(ff) => {
+                            let f = |a: usize| {
+                                let b = ((z * 3 + a) * ny + y) * nx;
+                                &ff[b..b + nx]
+                            };
+                            let last = [f(0), f(1), f(2)];
+                            for x in 0..nx {
+                                let inv = 1.0 / rho[x];
+                                out[x] = std::array::from_fn(|a| {
+                                    (j[a][x] + 0.5 * (body[a] + last[a][x])) * inv
+                                });
+                            }
+                        }
+                        None => {
+                            for x in 0..nx {
+                                let inv = 1.0 / rho[x];
+                                out[x] =
+                                    std::array::from_fn(|a| (j[a][x] + 0.5 * (body[a] + 0.0)) * inv);
+                            }
+                        }
+                    }
+                    for &x in this.links.row_solids(y + ny * z) {
+                        out[x as usize] = [0.0; 3];
                     }
                 }
             };

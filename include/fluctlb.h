@@ -160,6 +160,22 @@ int32_t fluctlb_solvent_observables(struct FluctlbSolvent *h,
                                     uint64_t *lb_steps,
                                     uint64_t *md_steps);
 
+// Serialise the dynamic state (fluid populations and force fields, step counters, the last
+// coupling forces) for a host's restart file: `*data` and `*len` describe bytes owned by the
+// handle, valid until the next call on it. Restore with [`fluctlb_solvent_load_state`] into a
+// solvent made with the same parameters.
+//
+// # Safety
+// `h` live; `data` and `len` writable.
+int32_t fluctlb_solvent_save_state(struct FluctlbSolvent *h, const uint8_t **data, size_t *len);
+
+// Restore a state of [`fluctlb_solvent_save_state`] (`len` bytes at `data`); refused, with
+// nothing changed, if it does not fit this solvent (shape, τ/Δt).
+//
+// # Safety
+// `h` live; `data` points to `len` readable bytes.
+int32_t fluctlb_solvent_load_state(struct FluctlbSolvent *h, const uint8_t *data, size_t len);
+
 // Version of the engine ("0.1.0"), static.
 const char *fluctlb_version(void);
 

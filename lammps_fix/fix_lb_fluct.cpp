@@ -2,7 +2,8 @@
 //
 //   fix ID group lb/fluct agrid A tau T density RHO viscosity ETA kT KT friction GAMMA seed S
 //       [bulk_viscosity ETAB] [ghost zero|trt] [noise gaussian|uniform]
-//       [force_density FX FY FZ] [wall FACE [velocity VX VY VZ]] [output N FILE] [threads N]
+//       [force_density FX FY FZ] [wall FACE [velocity VX VY VZ]] [friction_type T GAMMA]
+//       [output N FILE] [threads N]
 //
 // The engine works in the consistent units of the unit style (energy = mass*length^2/time^2):
 // kT is divided by mvv2e, forces are converted with ftm2v. Coupling happens in post_force with
@@ -22,6 +23,7 @@
 #include "fluctlb.h"
 
 #include <cerrno>
+#include <climits>
 #include <cmath>
 #include <cstdlib>
 #include <cstring>
@@ -136,6 +138,16 @@ FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
         error->all(FLERR, "Fix lb/fluct: output N must be >= 1, got '{}'", arg[i + 1]);
       output_file = arg[i + 2];
       i += 3;
+    } else if (std::strcmp(kw, "friction_type") == 0) {
+      need(i, 2, kw);
+      long long t = integer(kw, arg[i + 1]);
+      if (t < 1 || t > atom->ntypes)
+        error->all(FLERR, "Fix lb/fluct: friction_type type must be 1..{}, got '{}'",
+                   atom->ntypes, arg[i + 1]);
+      type_friction.resize(atom->ntypes + 1, 0.0);
+      type_friction[t] = number(kw, arg[i + 2]);
+      per_type = true;
+      i += 3;
     } else if (std::strcmp(kw, "threads") == 0) {
       need(i, 1, kw);
       p.threads = (uint32_t) integer(kw, arg[i + 1]);
@@ -190,6 +202,16 @@ FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
     std::fprintf(out, "step,fluid_kT,fluid_px,fluid_py,fluid_pz,total_px,total_py,total_pz\n");
   }
 
+  // Per-type friction: the engine checks every value (with the particle index) at each step;
+  // check them once here against the global settings, for an early error naming the type.
+  for (size_t t = 1; t < type_friction.size(); t++) {
+    if (type_friction[t] == 0.0) type_friction[t] = p.friction;
+    if (!(type_friction[t] > 0.0) || !std::isfinite(type_friction[t]))
+      error->all(FLERR, "Fix lb/fluct: friction_type {} must be a finite number > 0, got {}", t,
+                 type_friction[t]);
+  }
+
+  restart_global = 1;
   vector_flag = 1;
   size_vector = 7;
   global_freq = 1;
@@ -252,6 +274,7 @@ void FixLbFluct::gather()
   xs.clear();
   vs.clear();
   ids.clear();
+  fr.clear();
   for (int i = 0; i < nlocal; i++) {
     if (!(mask[i] & groupbit)) continue;
     for (int a = 0; a < 3; a++) {
@@ -259,6 +282,7 @@ void FixLbFluct::gather()
       vs.push_back(v[i][a]);
     }
     ids.push_back((uint64_t) (tag[i] - 1));    // noise key: tag - 1 (tags start at 1)
+    if (per_type) fr.push_back(type_friction[atom->type[i]]);
   }
   fs.assign(xs.size(), 0.0);
 }
@@ -292,7 +316,7 @@ void FixLbFluct::post_force(int /*vflag*/)
   gather();
   vector_step = -1;
   check(fluctlb_solvent_forces(solvent, host_step, ids.size(), xs.data(), vs.data(),
-                               ids.data(), nullptr, fs.data()),
+                               ids.data(), per_type ? fr.data() : nullptr, fs.data()),
         "post_force");
   host_step++;
   add_forces();
@@ -337,4 +361,33 @@ void FixLbFluct::end_of_step()
   std::fprintf(out, "%lld,%.17g,%.17g,%.17g,%.17g,%.17g,%.17g,%.17g\n",
                (long long) update->ntimestep, v7[0], v7[1], v7[2], v7[3], v7[4], v7[5], v7[6]);
   std::fflush(out);
+}
+
+// Restart files: [u64 host step][u64 n][n bytes of engine state] (fluid populations and force
+// fields, step counters, last coupling forces), so read_restart + the same fix continues the run.
+void FixLbFluct::write_restart(FILE *fp)
+{
+  const uint8_t *data = nullptr;
+  size_t len = 0;
+  check(fluctlb_solvent_save_state(solvent, &data, &len), "write_restart");
+  if (comm->me != 0) return;
+  uint64_t head[2] = {host_step, (uint64_t) len};
+  size_t total = sizeof head + len;
+  if (total > (size_t) INT_MAX)
+    error->one(FLERR, "Fix lb/fluct: fluid state of {} bytes is too large for a restart file",
+               total);
+  int size = (int) total;
+  std::fwrite(&size, sizeof(int), 1, fp);
+  std::fwrite(head, sizeof head, 1, fp);
+  std::fwrite(data, 1, len, fp);
+}
+
+void FixLbFluct::restart(char *buf)
+{
+  uint64_t head[2];
+  std::memcpy(head, buf, sizeof head);
+  check(fluctlb_solvent_load_state(solvent, reinterpret_cast<const uint8_t *>(buf + sizeof head),
+                                   (size_t) head[1]),
+        "read_restart");
+  host_step = head[0];
 }

@@ -25,6 +25,8 @@ class FixLbFluct : public Fix {
   void post_force(int) override;
   void end_of_step() override;
   double compute_vector(int) override;
+  void write_restart(FILE *) override;
+  void restart(char *) override;
 
  private:
   FluctlbSolvent *solvent = nullptr;
@@ -42,6 +44,9 @@ class FixLbFluct : public Fix {
   FILE *out = nullptr;
   std::vector<double> xs, vs, fs, ms;
   std::vector<uint64_t> ids;
+  std::vector<double> type_friction;    // per atom type (index 1..ntypes), 0: the global one
+  std::vector<double> fr;               // friction of the gathered atoms
+  bool per_type = false;
   double vector[7] = {0, 0, 0, 0, 0, 0, 0};
   bigint vector_step = -1;    // timestep at which vector was computed
 

@@ -288,3 +288,53 @@ fn same_trajectory_as_native_md_and_momentum_conserved() {
     }
     unsafe { fluctlb_solvent_free(h) };
 }
+
+#[test]
+fn state_round_trip_through_the_abi() {
+    let h = new(&params()).unwrap();
+    let g = gas(8);
+    let mut f = vec![0.0; 24];
+    let step = |h: *mut FluctlbSolvent, s: u64, f: &mut [f64]| unsafe {
+        fluctlb_solvent_forces(
+            h,
+            s,
+            8,
+            g.x.as_ptr(),
+            g.v.as_ptr(),
+            g.ids.as_ptr(),
+            null(),
+            f.as_mut_ptr(),
+        )
+    };
+    for s in 0..7 {
+        assert_eq!(step(h, s, &mut f), 0);
+    }
+    let (mut data, mut len) = (null(), 0usize);
+    assert_eq!(
+        unsafe { fluctlb_solvent_save_state(h, &mut data, &mut len) },
+        0
+    );
+    let saved = unsafe { std::slice::from_raw_parts(data, len) }.to_vec();
+    let h2 = new(&params()).unwrap();
+    assert_eq!(
+        unsafe { fluctlb_solvent_load_state(h2, saved.as_ptr(), saved.len()) },
+        0
+    );
+    let mut f2 = vec![0.0; 24];
+    for s in 7..20 {
+        assert_eq!(step(h, s, &mut f), 0);
+        assert_eq!(step(h2, s, &mut f2), 0, "{}", message(h2));
+        assert_eq!(f, f2);
+    }
+    // Truncated data is refused with a message, leaving the solvent usable.
+    assert_eq!(
+        unsafe { fluctlb_solvent_load_state(h2, saved.as_ptr(), 20) },
+        4
+    );
+    assert!(message(h2).contains("I/O error"), "{}", message(h2));
+    assert_eq!(step(h2, 20, &mut f2), 0);
+    unsafe {
+        fluctlb_solvent_free(h);
+        fluctlb_solvent_free(h2);
+    }
+}

@@ -77,6 +77,8 @@ pub struct FluctlbSolvent {
     pool: Option<rayon::ThreadPool>,
     last_error: CString,
     warnings: CString,
+    /// The last state of [`fluctlb_solvent_save_state`].
+    state: Vec<u8>,
     /// Scratch for the row-major arrays of the C side.
     xs: Vec<[f64; 3]>,
     vs: Vec<[f64; 3]>,
@@ -295,6 +297,7 @@ pub unsafe extern "C" fn fluctlb_solvent_new(
             pool,
             last_error: CString::default(),
             warnings,
+            state: Vec::new(),
             xs: Vec::new(),
             vs: Vec::new(),
             out: Vec::new(),
@@ -554,6 +557,54 @@ pub unsafe extern "C" fn fluctlb_solvent_observables(
             unsafe { *md_steps = s.host.md_steps() };
         }
         Ok(())
+    })
+}
+
+/// Serialise the dynamic state (fluid populations and force fields, step counters, the last
+/// coupling forces) for a host's restart file: `*data` and `*len` describe bytes owned by the
+/// handle, valid until the next call on it. Restore with [`fluctlb_solvent_load_state`] into a
+/// solvent made with the same parameters.
+///
+/// # Safety
+/// `h` live; `data` and `len` writable.
+#[no_mangle]
+pub unsafe extern "C" fn fluctlb_solvent_save_state(
+    h: *mut FluctlbSolvent,
+    data: *mut *const u8,
+    len: *mut usize,
+) -> i32 {
+    with_handle(h, |s| {
+        if data.is_null() || len.is_null() {
+            return Err(Error::param(
+                "data/len",
+                "NULL",
+                "must be writable pointers",
+            ));
+        }
+        s.state = crate::io::state::to_bytes(&s.fluid, Some(&s.host))?;
+        // SAFETY: checked non-null, writable by contract.
+        unsafe {
+            *data = s.state.as_ptr();
+            *len = s.state.len();
+        }
+        Ok(())
+    })
+}
+
+/// Restore a state of [`fluctlb_solvent_save_state`] (`len` bytes at `data`); refused, with
+/// nothing changed, if it does not fit this solvent (shape, τ/Δt).
+///
+/// # Safety
+/// `h` live; `data` points to `len` readable bytes.
+#[no_mangle]
+pub unsafe extern "C" fn fluctlb_solvent_load_state(
+    h: *mut FluctlbSolvent,
+    data: *const u8,
+    len: usize,
+) -> i32 {
+    with_handle(h, |s| {
+        let bytes = slice("data", data, len)?;
+        crate::io::state::from_bytes(bytes, &mut s.fluid, Some(&mut s.host))
     })
 }
 

@@ -511,8 +511,9 @@ impl Fluid {
                         None => {
                             for x in 0..nx {
                                 let inv = 1.0 / rho[x];
-                                out[x] =
-                                    std::array::from_fn(|a| (j[a][x] + 0.5 * (body[a] + 0.0)) * inv);
+                                out[x] = std::array::from_fn(|a| {
+                                    (j[a][x] + 0.5 * (body[a] + 0.0)) * inv
+                                });
                             }
                         }
                     }

@@ -46,12 +46,12 @@ pub(crate) struct HostState {
     pub forces: Vec<[f64; 3]>,
 }
 
-struct W<'a> {
-    w: BufWriter<File>,
+struct W<'a, T: Write> {
+    w: T,
     path: &'a Path,
 }
 
-impl W<'_> {
+impl<T: Write> W<'_, T> {
     fn bytes(&mut self, b: &[u8]) -> Result<()> {
         self.w.write_all(b).map_err(io_error(self.path))
     }
@@ -77,12 +77,12 @@ impl W<'_> {
     }
 }
 
-struct R<'a> {
-    r: BufReader<File>,
+struct R<'a, T: Read> {
+    r: T,
     path: &'a Path,
 }
 
-impl R<'_> {
+impl<T: Read> R<'_, T> {
     fn bytes<const N: usize>(&mut self) -> Result<[u8; N]> {
         let mut b = [0u8; N];
         self.r.read_exact(&mut b).map_err(io_error(self.path))?;
@@ -127,10 +127,23 @@ impl R<'_> {
 /// Write the state of `fluid` (and of `host`, if given) to `path`.
 pub fn save(path: &Path, fluid: &Fluid, host: Option<&HostCoupling>) -> Result<()> {
     let file = File::create(path).map_err(io_error(path))?;
-    let mut w = W {
-        w: BufWriter::new(file),
-        path,
-    };
+    save_to(BufWriter::new(file), path, fluid, host)
+}
+
+/// The state as bytes (for a host's own restart file: LAMMPS `write_restart`).
+pub fn to_bytes(fluid: &Fluid, host: Option<&HostCoupling>) -> Result<Vec<u8>> {
+    let mut buf = Vec::new();
+    save_to(&mut buf, Path::new("<memory>"), fluid, host)?;
+    Ok(buf)
+}
+
+/// Restore a state from bytes of [`to_bytes`]; as [`load`].
+pub fn from_bytes(bytes: &[u8], fluid: &mut Fluid, host: Option<&mut HostCoupling>) -> Result<()> {
+    load_from(bytes, Path::new("<restart data>"), fluid, host)
+}
+
+fn save_to(w: impl Write, path: &Path, fluid: &Fluid, host: Option<&HostCoupling>) -> Result<()> {
+    let mut w = W { w, path };
     let s = fluid.state();
     w.bytes(MAGIC)?;
     w.bytes(&VERSION.to_le_bytes())?;
@@ -166,10 +179,16 @@ pub fn save(path: &Path, fluid: &Fluid, host: Option<&HostCoupling>) -> Result<(
 /// with the same shape (and the same τ/Δt). Nothing is changed if the file does not fit.
 pub fn load(path: &Path, fluid: &mut Fluid, host: Option<&mut HostCoupling>) -> Result<()> {
     let file = File::open(path).map_err(io_error(path))?;
-    let mut r = R {
-        r: BufReader::new(file),
-        path,
-    };
+    load_from(BufReader::new(file), path, fluid, host)
+}
+
+fn load_from(
+    r: impl Read,
+    path: &Path,
+    fluid: &mut Fluid,
+    host: Option<&mut HostCoupling>,
+) -> Result<()> {
+    let mut r = R { r, path };
     if &r.bytes::<8>()? != MAGIC || u32::from_le_bytes(r.bytes()?) != VERSION {
         return Err(r.bad("no fluctlb state header (version 1)".into()));
     }

@@ -427,3 +427,62 @@ def test_plugin_load_line(tmp_path):
     assert r.returncode == 0, r.stdout + r.stderr
     assert "Loading plugin: fluctuating lattice Boltzmann solvent" in r.stdout
     assert "Loop time" in r.stdout
+
+
+def test_restart_continues_the_run(tmp_path):
+    """write_restart stores the fluid and coupling state with the fix; read_restart + the same
+    fix + run continues the original run (to round-off: the restarted atoms may be handed to
+    the engine in another order, which changes the order of the spreading sums)."""
+    box, n, dt = 6, 40, 0.01
+    rng = np.random.default_rng(3)
+    x, v = rng.uniform(0, box, (n, 3)), rng.normal(0, 1, (n, 3))
+    fix = "agrid 1.0 tau 0.02 density 1.0 viscosity 2.0 kT 1.0 friction 5.0 seed 8"
+    lmp = new_lammps()
+    ideal_gas(lmp, x, v, box, dt, fix)
+    lmp.command("run 101")  # odd: the restart falls between two LB steps
+    lmp.command(f"write_restart {tmp_path / 'run.restart'}")
+    lmp.command("run 100")
+    want = by_tag(lmp, "x")
+    want_p = [lmp.extract_fix("lb", 0, 1, i) for i in range(7)]
+    lmp.close()
+
+    lmp = new_lammps()
+    lmp.commands_string(
+        f"""
+        read_restart {tmp_path / "run.restart"}
+        pair_style zero 1.0
+        pair_coeff * *
+        fix nve all nve
+        fix lb all lb/fluct {fix}
+        run 100
+        """
+    )
+    got = by_tag(lmp, "x")
+    got_p = [lmp.extract_fix("lb", 0, 1, i) for i in range(7)]
+    lmp.close()
+    assert np.abs((got - want + box / 2) % box - box / 2).max() < 1e-10
+    assert np.allclose(got_p, want_p, rtol=1e-9, atol=1e-10)
+
+
+def test_friction_per_type():
+    """friction_type gives atoms of a type their own Γ: a heavily damped type slows down more
+    (deterministic check at kT = 0 from the same start), and bad values are refused."""
+    lmp = new_lammps()
+    lmp.commands_string(
+        "units lj\nregion b block 0 6 0 6 0 6\ncreate_box 2 b\nmass * 1.0\n"
+        "create_atoms 1 single 1.5 1.5 1.5\ncreate_atoms 2 single 4.5 4.5 4.5\n"
+        "velocity all set 1.0 0.0 0.0\ntimestep 0.01\nfix nve all nve\n"
+        "fix lb all lb/fluct agrid 1.0 tau 0.01 density 1.0 viscosity 2.0 kT 0.0 friction 1.0 "
+        "seed 1 friction_type 2 20.0\nrun 10"
+    )
+    v = by_tag(lmp, "v")
+    assert v[1, 0] < v[0, 0] < 1.0
+    with pytest.raises(
+        Exception, match=re.escape("friction_type type must be 1..2, got '3'")
+    ):
+        lmp.command(f"fix bad all lb/fluct {BASE} friction_type 3 1.0")
+    with pytest.raises(
+        Exception, match=re.escape("friction_type 1 must be a finite number > 0")
+    ):
+        lmp.command(f"fix bad all lb/fluct {BASE} friction_type 1 -2")
+    lmp.close()

@@ -63,9 +63,9 @@ CBINDGEN := target/tools/bin/cbindgen
 $(CBINDGEN):
 	$(CARGO) install cbindgen --version 0.29.4 --locked --quiet --root target/tools
 header: $(CBINDGEN)
-	$(CBINDGEN) --quiet --config cbindgen.toml --crate fluctlb --output include/fluctlb.h
+	$(CBINDGEN) --quiet --config cbindgen.toml --output include/fluctlb.h src/capi/mod.rs
 header-check: $(CBINDGEN)
-	$(CBINDGEN) --quiet --config cbindgen.toml --crate fluctlb --output target/fluctlb.h
+	$(CBINDGEN) --quiet --config cbindgen.toml --output target/fluctlb.h src/capi/mod.rs
 	diff -u include/fluctlb.h target/fluctlb.h || \
 		(echo "include/fluctlb.h is out of date: run make header"; exit 1)
 

@@ -238,7 +238,7 @@ FixLbFluct::~FixLbFluct()
 
 int FixLbFluct::setmask()
 {
-  return POST_FORCE | END_OF_STEP;
+  return PRE_FORCE | POST_FORCE | END_OF_STEP;
 }
 
 void FixLbFluct::check(int status, const char *what)
@@ -302,7 +302,9 @@ void FixLbFluct::add_forces()
 
 // At the start of every run the forces are recomputed from scratch: hand back the coupling
 // forces of the last step (zero before the first), which velocity Verlet still owes a half kick.
-void FixLbFluct::setup(int /*vflag*/)
+// Done in setup_pre_force (after LAMMPS clears the forces, before pair styles and other fixes'
+// setup), so fixes that sum atom forces in their setup (fix rigid) see them whatever the order.
+void FixLbFluct::setup_pre_force(int /*vflag*/)
 {
   gather();
   if (atom->tag_enable == 0) error->all(FLERR, "Fix lb/fluct needs atom IDs (atom_modify id yes)");

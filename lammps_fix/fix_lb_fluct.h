@@ -21,7 +21,7 @@ class FixLbFluct : public Fix {
   ~FixLbFluct() override;
   int setmask() override;
   void init() override;
-  void setup(int) override;
+  void setup_pre_force(int) override;
   void post_force(int) override;
   void end_of_step() override;
   double compute_vector(int) override;

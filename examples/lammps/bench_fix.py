@@ -1,5 +1,6 @@
-"""Cost of fix lb/fluct per MD step: LAMMPS alone, LAMMPS + fix lb/fluct, and the engine alone
-(fluctlb.System, the native MD with the same fluid, pair forces and coupling).
+"""Cost of fix lb/fluct per MD step: LAMMPS alone (fix langevin as thermostat), LAMMPS + fix
+lb/fluct, the engine alone (fluctlb.System, the native MD with the same fluid, pair forces and
+coupling), and the fluid alone.
 
 A WCA fluid of N atoms (10³, 10⁴) in a 32³ box, agrid 1, dt = tau = 0.01, 2 threads where the
 engine uses them. Prints steps/s of each and the ratios. Run: `make bench-lammps`.
@@ -61,14 +62,26 @@ def time_native(x, threads, steps):
     return steps / (time.perf_counter() - t)
 
 
+def time_fluid(threads, steps):
+    fluid = fluctlb.Fluid(
+        (32, 32, 32), tau=0.01, viscosity=2.0, kT=1.0, seed=1, threads=threads
+    )
+    fluid.step(20)
+    t = time.perf_counter()
+    fluid.step(steps)
+    return steps / (time.perf_counter() - t)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--threads", type=int, default=2)
     a = ap.parse_args()
+    fluid = time_fluid(a.threads, a.steps)
+    print(f"fluid alone (32^3, one LB step per MD step): {fluid:.0f} steps/s")
     print(
         f"{'atoms':>6} {'LAMMPS+langevin':>16} {'LAMMPS+lb/fluct':>16} {'engine alone':>13}"
-        "  (steps/s)   fix/LAMMPS  fix/engine"
+        "  (steps/s)  LAMMPS/fix  engine/fix  fix ms/step"
     )
     for n in (1000, 10000):
         lmp = lammps_system(n, None)
@@ -81,7 +94,8 @@ def main():
         native = time_native(x, a.threads, a.steps)
         print(
             f"{n:>6} {alone:>16.0f} {with_fix:>16.0f} {native:>13.0f}"
-            f"  {'':10} {alone / with_fix:>10.2f}x {native / with_fix:>10.2f}x"
+            f"  {'':9} {alone / with_fix:>10.2f}x {native / with_fix:>10.2f}x"
+            f"  {1e3 * (1 / with_fix - 1 / alone):>11.3f}"
         )
 
 

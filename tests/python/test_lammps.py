@@ -486,3 +486,35 @@ def test_friction_per_type():
     ):
         lmp.command(f"fix bad all lb/fluct {BASE} friction_type 1 -2")
     lmp.close()
+
+
+@pytest.mark.parametrize("rigid_first", [True, False])
+def test_fix_rigid_in_either_order(rigid_first):
+    """A rigid body (fix rigid) coupled through the fix: the run, including the half kick
+    handed back at the start of the second `run`, does not depend on the order of the fixes
+    (the forces go back in setup_pre_force, before fix rigid sums them); compared with the
+    other order to round-off."""
+
+    def run(first):
+        lmp = new_lammps()
+        lmp.commands_string(
+            "units lj\natom_style atomic\natom_modify map array\n"
+            "region b block 0 6 0 6 0 6\ncreate_box 1 b\nmass 1 1.0\n"
+            "create_atoms 1 single 2.0 2.0 2.0\ncreate_atoms 1 single 2.8 2.0 2.0\n"
+            "create_atoms 1 single 2.0 2.8 2.0\ncreate_atoms 1 single 2.0 2.0 2.8\n"
+            "group body id 1:4\ncreate_atoms 1 random 10 4 NULL\ngroup free id 5:14\n"
+            "pair_style zero 1.0\npair_coeff * *\nvelocity all create 1.0 5\ntimestep 0.01\n"
+            "fix nve free nve\n"
+        )
+        rigid = "fix body body rigid single"
+        lb = f"fix lb all lb/fluct {BASE}"
+        for c in [rigid, lb] if first else [lb, rigid]:
+            lmp.command(c)
+        lmp.command("run 50")
+        lmp.command("run 50")
+        x = by_tag(lmp, "x")
+        lmp.close()
+        return x
+
+    a, b = run(rigid_first), run(not rigid_first)
+    assert np.abs((a - b + 3) % 6 - 3).max() < 1e-10

@@ -192,16 +192,6 @@ FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
   p.kt = p.kt / mvv2e;
   for (int a = 0; a < 3; a++) p.force_density[a] *= ftm2v;
 
-  params = p;
-  walls_ = walls;
-  create();
-
-  if (!output_file.empty() && comm->me == 0) {
-    out = std::fopen(output_file.c_str(), "w");
-    if (!out) error->one(FLERR, "Fix lb/fluct: cannot open output file {}", output_file);
-    std::fprintf(out, "step,fluid_kT,fluid_px,fluid_py,fluid_pz,total_px,total_py,total_pz\n");
-  }
-
   // Per-type friction: the engine checks every value (with the particle index) at each step;
   // check them once here against the global settings, for an early error naming the type.
   for (size_t t = 1; t < type_friction.size(); t++) {
@@ -209,6 +199,20 @@ FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
     if (!(type_friction[t] > 0.0) || !std::isfinite(type_friction[t]))
       error->all(FLERR, "Fix lb/fluct: friction_type {} must be a finite number > 0, got {}", t,
                  type_friction[t]);
+  }
+
+  params = p;
+  walls_ = walls;
+  create();
+
+  if (!output_file.empty() && comm->me == 0) {
+    out = std::fopen(output_file.c_str(), "w");
+    if (!out) {
+      fluctlb_solvent_free(solvent);    // the destructor does not run after a throw here
+      solvent = nullptr;
+      error->one(FLERR, "Fix lb/fluct: cannot open output file {}", output_file);
+    }
+    std::fprintf(out, "step,fluid_kT,fluid_px,fluid_py,fluid_pz,total_px,total_py,total_pz\n");
   }
 
   restart_global = 1;
@@ -244,8 +248,7 @@ int FixLbFluct::setmask()
 void FixLbFluct::check(int status, const char *what)
 {
   if (status != FLUCTLB_OK)
-    error->all(FLERR, "Fix lb/fluct ({}): {}", what,
-               fluctlb_last_error(solvent));
+    error->all(FLERR, "Fix lb/fluct ({}): {}", what, fluctlb_last_error(solvent));
 }
 
 void FixLbFluct::init()

@@ -55,3 +55,49 @@ fn same_seed_equal_different_seed_uncorrelated() {
     let r = cov / (va * vb).sqrt();
     assert!(r.abs() < 5.0 / n.sqrt(), "r = {r}");
 }
+
+/// Particles coupled to the fluid (the coupling's parallel pass and the fluid on a pool of
+/// `threads`): the trajectory does not depend on the thread count either.
+fn run_particles(threads: usize) -> Vec<[f64; 3]> {
+    use fluctlb::{CouplingParams, System};
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
+    pool.install(|| {
+        let fluid = Fluid::new(FluidParams {
+            shape: [10, 8, 12],
+            kt: 1e-4,
+            seed: 2,
+            ..Default::default()
+        })
+        .unwrap();
+        let mut sys = System::new(
+            fluid,
+            CouplingParams {
+                friction: 0.3,
+                dt: 0.5,
+                seed: 3,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        for i in 0..900 {
+            let r = [
+                (i as f64 * 0.731).fract() * 10.0,
+                (i as f64 * 0.377).fract() * 8.0,
+                (i as f64 * 0.113).fract() * 12.0,
+            ];
+            sys.add_particle(0, 1.0, r, [0.0; 3]).unwrap();
+        }
+        sys.run(40).unwrap();
+        sys.positions.clone()
+    })
+}
+
+#[test]
+fn coupled_particles_are_thread_count_independent() {
+    let one = run_particles(1);
+    assert_eq!(one, run_particles(2));
+    assert_eq!(one, run_particles(3));
+}

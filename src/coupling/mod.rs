@@ -26,6 +26,8 @@
 pub mod host;
 pub mod interpolation;
 
+use std::sync::Mutex;
+
 use rayon::prelude::*;
 
 use crate::error::{Error, Result};
@@ -81,8 +83,16 @@ pub struct Particles<'a> {
     pub coupled: Option<&'a [bool]>,
 }
 
+/// Where one particle's −FΔt goes: the force-field index of its 8 nodes (x component; y and z
+/// follow one plane of nx·ny later) and their weights, from the stencil of pass 1.
+#[derive(Clone, Copy, Debug, Default)]
+struct Spread {
+    base: [usize; 8],
+    weights: [f64; 8],
+}
+
 /// The coupling state: step bookkeeping and the derived constants.
-#[derive(Clone, Debug)]
+#[derive(Debug)]
 pub struct Coupling {
     params: CouplingParams,
     kt: f64,
@@ -101,6 +111,28 @@ pub struct Coupling {
     rho_node: f64,
     tau: f64,
     warnings: Vec<String>,
+    /// Per-call scratch: the stencils of pass 1, reused by the spreading (no allocation per
+    /// step once grown).
+    spread: Mutex<Vec<Spread>>,
+}
+
+impl Clone for Coupling {
+    fn clone(&self) -> Self {
+        Coupling {
+            params: self.params.clone(),
+            kt: self.kt,
+            k: self.k,
+            substep: self.substep,
+            md_step: self.md_step,
+            p_to_lattice: self.p_to_lattice,
+            u_from_lattice: self.u_from_lattice,
+            agrid: self.agrid,
+            rho_node: self.rho_node,
+            tau: self.tau,
+            warnings: self.warnings.clone(),
+            spread: Mutex::default(),
+        }
+    }
 }
 
 fn check_friction(name: &str, g: f64, tau: f64, rho_node: f64) -> Result<Option<String>> {
@@ -170,6 +202,7 @@ impl Coupling {
             tau: fp.tau,
             warnings,
             params,
+            spread: Mutex::default(),
         })
     }
 
@@ -244,14 +277,18 @@ impl Coupling {
         let block = fluid.block().clone();
         let a = self.agrid;
         let (u_scale, p_scale) = (self.u_from_lattice, self.p_to_lattice);
+        let [nx, ny, _] = block.shape;
+        let mut spread = self.spread.lock().unwrap_or_else(|e| e.into_inner());
+        spread.resize(n, Spread::default());
         let u_nodes = fluid.node_velocities();
         // Pass 1: forces from the fluid as it is (order independent, so in parallel).
         let friction = self.params.friction;
         let (kt, md_step) = (self.kt, self.md_step);
         out.par_iter_mut()
+            .zip(spread.par_iter_mut())
             .enumerate()
             .with_min_len(256)
-            .for_each(|(i, o)| {
+            .for_each(|(i, (o, sp))| {
                 if p.coupled.is_some_and(|c| !c[i]) {
                     *o = [0.0; 3];
                     return;
@@ -269,18 +306,23 @@ impl Coupling {
                 };
                 let v = p.velocities[i];
                 *o = std::array::from_fn(|c| -g * (v[c] - u_scale * u[c]) + xi[c]);
+                sp.base = st.coords.map(|[x, y, z]| (z * 3 * ny + y) * nx + x);
+                sp.weights = st.weights;
             });
         // Pass 2: −F Δt onto the same nodes with the same weights (lattice momentum).
-        for i in 0..n {
+        // Serial, in particle order (measured faster than spreading by z slabs in parallel at
+        // 10⁴ particles on 2 cores).
+        let ff = fluid.pending_force_field_mut();
+        let plane = nx * ny;
+        for (i, sp) in spread.iter().enumerate() {
             if p.coupled.is_some_and(|c| !c[i]) {
                 continue;
             }
-            let r = p.positions[i];
-            let st = stencil(&block, [r[0] / a, r[1] / a, r[2] / a]);
-            let mom = out[i].map(|f| -f * dt * p_scale);
+            let m = out[i].map(|f| -f * dt * p_scale);
             for c in 0..8 {
-                let w = st.weights[c];
-                fluid.add_node_momentum_lattice(st.coords[c], mom.map(|m| w * m));
+                for (k, mk) in m.iter().enumerate() {
+                    ff[sp.base[c] + k * plane] += sp.weights[c] * mk;
+                }
             }
         }
         Ok(())

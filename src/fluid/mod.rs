@@ -423,16 +423,11 @@ impl Fluid {
         }
     }
 
-    /// Add momentum (lattice units) to local node (x, y, z) for the next step: the hot path of the
-    /// particle coupling, without unit conversion.
-    #[inline]
-    pub(crate) fn add_node_momentum_lattice(&mut self, [x, y, z]: [usize; 3], p: [f64; 3]) {
-        let [nx, ny, _] = self.block.shape;
+    /// The per-node momentum (lattice units) queued for the next step, layout
+    /// ((z·3 + α)·ny + y)·nx + x, allocated on first use: the particle coupling adds to it.
+    pub(crate) fn pending_force_field_mut(&mut self) -> &mut [f64] {
         let len = 3 * self.block.len();
-        let ff = self.force_field.get_or_insert_with(|| vec![0.0; len]);
-        for a in 0..3 {
-            ff[((z * 3 + a) * ny + y) * nx + x] += p[a];
-        }
+        self.force_field.get_or_insert_with(|| vec![0.0; len])
     }
 
     /// Total momentum (MD units) queued for the next step by [`Fluid::add_node_force`]; half of

@@ -18,6 +18,7 @@ barostat (the grid needs a fixed box).
 """
 
 import ctypes
+import functools
 import os
 import sys
 
@@ -29,7 +30,13 @@ from . import _native
 from ._errors import ParameterError
 from ._native import Fluid
 
-__all__ = ["LBForce", "library_path"]
+__all__ = ["LBForce", "LBForceParameterError", "library_path"]
+
+
+class LBForceParameterError(ParameterError, openmm.OpenMMException):
+    """A bad LBForce argument: both a ``fluctlb.ParameterError`` (a ``ValueError``) and an
+    ``openmm.OpenMMException``, so either ``except`` clause catches it."""
+
 
 #: Boltzmann's constant in kJ/(mol K), OpenMM's value.
 KB = unit.MOLAR_GAS_CONSTANT_R.value_in_unit(unit.kilojoule_per_mole / unit.kelvin)
@@ -70,12 +77,27 @@ def _library():
     return _lib
 
 
+def _openmm_errors(f):
+    """Re-raise the engine's ParameterError as LBForceParameterError (also OpenMM's type)."""
+
+    @functools.wraps(f)
+    def wrapped(*args, **kwargs):
+        try:
+            return f(*args, **kwargs)
+        except LBForceParameterError:
+            raise
+        except ParameterError as e:
+            raise LBForceParameterError(str(e)) from None
+
+    return wrapped
+
+
 def _value(name, x):
     """A plain float in OpenMM units from a number or an ``openmm.unit`` quantity."""
     u = _UNITS[name]
     if unit.is_quantity(x):
         if not x.unit.is_compatible(u):
-            raise ParameterError(
+            raise LBForceParameterError(
                 f"invalid parameter {name} = {x}: must be in units compatible with {u}"
             )
         x = x.value_in_unit(u)
@@ -98,6 +120,7 @@ class LBForce(openmm.Force):
     ``bulk_viscosity``, ``force_density``, ``ghost_modes``, ``noise``, ``threads``.
     """
 
+    @_openmm_errors
     def __init__(
         self,
         agrid,

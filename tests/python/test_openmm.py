@@ -272,8 +272,11 @@ def test_selection_and_per_particle_friction():
     ],
 )
 def test_bad_parameters(kw, message):
-    with pytest.raises(fluctlb.ParameterError, match=re.escape(message)):
+    """Each bad argument is named with its value and range, as a fluctlb.ParameterError that
+    is also an openmm.OpenMMException."""
+    with pytest.raises(fluctlb.ParameterError, match=re.escape(message)) as e:
         LBForce(**{**LB, **kw})
+    assert isinstance(e.value, openmm.OpenMMException)
 
 
 def test_unit_quantities_accepted():

@@ -367,3 +367,69 @@ fn particle_velocities_are_maxwellian() {
         assert!(chi2 < 25.0 + 5.0 * 50f64.sqrt(), "k={k}: chi2 = {chi2}");
     }
 }
+
+/// For few particles the coupling computes node velocities only at their stencil nodes; the
+/// values, and so the forces, must be bitwise those of the full pass — near moving walls, a
+/// solid obstacle, with body force, noise and the last step's coupling force field.
+#[test]
+fn sparse_node_velocities_equal_the_full_pass() {
+    use fluctlb::Face;
+    let make = || {
+        let mut f = Fluid::new(FluidParams {
+            shape: [12, 10, 14],
+            kt: 1e-4,
+            seed: 9,
+            force_density: [1e-6, 0.0, 0.0],
+            ..Default::default()
+        })
+        .unwrap();
+        f.add_wall(Face::ZLo, [0.0; 3]).unwrap();
+        f.add_wall(Face::ZHi, [0.01, 0.0, 0.0]).unwrap();
+        let mask = (0..12 * 10 * 14)
+            .map(|k| {
+                let (x, y, z) = (k % 12, (k / 12) % 10, k / 120);
+                let d2 =
+                    (x as f64 - 5.5).powi(2) + (y as f64 - 4.5).powi(2) + (z as f64 - 7.0).powi(2);
+                d2 < 4.0
+            })
+            .collect();
+        f.set_solid(mask).unwrap();
+        f
+    };
+    let params = CouplingParams {
+        friction: 0.3,
+        dt: 1.0,
+        seed: 4,
+        ..Default::default()
+    };
+    // Many particles (dense path) leave a last-step force field; then few particles (sparse).
+    let crowd: Vec<[f64; 3]> = (0..800)
+        .map(|i| {
+            [
+                (i as f64 * 0.61).fract() * 12.0,
+                (i as f64 * 0.37).fract() * 10.0,
+                1.0 + (i as f64 * 0.13).fract() * 12.0,
+            ]
+        })
+        .collect();
+    let few: Vec<[f64; 3]> = crowd[..40].to_vec();
+    let v = vec![[1e-3, -2e-3, 5e-4]; 800];
+    let run = |precompute: bool| {
+        let mut f = make();
+        let c = Coupling::new(&f, params.clone()).unwrap();
+        let mut out = vec![[0.0; 3]; 800];
+        for _ in 0..3 {
+            c.forces(&mut f, plain(&crowd, &v), &mut out).unwrap();
+            f.step().unwrap();
+        }
+        if precompute {
+            f.node_velocities(); // the full pass: the coupling then uses it
+        }
+        let mut got = vec![[0.0; 3]; 40];
+        c.forces(&mut f, plain(&few, &v[..40]), &mut got).unwrap();
+        got
+    };
+    let (sparse, full) = (run(false), run(true));
+    assert!(sparse.iter().flatten().any(|&x| x != 0.0));
+    assert_eq!(sparse, full);
+}

@@ -66,11 +66,17 @@ pub fn stencil(block: &Block, r: [f64; 3]) -> Stencil {
 /// Σ_c w_c `field[node_c]`: the interpolated value of a node field.
 #[inline]
 pub fn interpolate(st: &Stencil, field: &[[f64; 3]]) -> [f64; 3] {
+    interpolate_nodes(&st.nodes, &st.weights, field)
+}
+
+/// [`interpolate`] from the nodes and weights of a stencil.
+#[inline]
+pub fn interpolate_nodes(nodes: &[usize; 8], weights: &[f64; 8], field: &[[f64; 3]]) -> [f64; 3] {
     let mut u = [0.0; 3];
     for c in 0..8 {
-        let v = field[st.nodes[c]];
+        let v = field[nodes[c]];
         for a in 0..3 {
-            u[a] += st.weights[c] * v[a];
+            u[a] += weights[c] * v[a];
         }
     }
     u

@@ -35,7 +35,7 @@ use crate::fluid::Fluid;
 use crate::lattice::MAX_NODES;
 use crate::rng::{self, NoiseKind, Stream};
 pub use host::HostCoupling;
-use interpolation::{interpolate, stencil};
+use interpolation::{interpolate_nodes, stencil};
 
 /// Γτ/(ρa³) above which the explicit coupling is refused (it diverges near 2 for a particle
 /// on a node, where Σ w² = 1).
@@ -83,13 +83,19 @@ pub struct Particles<'a> {
     pub coupled: Option<&'a [bool]>,
 }
 
-/// Where one particle's −FΔt goes: the force-field index of its 8 nodes (x component; y and z
-/// follow one plane of nx·ny later) and their weights, from the stencil of pass 1.
+/// One particle's stencil, computed once per call: its 8 local nodes, their force-field index
+/// (x component; y and z follow one plane of nx·ny later) and their weights.
 #[derive(Clone, Copy, Debug, Default)]
 struct Spread {
+    nodes: [usize; 8],
     base: [usize; 8],
     weights: [f64; 8],
 }
+
+/// Below 8·(particles) = this fraction of the nodes, node velocities are computed only at the
+/// stencil nodes (measured at 32³ on 2 cores: 0.2 vs 0.4–0.5 ms at 10³ particles, 0.3 vs 0.5
+/// ms at 2·10³; equal at 3·10³).
+const SPARSE_VELOCITIES: f64 = 0.5;
 
 /// The coupling state: step bookkeeping and the derived constants.
 #[derive(Debug)]
@@ -111,9 +117,9 @@ pub struct Coupling {
     rho_node: f64,
     tau: f64,
     warnings: Vec<String>,
-    /// Per-call scratch: the stencils of pass 1, reused by the spreading (no allocation per
-    /// step once grown).
-    spread: Mutex<Vec<Spread>>,
+    /// Per-call scratch: the stencils, used by interpolation and spreading, and the list of
+    /// their nodes (no allocation per step once grown).
+    spread: Mutex<(Vec<Spread>, Vec<usize>)>,
 }
 
 impl Clone for Coupling {
@@ -278,25 +284,51 @@ impl Coupling {
         let a = self.agrid;
         let (u_scale, p_scale) = (self.u_from_lattice, self.p_to_lattice);
         let [nx, ny, _] = block.shape;
-        let mut spread = self.spread.lock().unwrap_or_else(|e| e.into_inner());
+        let mut guard = self.spread.lock().unwrap_or_else(|e| e.into_inner());
+        let (spread, needed) = &mut *guard;
         spread.resize(n, Spread::default());
-        let u_nodes = fluid.node_velocities();
+        let coupled = |i: usize| p.coupled.is_none_or(|c| c[i]);
+        // Pass 0: the stencils (in parallel).
+        spread
+            .par_iter_mut()
+            .enumerate()
+            .with_min_len(256)
+            .for_each(|(i, sp)| {
+                if coupled(i) {
+                    let r = p.positions[i];
+                    let st = stencil(&block, [r[0] / a, r[1] / a, r[2] / a]);
+                    sp.nodes = st.nodes;
+                    sp.base = st.coords.map(|[x, y, z]| (z * 3 * ny + y) * nx + x);
+                    sp.weights = st.weights;
+                }
+            });
+        // The fluid velocity at the stencil nodes: all nodes in one pass, or for few particles
+        // only those nodes (the same values either way).
+        let u_nodes = if (8 * n) as f64 >= SPARSE_VELOCITIES * block.len() as f64 {
+            fluid.node_velocities()
+        } else {
+            needed.clear();
+            for (i, sp) in spread.iter().enumerate() {
+                if coupled(i) {
+                    needed.extend_from_slice(&sp.nodes);
+                }
+            }
+            fluid.node_velocities_at(needed)
+        };
         // Pass 1: forces from the fluid as it is (order independent, so in parallel).
         let friction = self.params.friction;
         let (kt, md_step) = (self.kt, self.md_step);
         out.par_iter_mut()
-            .zip(spread.par_iter_mut())
+            .zip(spread.par_iter())
             .enumerate()
             .with_min_len(256)
             .for_each(|(i, (o, sp))| {
-                if p.coupled.is_some_and(|c| !c[i]) {
+                if !coupled(i) {
                     *o = [0.0; 3];
                     return;
                 }
                 let g = p.friction.map_or(friction, |f| f[i]);
-                let r = p.positions[i];
-                let st = stencil(&block, [r[0] / a, r[1] / a, r[2] / a]);
-                let u = interpolate(&st, u_nodes);
+                let u = interpolate_nodes(&sp.nodes, &sp.weights, u_nodes);
                 let xi = if kt > 0.0 {
                     let id = p.ids.map_or(i as u64, |ids| ids[i]);
                     let amp = (2.0 * kt * g / dt).sqrt();
@@ -306,8 +338,6 @@ impl Coupling {
                 };
                 let v = p.velocities[i];
                 *o = std::array::from_fn(|c| -g * (v[c] - u_scale * u[c]) + xi[c]);
-                sp.base = st.coords.map(|[x, y, z]| (z * 3 * ny + y) * nx + x);
-                sp.weights = st.weights;
             });
         // Pass 2: −F Δt onto the same nodes with the same weights (lattice momentum).
         // Serial, in particle order (measured faster than spreading by z slabs in parallel at
@@ -315,7 +345,7 @@ impl Coupling {
         let ff = fluid.pending_force_field_mut();
         let plane = nx * ny;
         for (i, sp) in spread.iter().enumerate() {
-            if p.coupled.is_some_and(|c| !c[i]) {
+            if !coupled(i) {
                 continue;
             }
             let m = out[i].map(|f| -f * dt * p_scale);

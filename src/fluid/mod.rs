@@ -47,7 +47,13 @@ pub struct Fluid {
     /// Hydrodynamic node velocities (j + f_body/2)/ρ in lattice units, computed on demand for
     /// the particle coupling; dropped whenever the populations change.
     velocity_cache: Option<Vec<[f64; 3]>>,
-    velocity_valid: bool,
+    /// Bumped whenever the populations change; the cache is valid for all nodes if
+    /// `velocity_full` equals it, and for node k if `velocity_stamp[k]` does.
+    velocity_epoch: u64,
+    velocity_full: u64,
+    velocity_stamp: Vec<u64>,
+    velocity_todo: Vec<usize>,
+    velocity_vals: Vec<[f64; 3]>,
     /// The per-node forces applied in the last step (same layout as `force_field`); the
     /// coupling's predictor of the coming step's force (see `node_velocities`).
     last_force_field: Option<Vec<f64>>,
@@ -150,7 +156,11 @@ impl Fluid {
             walls,
             links,
             velocity_cache: None,
-            velocity_valid: false,
+            velocity_epoch: 1,
+            velocity_full: 0,
+            velocity_stamp: Vec::new(),
+            velocity_todo: Vec::new(),
+            velocity_vals: Vec::new(),
             last_force_field: None,
             steps_done: 0,
             pool: None,
@@ -251,7 +261,7 @@ impl Fluid {
     }
 
     fn rebuild_geometry(&mut self) -> Result<()> {
-        self.velocity_valid = false;
+        self.velocity_epoch += 1;
         self.links = self.walls.build_links(&self.block, self.lp.rho);
         let w = self.check_flow()?;
         self.warnings.extend(w);
@@ -339,7 +349,7 @@ impl Fluid {
     /// Set the pre-collision populations n_i(x, t) of local fluid node (x, y, z) (lattice
     /// units, mass per node). Writing to a solid node is refused.
     pub fn set_populations_at(&mut self, x: usize, y: usize, z: usize, n: &[f64; Q]) -> Result<()> {
-        self.velocity_valid = false;
+        self.velocity_epoch += 1;
         let node = self.block.node(x, y, z);
         if self.walls.is_solid(node) {
             return Err(Error::param(
@@ -458,7 +468,7 @@ impl Fluid {
     /// without the f_last term the particle temperature runs 1.7 % hot at Γτ/(ρa³) = 0.1; with
     /// it, within 0.2 %.)
     pub fn node_velocities(&mut self) -> &[[f64; 3]] {
-        if !self.velocity_valid {
+        if self.velocity_full != self.velocity_epoch {
             let [nx, ny, _] = self.block.shape;
             // Reuse the buffer of the last step: no allocation per LB step.
             let mut v = std::mem::take(&mut self.velocity_cache).unwrap_or_default();
@@ -522,9 +532,91 @@ impl Fluid {
                 None => v.par_chunks_mut(nx * ny).enumerate().for_each(fill),
             }
             self.velocity_cache = Some(v);
-            self.velocity_valid = true;
+            self.velocity_full = self.velocity_epoch;
         }
         self.velocity_cache.as_deref().expect("just filled")
+    }
+
+    /// [`Fluid::node_velocities`] computed only at the local nodes `nodes` (each once, however
+    /// often listed): the particle coupling uses it when its stencils cover few nodes. Entries
+    /// of other nodes may be stale. Bitwise the same values as the full pass.
+    pub(crate) fn node_velocities_at(&mut self, nodes: &[usize]) -> &[[f64; 3]] {
+        if self.velocity_full != self.velocity_epoch {
+            let len = self.block.len();
+            let e = self.velocity_epoch;
+            let mut v = std::mem::take(&mut self.velocity_cache).unwrap_or_default();
+            v.resize(len, [0.0; 3]);
+            self.velocity_stamp.resize(len, 0);
+            let mut todo = std::mem::take(&mut self.velocity_todo);
+            todo.clear();
+            for &k in nodes {
+                if self.velocity_stamp[k] != e {
+                    self.velocity_stamp[k] = e;
+                    todo.push(k);
+                }
+            }
+            let mut vals = std::mem::take(&mut self.velocity_vals);
+            let this = &*self;
+            let compute = |vals: &mut Vec<[f64; 3]>| {
+                todo.par_iter()
+                    .with_min_len(64)
+                    .map(|&k| this.node_velocity(k))
+                    .collect_into_vec(vals)
+            };
+            match &self.pool {
+                Some(pool) => pool.install(|| compute(&mut vals)),
+                None => compute(&mut vals),
+            }
+            for (&k, u) in todo.iter().zip(&vals) {
+                v[k] = *u;
+            }
+            self.velocity_cache = Some(v);
+            self.velocity_todo = todo;
+            self.velocity_vals = vals;
+        }
+        self.velocity_cache.as_deref().expect("just filled")
+    }
+
+    /// The coupling velocity of one local node, as the row pass of [`Fluid::node_velocities`]
+    /// computes it (same operations in the same order).
+    fn node_velocity(&self, k: usize) -> [f64; 3] {
+        if self.walls.is_solid(k) {
+            return [0.0; 3];
+        }
+        let [nx, ny, _] = self.block.shape;
+        let [x, y, z] = self.block.coords(k);
+        let mut n = [0.0; Q];
+        for (i, ni) in n.iter_mut().enumerate() {
+            let [cx, cy, cz] = C[i];
+            let (xs, ys, zs) = (
+                self.block.wrap(0, x, -cx),
+                self.block.wrap(1, y, -cy),
+                self.block.wrap(2, z, -cz),
+            );
+            *ni = self.f[((zs * ny + ys) * Q + i) * nx + xs];
+        }
+        for l in self.links.row_links(y + ny * z) {
+            if l.x as usize == x {
+                let i = l.i as usize;
+                n[i] = self.f[((z * ny + y) * Q + OPP[i]) * nx + x] + l.delta;
+            }
+        }
+        let (mut rho, mut j) = (0.0, [0.0; 3]);
+        for i in 0..Q {
+            let [cx, cy, cz] = C[i].map(f64::from);
+            rho += n[i];
+            j[0] += cx * n[i];
+            j[1] += cy * n[i];
+            j[2] += cz * n[i];
+        }
+        let body = self.lp.force;
+        let last = |a: usize| {
+            self.last_force_field
+                .as_ref()
+                .map_or(0.0, |ff| ff[((z * 3 + a) * ny + y) * nx + x])
+        };
+        let inv = 1.0 / rho;
+        std::array::from_fn(|a| (j[a] + 0.5 * (body[a] + last(a))) * inv)
     }
 
     /// The dynamic state, for [`crate::io::state`].
@@ -545,7 +637,7 @@ impl Fluid {
         self.force_field = s.force_field;
         self.last_force_field = s.last_force_field;
         self.steps_done = s.steps;
-        self.velocity_valid = false;
+        self.velocity_epoch += 1;
     }
 
     /// Advance by one LB step. On an instability (non-finite or non-positive density, or a
@@ -560,7 +652,7 @@ impl Fluid {
             None => self.step_kernel(),
         };
         std::mem::swap(&mut self.f, &mut self.f_next);
-        self.velocity_valid = false;
+        self.velocity_epoch += 1;
         if let Some(ff) = self.force_field.take() {
             let mut old = self.last_force_field.replace(ff).unwrap_or_default();
             old.resize(3 * self.block.len(), 0.0);

@@ -2,7 +2,7 @@
 lb/fluct, the engine alone (fluctlb.System, the native MD with the same fluid, pair forces and
 coupling), and the fluid alone.
 
-A WCA fluid of N atoms (10³, 10⁴) in a 32³ box, agrid 1, dt = tau = 0.01, 2 threads where the
+Each figure is the best of three timed segments. A WCA fluid of N atoms (10³, 10⁴) in a 32³ box, agrid 1, dt = tau = 0.01, 2 threads where the
 engine uses them. Prints steps/s of each and the ratios. Run: `make bench-lammps`.
 """
 
@@ -42,11 +42,19 @@ def lammps_system(n, lbfix):
     return lmp
 
 
+def best_of(run, steps, segments=3):
+    """Steps/s of the fastest of `segments` timed segments (the machine is shared)."""
+    rates = []
+    for _ in range(segments):
+        t = time.perf_counter()
+        run(steps)
+        rates.append(steps / (time.perf_counter() - t))
+    return max(rates)
+
+
 def time_lammps(lmp, steps):
     lmp.command("run 50")
-    t = time.perf_counter()
-    lmp.command(f"run {steps} pre no post no")
-    return steps / (time.perf_counter() - t)
+    return best_of(lambda n: lmp.command(f"run {n} pre no post no"), steps)
 
 
 def time_native(x, threads, steps):
@@ -57,9 +65,7 @@ def time_native(x, threads, steps):
     s.add_particles(x)
     s.set_pair(epsilon=1.0, sigma=1.0)
     s.run(50)
-    t = time.perf_counter()
-    s.run(steps)
-    return steps / (time.perf_counter() - t)
+    return best_of(s.run, steps)
 
 
 def time_fluid(threads, steps):
@@ -67,9 +73,7 @@ def time_fluid(threads, steps):
         (32, 32, 32), tau=0.01, viscosity=2.0, kT=1.0, seed=1, threads=threads
     )
     fluid.step(20)
-    t = time.perf_counter()
-    fluid.step(steps)
-    return steps / (time.perf_counter() - t)
+    return best_of(fluid.step, steps)
 
 
 def main():

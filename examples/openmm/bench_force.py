@@ -2,7 +2,8 @@
 particles, plain Verlet), OpenMM + LBForce, and the LB fluid alone (its steps per MD step).
 
 N = 10³ and 10⁴ particles of 100 amu in a 16 nm box with agrid 0.5 nm (a 32³ fluid),
-dt = 2 fs, tau = 10 fs (one LB step per 5 MD steps). Run: `make bench-openmm`.
+dt = 2 fs, tau = 10 fs (one LB step per 5 MD steps). Each figure is the best of three timed
+segments. Run: `make bench-openmm`.
 """
 
 import argparse
@@ -42,6 +43,16 @@ def system(n, lb):
     return s
 
 
+def best_of(run, steps, segments=3):
+    """Steps/s of the fastest of `segments` timed segments (the machine is shared)."""
+    rates = []
+    for _ in range(segments):
+        t = time.perf_counter()
+        run(steps)
+        rates.append(steps / (time.perf_counter() - t))
+    return max(rates)
+
+
 def lattice(n):
     m = int(np.ceil(n ** (1 / 3)))
     g = (np.arange(m) + 0.5) * BOX / m
@@ -59,18 +70,14 @@ def steps_per_s(n, lb, steps):
     ctx.setVelocitiesToTemperature(300, 1)
     integ = ctx.getIntegrator()
     integ.step(20)
-    t = time.perf_counter()
-    integ.step(steps)
-    return steps / (time.perf_counter() - t)
+    return best_of(integ.step, steps)
 
 
 def fluid_steps_per_md_step(steps):
     kw = {k: v for k, v in LB.items() if k != "temperature"}
     f = fluctlb.Fluid((32, 32, 32), **kw, kT=KB * LB["temperature"])
     f.step(5)
-    t = time.perf_counter()
-    f.step(steps)
-    return 5 * steps / (time.perf_counter() - t)  # 5 MD steps per LB step
+    return 5 * best_of(f.step, steps)  # 5 MD steps per LB step
 
 
 def main():

@@ -518,3 +518,60 @@ def test_fix_rigid_in_either_order(rigid_first):
 
     a, b = run(rigid_first), run(not rigid_first)
     assert np.abs((a - b + 3) % 6 - 3).max() < 1e-10
+
+
+def test_units_real_temperature_and_momentum():
+    """`units real` (g/mol, Å, fs, kcal/mol): the fix converts kT with mvv2e and forces with
+    ftm2v. Water-like fluid: agrid 2 Å, tau 10 fs (5 steps of 2 fs), density 0.6022 g/mol/Å³
+    (1 g/cm³), viscosity 0.06022 (g/mol)/(Å fs) (1 mPa s), friction 0.048 (g/mol)/fs
+    (Γτ/ρa³ = 0.1). LAMMPS's own temp compute must read 300 K (wrong conversions would be off by
+    factors of ~2400): 300 atoms of 100 g/mol, 300 samples 100 steps apart (m/Γ ≈ 1000 steps,
+    so neighbouring samples are correlated; the block SE, ≈ 0.8 %, accounts for it); one sample
+    SE √(2/900) = 4.7 %; tolerance 4 block SE and 2 %. Momentum conserved to 1e-10 of
+    √(N m kT/mvv2e)."""
+    n, box = 300, 16.0
+    rng = np.random.default_rng(6)
+    x = rng.uniform(0, box, (n, 3))
+    lmp = new_lammps()
+    lmp.commands_string(
+        f"""
+        units real
+        atom_style atomic
+        atom_modify map array
+        region b block 0 {box} 0 {box} 0 {box}
+        create_box 1 b
+        mass 1 100.0
+        pair_style zero 3.0
+        pair_coeff * *
+        timestep 2.0
+        """
+    )
+    lmp.create_atoms(n, list(range(1, n + 1)), [1] * n, x.ravel().tolist())
+    lmp.commands_string(
+        """
+        velocity all create 300.0 7 dist gaussian
+        fix nve all nve
+        fix lb all lb/fluct agrid 2.0 tau 10.0 density 0.6022 viscosity 0.06022 kT 0.596161 friction 0.048 seed 2
+        compute T all temp
+        compute_modify T extra/dof 0
+        thermo_style custom step c_T
+        """
+    )
+    lmp.command("run 0")
+    p0 = np.array([lmp.extract_fix("lb", 0, 1, i) for i in (4, 5, 6)])
+    lmp.command("run 3000")
+    temps, drift = [], 0.0
+    for _ in range(300):
+        lmp.command("run 100 pre no post no")
+        temps.append(lmp.numpy.extract_compute("T", 0, 0))
+        p = np.array([lmp.extract_fix("lb", 0, 1, i) for i in (4, 5, 6)])
+        drift = max(drift, np.abs(p - p0).max())
+    mean, se = fluctlb_block_stats(np.array(temps))
+    scale = np.sqrt(n * 100.0 * 0.596161 / 2390.057)
+    print(
+        f"units real: T = {mean:.2f} ± {se:.2f} K (300), momentum drift {drift:.1e} ({scale:.2f})"
+    )
+    assert drift < 1e-10 * scale
+    assert abs(mean - 300) < 4 * se
+    assert abs(mean / 300 - 1) < 0.02
+    lmp.close()

@@ -104,7 +104,7 @@ def _value(name, x):
     try:
         return float(x)
     except (TypeError, ValueError):
-        raise ParameterError(
+        raise LBForceParameterError(
             f"invalid parameter {name} = {x!r}: must be a number"
         ) from None
 
@@ -113,11 +113,11 @@ class LBForce(openmm.Force):
     """Couple particles of an OpenMM System to a fluctuating LB fluid.
 
     ``agrid`` (nm), ``tau`` (ps, a whole number of time steps), ``density`` (amu/nm³),
-    ``viscosity`` (amu/(nm·ps); water ≈ 600, i.e. 1 mPa·s), ``temperature`` (K), ``friction``
-    Γ (amu/ps);
-    ``seed`` keys fluid and particle noise; ``particles``: System indices to couple (default
-    all); ``particle_friction``: their Γ. Further keywords as in ``fluctlb.Fluid``:
-    ``bulk_viscosity``, ``force_density``, ``ghost_modes``, ``noise``, ``threads``.
+    ``viscosity`` (amu/(nm·ps); water ≈ 600, i.e. 1 mPa·s), ``temperature`` (K),
+    ``friction`` Γ (amu/ps); ``seed`` keys fluid and particle noise; ``particles``: System
+    indices to couple (default all); ``particle_friction``: their Γ. Further keywords as in
+    ``fluctlb.Fluid``: ``bulk_viscosity``, ``force_density``, ``ghost_modes``, ``noise``,
+    ``threads``.
     """
 
     @_openmm_errors
@@ -170,8 +170,8 @@ class LBForce(openmm.Force):
             particles=particles,
             particle_friction=particle_friction,
         )
-        key = _native.openmm_register(self._host)
         _library()
+        key = _native.openmm_register(self._host)
         proxy = openmm.XmlSerializer._deserializeForce(
             f'<Force type="FluctlbLBForce" version="1" key="{key}" forceGroup="0" '
             'name="LBForce"/>'

@@ -160,6 +160,20 @@ int32_t fluctlb_solvent_observables(struct FluctlbSolvent *h,
                                     uint64_t *lb_steps,
                                     uint64_t *md_steps);
 
+// The grid of a host's box: `out[a]` = `box_l[a]` / `agrid`, each a whole number ≥ 1 (else
+// an error naming the axis; `fluctlb_last_error(NULL)` has the message).
+//
+// # Safety
+// `box_l` points to 3 values, `out` to 3 writable ones.
+int32_t fluctlb_grid_shape(const double *box_l, double agrid, uint64_t *out);
+
+// Check `n` per-particle (or per-type) frictions as the coupling will at each step: finite,
+// > 0 and Γτ/(ρa³) ≤ 2; the error names `friction[i]`.
+//
+// # Safety
+// `h` live; `friction` points to `n` values.
+int32_t fluctlb_solvent_check_frictions(struct FluctlbSolvent *h, size_t n, const double *friction);
+
 // Serialise the dynamic state (fluid populations and force fields, step counters, the last
 // coupling forces) for a host's restart file: `*data` and `*len` describe bytes owned by the
 // handle, valid until the next call on it. Restore with [`fluctlb_solvent_load_state`] into a

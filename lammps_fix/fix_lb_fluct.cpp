@@ -146,6 +146,8 @@ FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
                    atom->ntypes, arg[i + 1]);
       type_friction.resize(atom->ntypes + 1, 0.0);
       type_friction[t] = number(kw, arg[i + 2]);
+      if (type_friction[t] == 0.0)
+        error->all(FLERR, "Fix lb/fluct: friction_type {} must be > 0, got 0", t);
       per_type = true;
       i += 3;
     } else if (std::strcmp(kw, "threads") == 0) {
@@ -159,19 +161,9 @@ FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
   for (int k = 0; k < 7; k++)
     if (!have[k]) error->all(FLERR, "Fix lb/fluct: missing required keyword {}", required[k]);
 
-  // The grid follows from the box: a whole number of nodes along each axis.
-  if (!(agrid > 0.0) || !std::isfinite(agrid))
-    error->all(FLERR, "Fix lb/fluct: agrid must be a finite number > 0, got {}", agrid);
-  for (int a = 0; a < 3; a++) {
-    double n = domain->prd[a] / agrid;
-    double r = std::round(n);
-    if (r < 1.0 || std::fabs(n - r) > 1e-9 * n)
-      error->all(FLERR,
-                 "Fix lb/fluct: box length {} along {} is not a whole number of agrid = {} "
-                 "(ratio {})",
-                 domain->prd[a], "xyz"[a], agrid, n);
-    p.shape[a] = (uint64_t) r;
-  }
+  // The grid follows from the box: a whole number of nodes along each axis (checked by the
+  // engine).
+  check(fluctlb_grid_shape(domain->prd, agrid, p.shape), "box");
   // Walls go with non-periodic boundaries and vice versa.
   bool wall_axis[3] = {false, false, false};
   for (auto &w : walls) wall_axis[w.face / 2] = true;
@@ -192,18 +184,24 @@ FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
   p.kt = p.kt / mvv2e;
   for (int a = 0; a < 3; a++) p.force_density[a] *= ftm2v;
 
-  // Per-type friction: the engine checks every value (with the particle index) at each step;
-  // check them once here against the global settings, for an early error naming the type.
-  for (size_t t = 1; t < type_friction.size(); t++) {
-    if (type_friction[t] == 0.0) type_friction[t] = p.friction;
-    if (!(type_friction[t] > 0.0) || !std::isfinite(type_friction[t]))
-      error->all(FLERR, "Fix lb/fluct: friction_type {} must be a finite number > 0, got {}", t,
-                 type_friction[t]);
+  // Per-type friction: unset types take the global value; index 0 holds the global one, so the
+  // engine's check below names friction[T] for type T.
+  if (per_type) {
+    type_friction[0] = p.friction;
+    for (size_t t = 1; t < type_friction.size(); t++)
+      if (type_friction[t] == 0.0) type_friction[t] = p.friction;
   }
 
   params = p;
   walls_ = walls;
   create();
+  if (per_type &&
+      fluctlb_solvent_check_frictions(solvent, type_friction.size(), type_friction.data())) {
+    std::string msg = fluctlb_last_error(solvent);
+    fluctlb_solvent_free(solvent);    // the destructor does not run after a throw here
+    solvent = nullptr;
+    error->all(FLERR, "Fix lb/fluct (friction_type): {}", msg);
+  }
 
   if (!output_file.empty() && comm->me == 0) {
     out = std::fopen(output_file.c_str(), "w");

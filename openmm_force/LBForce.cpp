@@ -97,23 +97,17 @@ class LBForceImpl : public CustomCPPForceImpl {
   double computeForce(ContextImpl &context, const std::vector<Vec3> &positions,
                       std::vector<Vec3> &forces) override
   {
-    size_t n = positions.size();
+    // Vec3 is three contiguous doubles: the arrays go to the engine as they are.
+    static_assert(sizeof(Vec3) == 3 * sizeof(double), "Vec3 layout");
     context.getVelocities(velocities);
-    x.resize(3 * n);
-    v.resize(3 * n);
-    out.resize(3 * n);
-    for (size_t i = 0; i < n; i++)
-      for (int a = 0; a < 3; a++) {
-        x[3 * i + a] = positions[i][a];
-        v[3 * i + a] = velocities[i][a];
-      }
     double box[3];
     boxLengths(context, box);
     char err[1024] = {0};
-    if (cb.compute(owner.getKey(), (uint64_t) context.getStepCount(), n, x.data(), v.data(), box,
-                   out.data(), err, sizeof err) != 0)
+    if (cb.compute(owner.getKey(), (uint64_t) context.getStepCount(), positions.size(),
+                   reinterpret_cast<const double *>(positions.data()),
+                   reinterpret_cast<const double *>(velocities.data()), box,
+                   reinterpret_cast<double *>(forces.data()), err, sizeof err) != 0)
       throw OpenMMException(std::string("LBForce: ") + err);
-    for (size_t i = 0; i < n; i++) forces[i] = Vec3(out[3 * i], out[3 * i + 1], out[3 * i + 2]);
     return 0.0;
   }
 
@@ -121,7 +115,6 @@ class LBForceImpl : public CustomCPPForceImpl {
   const LBForce &owner;
   bool attached = false;
   std::vector<Vec3> velocities;
-  std::vector<double> x, v, out;
 
   static void boxLengths(ContextImpl &context, double *box)
   {

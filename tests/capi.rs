@@ -338,3 +338,36 @@ fn state_round_trip_through_the_abi() {
         fluctlb_solvent_free(h2);
     }
 }
+
+#[test]
+fn grid_shape_and_friction_checks() {
+    let mut out = [0u64; 3];
+    let ok = [6.0, 4.5, 3.0];
+    assert_eq!(
+        unsafe { fluctlb_grid_shape(ok.as_ptr(), 1.5, out.as_mut_ptr()) },
+        0
+    );
+    assert_eq!(out, [4, 3, 2]);
+    let bad = [6.0, 4.4, 3.0];
+    assert_eq!(
+        unsafe { fluctlb_grid_shape(bad.as_ptr(), 1.5, out.as_mut_ptr()) },
+        1
+    );
+    let msg = unsafe { CStr::from_ptr(fluctlb_last_error(null())) };
+    assert!(msg
+        .to_str()
+        .unwrap()
+        .contains("box length along y = 4.4: must be a whole number"));
+    let h = new(&params()).unwrap();
+    let g = [5.0, -1.0];
+    assert_eq!(
+        unsafe { fluctlb_solvent_check_frictions(h, 2, g.as_ptr()) },
+        1
+    );
+    assert!(message(h).contains("friction[1] = -1"), "{}", message(h));
+    assert_eq!(
+        unsafe { fluctlb_solvent_check_frictions(h, 1, g.as_ptr()) },
+        0
+    );
+    unsafe { fluctlb_solvent_free(h) };
+}

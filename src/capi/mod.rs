@@ -79,10 +79,6 @@ pub struct FluctlbSolvent {
     warnings: CString,
     /// The last state of [`fluctlb_solvent_save_state`].
     state: Vec<u8>,
-    /// Scratch for the row-major arrays of the C side.
-    xs: Vec<[f64; 3]>,
-    vs: Vec<[f64; 3]>,
-    out: Vec<[f64; 3]>,
 }
 
 thread_local! {
@@ -154,9 +150,18 @@ fn slice_mut<'a, T>(name: &str, p: *mut T, len: usize) -> Result<&'a mut [T]> {
     Ok(unsafe { std::slice::from_raw_parts_mut(p, len) })
 }
 
-fn to_vec3(dst: &mut Vec<[f64; 3]>, src: &[f64]) {
-    dst.clear();
-    dst.extend(src.chunks_exact(3).map(|c| [c[0], c[1], c[2]]));
+/// `n` rows of 3 values at `p` as `&[[f64; 3]]` (no copy: `[f64; 3]` has the layout of three
+/// consecutive f64 and their alignment); NULL only when n is 0.
+fn rows<'a>(name: &str, p: *const f64, n: usize) -> Result<&'a [[f64; 3]]> {
+    let flat = slice(name, p, 3 * n)?;
+    // SAFETY: 3n valid f64 reinterpreted as n arrays of 3, same alignment.
+    Ok(unsafe { std::slice::from_raw_parts(flat.as_ptr().cast::<[f64; 3]>(), n) })
+}
+
+fn rows_mut<'a>(name: &str, p: *mut f64, n: usize) -> Result<&'a mut [[f64; 3]]> {
+    let flat = slice_mut(name, p, 3 * n)?;
+    // SAFETY: as in `rows`, for writable memory.
+    Ok(unsafe { std::slice::from_raw_parts_mut(flat.as_mut_ptr().cast::<[f64; 3]>(), n) })
 }
 
 impl FluctlbParams {
@@ -298,9 +303,6 @@ pub unsafe extern "C" fn fluctlb_solvent_new(
             last_error: CString::default(),
             warnings,
             state: Vec::new(),
-            xs: Vec::new(),
-            vs: Vec::new(),
-            out: Vec::new(),
         }))
     }))
     .unwrap_or_else(|p| Err(panic_message(p)));
@@ -410,45 +412,29 @@ pub unsafe extern "C" fn fluctlb_solvent_forces(
     out: *mut f64,
 ) -> i32 {
     with_handle(h, |s| {
-        let xs = slice("x", x, 3 * n)?;
-        let vs = slice("v", v, 3 * n)?;
+        let xs = rows("x", x, n)?;
+        let vs = rows("v", v, n)?;
         let ids = slice("ids", ids, n)?;
         let friction = if friction.is_null() {
             None
         } else {
             Some(slice("friction", friction, n)?)
         };
-        let out = slice_mut("out", out, 3 * n)?;
-        let (mut bx, mut bv, mut bo) = (
-            std::mem::take(&mut s.xs),
-            std::mem::take(&mut s.vs),
-            std::mem::take(&mut s.out),
-        );
-        to_vec3(&mut bx, xs);
-        to_vec3(&mut bv, vs);
-        bo.clear();
-        bo.resize(n, [0.0; 3]);
-        let r = s.install(|s| {
+        let out = rows_mut("out", out, n)?;
+        s.install(|s| {
             s.host.forces(
                 &mut s.fluid,
                 step,
                 Particles {
-                    positions: &bx,
-                    velocities: &bv,
+                    positions: xs,
+                    velocities: vs,
                     ids: Some(ids),
                     friction,
                     coupled: None,
                 },
-                &mut bo,
+                out,
             )
-        });
-        if r.is_ok() {
-            for (o, f) in out.chunks_exact_mut(3).zip(&bo) {
-                o.copy_from_slice(f);
-            }
-        }
-        (s.xs, s.vs, s.out) = (bx, bv, bo);
-        r
+        })
     })
 }
 
@@ -480,16 +466,8 @@ pub unsafe extern "C" fn fluctlb_solvent_last_forces(
 ) -> i32 {
     with_handle(h, |s| {
         let ids = slice("ids", ids, n)?;
-        let out = slice_mut("out", out, 3 * n)?;
-        let mut bo = std::mem::take(&mut s.out);
-        bo.clear();
-        bo.resize(n, [0.0; 3]);
-        let r = s.host.last_forces(ids, &mut bo);
-        for (o, f) in out.chunks_exact_mut(3).zip(&bo) {
-            o.copy_from_slice(f);
-        }
-        s.out = bo;
-        r
+        let out = rows_mut("out", out, n)?;
+        s.host.last_forces(ids, out)
     })
 }
 
@@ -509,18 +487,10 @@ pub unsafe extern "C" fn fluctlb_solvent_total_momentum(
 ) -> i32 {
     with_handle(h, |s| {
         let m = slice("mass", mass, n)?;
-        let vs = slice("v", v, 3 * n)?;
+        let vs = rows("v", v, n)?;
         let out = slice_mut("out", out, 3)?;
-        let mut bv = std::mem::take(&mut s.vs);
-        to_vec3(&mut bv, vs);
-        let r = s.host.total_momentum(
-            &s.fluid,
-            m,
-            &bv,
-            if owed_half_kick != 0 { 0.5 } else { 0.0 },
-        );
-        s.vs = bv;
-        out.copy_from_slice(&r?);
+        let owed = if owed_half_kick != 0 { 0.5 } else { 0.0 };
+        out.copy_from_slice(&s.host.total_momentum(&s.fluid, m, vs, owed)?);
         Ok(())
     })
 }
@@ -557,6 +527,49 @@ pub unsafe extern "C" fn fluctlb_solvent_observables(
             unsafe { *md_steps = s.host.md_steps() };
         }
         Ok(())
+    })
+}
+
+/// The grid of a host's box: `out[a]` = `box_l[a]` / `agrid`, each a whole number ≥ 1 (else
+/// an error naming the axis; `fluctlb_last_error(NULL)` has the message).
+///
+/// # Safety
+/// `box_l` points to 3 values, `out` to 3 writable ones.
+#[no_mangle]
+pub unsafe extern "C" fn fluctlb_grid_shape(box_l: *const f64, agrid: f64, out: *mut u64) -> i32 {
+    let r = catch_unwind(|| -> Result<()> {
+        let b = slice("box_l", box_l, 3)?;
+        let o = slice_mut("out", out, 3)?;
+        let shape = crate::lattice::grid_shape([b[0], b[1], b[2]], agrid)?;
+        for a in 0..3 {
+            o[a] = shape[a] as u64;
+        }
+        Ok(())
+    })
+    .unwrap_or_else(|p| Err(panic_message(p)));
+    match r {
+        Ok(()) => FLUCTLB_OK,
+        Err(e) => {
+            LAST_ERROR.with(|m| *m.borrow_mut() = c_string(e.to_string()));
+            e.code()
+        }
+    }
+}
+
+/// Check `n` per-particle (or per-type) frictions as the coupling will at each step: finite,
+/// > 0 and Γτ/(ρa³) ≤ 2; the error names `friction[i]`.
+///
+/// # Safety
+/// `h` live; `friction` points to `n` values.
+#[no_mangle]
+pub unsafe extern "C" fn fluctlb_solvent_check_frictions(
+    h: *mut FluctlbSolvent,
+    n: usize,
+    friction: *const f64,
+) -> i32 {
+    with_handle(h, |s| {
+        let g = slice("friction", friction, n)?;
+        s.host.coupling().check_frictions(g)
     })
 }
 

@@ -24,6 +24,27 @@ pub struct Block {
     pub shape: [usize; 3],
 }
 
+/// The node counts of a box of lengths `box_l` with spacing `agrid`: each length must be a
+/// whole number (≥ 1) of `agrid`, to 1e-9 relative (hosts give the grid by their box).
+pub fn grid_shape(box_l: [f64; 3], agrid: f64) -> Result<[usize; 3]> {
+    if !(agrid.is_finite() && agrid > 0.0) {
+        return Err(Error::param("agrid", agrid, "must be a finite number > 0"));
+    }
+    let mut shape = [0; 3];
+    for a in 0..3 {
+        let n = box_l[a] / agrid;
+        if !(n.is_finite() && n.round() >= 1.0 && (n - n.round()).abs() <= 1e-9 * n) {
+            return Err(Error::param(
+                format!("box length along {}", ["x", "y", "z"][a]),
+                box_l[a],
+                format!("must be a whole number of agrid = {agrid} (ratio {n})"),
+            ));
+        }
+        shape[a] = n.round() as usize;
+    }
+    Ok(shape)
+}
+
 impl Block {
     /// A single block that covers the whole periodic lattice of the given shape.
     pub fn whole(shape: [usize; 3]) -> Result<Self> {

@@ -37,7 +37,6 @@ pub struct PyHostCoupling {
     particles: Option<Vec<usize>>,
     /// Friction of each coupled particle (None: the global one).
     friction: Option<Vec<f64>>,
-    n_system: usize,
     xs: Vec<[f64; 3]>,
     vs: Vec<[f64; 3]>,
     ids: Vec<u64>,
@@ -83,21 +82,7 @@ impl PyHostCoupling {
                 "one LBForce drives one Context at a time; delete the other Context first",
             ));
         }
-        let shape = box_l.map(|l| (l / self.agrid).round() as usize);
-        for a in 0..3 {
-            let n = box_l[a] / self.agrid;
-            if shape[a] < 1 || (n - n.round()).abs() > 1e-9 * n {
-                return Err(Error::param(
-                    "periodic box",
-                    format!("{box_l:?}"),
-                    format!(
-                        "each length must be a whole number of agrid = {} (ratio {n} along {})",
-                        self.agrid,
-                        ["x", "y", "z"][a]
-                    ),
-                ));
-            }
-        }
+        let shape = crate::lattice::grid_shape(box_l, self.agrid)?;
         let same = self
             .fluid
             .as_ref()
@@ -149,22 +134,21 @@ impl PyHostCoupling {
                 },
             )?);
         }
-        self.n_system = n;
         self.attached = true;
         Ok(())
     }
 
-    /// Forces on all `n` System particles (zero for uncoupled ones) at OpenMM step `step`.
+    /// Forces on all System particles (zero for uncoupled ones) at OpenMM step `step`. With
+    /// every particle coupled the host's arrays are used as they are (no copy).
     fn compute_impl(
         &mut self,
         py: Python<'_>,
         step: u64,
-        x: &[f64],
-        v: &[f64],
+        x: &[[f64; 3]],
+        v: &[[f64; 3]],
         box_l: [f64; 3],
-        out: &mut [f64],
+        out: &mut [[f64; 3]],
     ) -> Result<()> {
-        let n = x.len() / 3;
         let mut fluid = self
             .fluid
             .as_ref()
@@ -175,44 +159,42 @@ impl PyHostCoupling {
             .host
             .as_mut()
             .ok_or_else(|| Error::param("LBForce", "not in a Context", "no Context attached"))?;
+        let friction = self.friction.as_deref();
+        let Some(p) = &self.particles else {
+            if self.ids.len() != x.len() {
+                self.ids = (0..x.len() as u64).collect();
+            }
+            let particles = Particles {
+                positions: x,
+                velocities: v,
+                ids: Some(&self.ids),
+                friction,
+                coupled: None,
+            };
+            return host.forces(&mut fluid.inner, step, particles, out);
+        };
+        // A selection: gather it, compute, scatter (zero for the others).
         self.xs.clear();
         self.vs.clear();
         self.ids.clear();
-        let row = |a: &[f64], i: usize| [a[3 * i], a[3 * i + 1], a[3 * i + 2]];
-        match &self.particles {
-            Some(p) => {
-                for &i in p {
-                    self.xs.push(row(x, i));
-                    self.vs.push(row(v, i));
-                    self.ids.push(i as u64);
-                }
-            }
-            None => {
-                for i in 0..n {
-                    self.xs.push(row(x, i));
-                    self.vs.push(row(v, i));
-                    self.ids.push(i as u64);
-                }
-            }
+        for &i in p {
+            self.xs.push(x[i]);
+            self.vs.push(v[i]);
+            self.ids.push(i as u64);
         }
         self.out.clear();
-        self.out.resize(self.ids.len(), [0.0; 3]);
-        host.forces(
-            &mut fluid.inner,
-            step,
-            Particles {
-                positions: &self.xs,
-                velocities: &self.vs,
-                ids: Some(&self.ids),
-                friction: self.friction.as_deref(),
-                coupled: None,
-            },
-            &mut self.out,
-        )?;
-        out.fill(0.0);
-        for (k, &id) in self.ids.iter().enumerate() {
-            let i = id as usize;
-            out[3 * i..3 * i + 3].copy_from_slice(&self.out[k]);
+        self.out.resize(p.len(), [0.0; 3]);
+        let particles = Particles {
+            positions: &self.xs,
+            velocities: &self.vs,
+            ids: Some(&self.ids),
+            friction,
+            coupled: None,
+        };
+        host.forces(&mut fluid.inner, step, particles, &mut self.out)?;
+        out.fill([0.0; 3]);
+        for (&i, f) in p.iter().zip(&self.out) {
+            out[i] = *f;
         }
         Ok(())
     }
@@ -270,7 +252,6 @@ impl PyHostCoupling {
             attached: false,
             particles,
             friction: particle_friction,
-            n_system: 0,
             xs: Vec::new(),
             vs: Vec::new(),
             ids: Vec::new(),
@@ -308,12 +289,11 @@ impl PyHostCoupling {
             array2("velocities", velocities)?,
         );
         let (x, v) = (rows3("positions", &x)?, rows3("velocities", &v)?);
-        let xf: Vec<f64> = x.iter().flatten().copied().collect();
-        let vf: Vec<f64> = v.iter().flatten().copied().collect();
-        let mut out = vec![0.0; xf.len()];
-        self.compute_impl(py, step, &xf, &vf, box_l, &mut out)
+        let mut out = vec![[0.0; 3]; x.len()];
+        self.compute_impl(py, step, x, v, box_l, &mut out)
             .map_err(to_pyerr)?;
-        shaped(py, out, &[x.len(), 3])
+        let flat: Vec<f64> = out.into_iter().flatten().collect();
+        shaped(py, flat, &[x.len(), 3])
     }
 
     /// Conserved momentum of fluid and particles: `masses` (N,), `velocities` (N, 3) of all
@@ -519,17 +499,21 @@ extern "C" fn cb_compute(
         if n > 0 && (x.is_null() || v.is_null() || out.is_null()) {
             return Err(Error::Internal("null particle arrays".into()));
         }
-        let (x, v, out) = if n == 0 {
-            (&[][..], &[][..], &mut [][..])
-        } else {
-            // SAFETY: the C++ side passes n×3 positions, velocities and forces.
-            unsafe {
-                (
-                    std::slice::from_raw_parts(x, 3 * n),
-                    std::slice::from_raw_parts(v, 3 * n),
-                    std::slice::from_raw_parts_mut(out, 3 * n),
-                )
+        // SAFETY: the C++ side passes n×3 positions, velocities and forces (non-null when
+        // n > 0, checked above); [f64; 3] has the layout and alignment of three f64.
+        let rows = |p: *const f64| unsafe {
+            if n == 0 {
+                &[][..]
+            } else {
+                std::slice::from_raw_parts(p.cast::<[f64; 3]>(), n)
             }
+        };
+        let (x, v) = (rows(x), rows(v));
+        let out: &mut [[f64; 3]] = if n == 0 {
+            &mut []
+        } else {
+            // SAFETY: as above, writable and not aliased by x or v.
+            unsafe { std::slice::from_raw_parts_mut(out.cast::<[f64; 3]>(), n) }
         };
         // SAFETY: 3 box lengths.
         let b = unsafe { std::slice::from_raw_parts(box_l, 3) };

@@ -253,7 +253,10 @@ BASE = "agrid 1.0 tau 0.01 density 1.0 viscosity 2.0 kT 1.0 friction 5.0 seed 1"
         (BASE.replace("viscosity 2.0", "viscosity -1"), "viscosity = -1"),
         (BASE.replace("density 1.0", "density 0"), "density = 0"),
         (BASE.replace("kT 1.0", "kT -1"), "kT = -1"),
-        (BASE.replace("agrid 1.0", "agrid 0.7"), "not a whole number of agrid = 0.7"),
+        (
+            BASE.replace("agrid 1.0", "agrid 0.7"),
+            "box length along x = 6: must be a whole number of agrid = 0.7",
+        ),
         (BASE.replace("tau 0.01", "tau 0.015"), "tau/dt = 1.5 must be a whole number"),
         (
             BASE.replace("friction 5.0", "friction 500"),
@@ -482,9 +485,13 @@ def test_friction_per_type():
     ):
         lmp.command(f"fix bad all lb/fluct {BASE} friction_type 3 1.0")
     with pytest.raises(
-        Exception, match=re.escape("friction_type 1 must be a finite number > 0")
+        Exception, match=re.escape("friction[1] = -2: must be a finite number > 0")
     ):
         lmp.command(f"fix bad all lb/fluct {BASE} friction_type 1 -2")
+    with pytest.raises(
+        Exception, match=re.escape("friction[2] = 500: friction*tau/(density")
+    ):
+        lmp.command(f"fix bad all lb/fluct {BASE} friction_type 2 500")
     lmp.close()
 
 

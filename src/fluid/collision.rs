@@ -95,7 +95,20 @@ pub fn collide<T: Real>(
             p[k] = p[k] + s * r[k - 4] * rel.noise_amp[k];
         }
     }
-    (from_modes(&p), rho, ux * ux + uy * uy + uz * uz)
+    let mut out = from_modes(&p);
+    // Mass exactly by construction: the rest population is ρ minus the others, summed as
+    // `to_modes` sums them. ρ − X is exact for X ∈ [ρ/2, 2ρ] (Sterbenz), so the stored values
+    // sum to ρ up to the round-off of that sum, which has no sign bias (the back transform's
+    // rounding had: −2⁻⁵⁴ of the mass per step).
+    let near = (out[1] + out[2]) + (out[3] + out[4]) + (out[5] + out[6]);
+    let next = (out[7] + out[8])
+        + (out[9] + out[10])
+        + (out[11] + out[12])
+        + (out[13] + out[14])
+        + (out[15] + out[16])
+        + (out[17] + out[18]);
+    out[0] = rho - (near + next);
+    (out, rho, ux * ux + uy * uy + uz * uz)
 }
 
 #[cfg(test)]

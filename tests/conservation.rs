@@ -178,3 +178,67 @@ fn uniform_flow_stays_uniform() {
         assert!((vk - u0[k % 3]).abs() < 1e-14, "component {k}: {vk}");
     }
 }
+
+/// Mass has no systematic drift in a long thermal run (issue 10.5). Before the collision set
+/// the rest population to ρ − Σ others, the back transform lost 2⁻⁵⁴ ≈ 5.6e-17 of the mass
+/// per step, always downwards: −1.1e-12 after 2·10⁴ steps. Now each node's stored values sum
+/// to its ρ up to the unbiased round-off of one 18-term sum and one ρ sum (~ε each), a random
+/// walk: relative drift ~ ε √(T/N) = 1.1e-16 · √(2e4/512) ≈ 7e-16 after T = 2·10⁴ steps of
+/// N = 512 nodes, below the round-off of `total_mass` itself (~ε√(19N) ≈ 1e-14; measured
+/// +5e-15). The bound 1e-13 is ten times that and 1/11 of the old drift.
+#[test]
+fn thermal_mass_has_no_systematic_drift() {
+    for noise in [NoiseKind::Gaussian, NoiseKind::Uniform] {
+        let mut fluid = Fluid::new(thermal([8, 8, 8], noise)).unwrap();
+        let m0 = fluid.total_mass();
+        fluid.run(20_000).unwrap();
+        let drift = fluid.total_mass() / m0 - 1.0;
+        eprintln!("{noise:?}: relative mass drift after 2e4 steps {drift:e}");
+        assert!(
+            drift.abs() < 1e-13,
+            "{noise:?}: relative mass drift {drift:e}"
+        );
+    }
+}
+
+/// Walls take up momentum by bounce-back, counted in `boundary_momentum`: fluid + walls is
+/// constant to round-off in a channel with a moving wall, noise, a body force balanced by the
+/// walls, and a solid obstacle (the body force adds V·f per step, accounted for).
+#[test]
+fn fluid_plus_boundary_momentum_is_conserved() {
+    let f = [0.0, 2e-6, 1e-6];
+    let mut fluid = Fluid::new(FluidParams {
+        force_density: f,
+        ..thermal([10, 6, 7], NoiseKind::Gaussian)
+    })
+    .unwrap();
+    fluid.add_wall(Face::XLo, [0.0, 0.0, 0.0]).unwrap();
+    fluid.add_wall(Face::XHi, [0.0, 0.0, 0.02]).unwrap();
+    let mut mask = vec![false; 10 * 6 * 7];
+    mask[3 + 10 * (2 + 6 * 3)] = true;
+    mask[4 + 10 * (2 + 6 * 3)] = true;
+    fluid.set_solid(mask).unwrap();
+    let total = |fl: &Fluid| {
+        let (p, b) = (fl.total_momentum(), fl.boundary_momentum());
+        [p[0] + b[0], p[1] + b[1], p[2] + b[2]]
+    };
+    let fluid_nodes = fluid.fluid_nodes() as f64;
+    let p0 = total(&fluid);
+    let mut moved = 0.0;
+    for t in 1..=300 {
+        fluid.step().unwrap();
+        let p = total(&fluid);
+        for a in 0..3 {
+            let want = p0[a] + t as f64 * fluid_nodes * f[a];
+            let scale = fluid_nodes * (1.7e-3f64).sqrt();
+            assert!(
+                rel_err(p[a], want, scale) < 1e-12,
+                "momentum {a} at step {t}: {} vs {want}",
+                p[a]
+            );
+        }
+        moved = fluid.boundary_momentum()[2];
+    }
+    // The moving wall drags the fluid: the walls really exchanged momentum.
+    assert!(moved.abs() > 1e-3, "boundary momentum z {moved}");
+}

@@ -149,7 +149,10 @@ fn momentum_with_walls_is_exact_when_the_walls_are_counted() {
         }
         reflected |= sys.wall_momentum()[2] != 0.0;
         for r in &sys.positions {
-            assert!((0.0..=8.0).contains(&r[2]), "particle left the channel: {r:?}");
+            assert!(
+                (0.0..=8.0).contains(&r[2]),
+                "particle left the channel: {r:?}"
+            );
         }
     }
     assert!(reflected, "no particle reached a wall");
@@ -178,14 +181,21 @@ fn native_md_reflects_particles_at_the_walls() {
     sys.add_particle(0, 1.0, [2.0, 2.0, 0.3], [0.0, 0.0, -0.5])
         .unwrap();
     sys.step().unwrap();
-    assert!((sys.positions[0][2] - 0.2).abs() < 1e-6, "{:?}", sys.positions[0]);
+    assert!(
+        (sys.positions[0][2] - 0.2).abs() < 1e-6,
+        "{:?}",
+        sys.positions[0]
+    );
     assert!((sys.velocities[0][2] - 0.5).abs() < 1e-6);
     // Positions beyond a wall are refused, naming the particle and the range.
     let e = sys
         .add_particle(0, 1.0, [1.0, 1.0, 8.5], [0.0; 3])
         .unwrap_err()
         .to_string();
-    assert!(e.contains("particle 1 position z = 8.5") && e.contains("0 <= z <= 8"), "{e}");
+    assert!(
+        e.contains("particle 1 position z = 8.5") && e.contains("0 <= z <= 8"),
+        "{e}"
+    );
 }
 
 /// Duplicated particle ids would give two particles the same noise: refused, naming both.
@@ -213,7 +223,10 @@ fn duplicated_ids_are_refused() {
         .forces(&mut fluid, p(&[7, 3, 7]), &mut f)
         .unwrap_err()
         .to_string();
-    assert!(e.contains("ids[2] = 7") && e.contains("ids[0] is 7 too"), "{e}");
+    assert!(
+        e.contains("ids[2] = 7") && e.contains("ids[0] is 7 too"),
+        "{e}"
+    );
     assert_eq!(fluid.pending_momentum(), before, "no half-applied force");
     c.forces(&mut fluid, p(&[7, 3, 8]), &mut f).unwrap();
 }

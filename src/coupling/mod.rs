@@ -35,7 +35,7 @@ use crate::fluid::Fluid;
 use crate::lattice::MAX_NODES;
 use crate::rng::{self, NoiseKind, Stream};
 pub use host::HostCoupling;
-use interpolation::{interpolate_nodes, stencil};
+use interpolation::{interpolate, interpolate_nodes, stencil, Stencil};
 
 /// Γτ/(ρa³) above which the explicit coupling is refused (it diverges near 2 for a particle
 /// on a node, where Σ w² = 1).
@@ -90,6 +90,18 @@ struct Spread {
     nodes: [usize; 8],
     base: [usize; 8],
     weights: [f64; 8],
+    /// Weight of the boundary corners (walls, solid nodes) and their Σ w·u_b, lattice units.
+    boundary_weight: f64,
+    boundary_velocity: [f64; 3],
+}
+
+impl Spread {
+    /// u(r) in lattice units: fluid corners from the node velocities, plus the boundary's.
+    #[inline]
+    fn velocity(&self, u_nodes: &[[f64; 3]]) -> [f64; 3] {
+        let u = interpolate_nodes(&self.nodes, &self.weights, u_nodes);
+        std::array::from_fn(|k| u[k] + self.boundary_velocity[k])
+    }
 }
 
 /// Below 8·(particles) = this fraction of the nodes, node velocities are computed only at the
@@ -117,9 +129,19 @@ pub struct Coupling {
     rho_node: f64,
     tau: f64,
     warnings: Vec<String>,
-    /// Per-call scratch: the stencils, used by interpolation and spreading, and the list of
-    /// their nodes (no allocation per step once grown).
-    spread: Mutex<(Vec<Spread>, Vec<usize>)>,
+    /// Per-call scratch (no allocation per step once grown).
+    scratch: Mutex<Scratch>,
+}
+
+/// Scratch of [`Coupling::forces`].
+#[derive(Debug, Default)]
+struct Scratch {
+    /// The stencils, used by interpolation and spreading, and the list of their nodes.
+    spread: Vec<Spread>,
+    needed: Vec<usize>,
+    /// The particle ids last checked for duplicates, and a sorted copy.
+    checked_ids: Vec<u64>,
+    sorted_ids: Vec<u64>,
 }
 
 impl Clone for Coupling {
@@ -136,7 +158,7 @@ impl Clone for Coupling {
             rho_node: self.rho_node,
             tau: self.tau,
             warnings: self.warnings.clone(),
-            spread: Mutex::default(),
+            scratch: Mutex::default(),
         }
     }
 }
@@ -208,7 +230,7 @@ impl Coupling {
             tau: fp.tau,
             warnings,
             params,
-            spread: Mutex::default(),
+            scratch: Mutex::default(),
         })
     }
 
@@ -277,6 +299,10 @@ impl Coupling {
                 check_friction(&format!("friction[{i}]"), g[i], self.tau, self.rho_node)?;
             }
         }
+        self.check_inside_walls(fluid, p.positions)?;
+        if let Some(ids) = p.ids {
+            self.check_unique_ids(ids)?;
+        }
         let dt = self.params.dt;
         let kind = self.params.noise;
         let seed = self.params.seed;
@@ -284,11 +310,12 @@ impl Coupling {
         let a = self.agrid;
         let (u_scale, p_scale) = (self.u_from_lattice, self.p_to_lattice);
         let [nx, ny, _] = block.shape;
-        let mut guard = self.spread.lock().unwrap_or_else(|e| e.into_inner());
-        let (spread, needed) = &mut *guard;
+        let mut guard = self.scratch.lock().unwrap_or_else(|e| e.into_inner());
+        let Scratch { spread, needed, .. } = &mut *guard;
         spread.resize(n, Spread::default());
         let coupled = |i: usize| p.coupled.is_none_or(|c| c[i]);
         // Pass 0: the stencils (in parallel).
+        let walls = fluid.walls();
         spread
             .par_iter_mut()
             .enumerate()
@@ -296,10 +323,12 @@ impl Coupling {
             .for_each(|(i, sp)| {
                 if coupled(i) {
                     let r = p.positions[i];
-                    let st = stencil(&block, [r[0] / a, r[1] / a, r[2] / a]);
+                    let st = stencil(&block, walls, [r[0] / a, r[1] / a, r[2] / a]);
                     sp.nodes = st.nodes;
                     sp.base = st.coords.map(|[x, y, z]| (z * 3 * ny + y) * nx + x);
                     sp.weights = st.weights;
+                    sp.boundary_weight = st.boundary_weight;
+                    sp.boundary_velocity = st.boundary_velocity;
                 }
             });
         // The fluid velocity at the stencil nodes: all nodes in one pass, or for few particles
@@ -328,7 +357,7 @@ impl Coupling {
                     return;
                 }
                 let g = p.friction.map_or(friction, |f| f[i]);
-                let u = interpolate_nodes(&sp.nodes, &sp.weights, u_nodes);
+                let u = sp.velocity(u_nodes);
                 let xi = if kt > 0.0 {
                     let id = p.ids.map_or(i as u64, |ids| ids[i]);
                     let amp = (2.0 * kt * g / dt).sqrt();
@@ -342,8 +371,10 @@ impl Coupling {
         // Pass 2: −F Δt onto the same nodes with the same weights (lattice momentum).
         // Serial, in particle order (measured faster than spreading by z slabs in parallel at
         // 10⁴ particles on 2 cores).
+        // The boundary corners' share goes to the walls (counted by the fluid).
         let ff = fluid.pending_force_field_mut();
         let plane = nx * ny;
+        let mut to_walls = [0.0; 3];
         for (i, sp) in spread.iter().enumerate() {
             if !coupled(i) {
                 continue;
@@ -354,7 +385,99 @@ impl Coupling {
                     ff[sp.base[c] + k * plane] += sp.weights[c] * mk;
                 }
             }
+            if sp.boundary_weight != 0.0 {
+                for (k, mk) in m.iter().enumerate() {
+                    to_walls[k] += sp.boundary_weight * mk;
+                }
+            }
         }
+        if to_walls != [0.0; 3] {
+            fluid.add_boundary_momentum(to_walls);
+        }
+        Ok(())
+    }
+
+    /// The fluid velocity u(r) (MD units) that a particle at each of `positions` sees in this
+    /// MD step, the u of F = −Γ(v − u(r)) + ξ: the interpolated node velocities
+    /// (j + (f_body + f_last)/2)/ρ, with the wall velocity next to walls. It differs from
+    /// [`Fluid::velocity_field`] (which uses the coming step's force, physics.md §4).
+    pub fn fluid_velocity(
+        &self,
+        fluid: &mut Fluid,
+        positions: &[[f64; 3]],
+    ) -> Result<Vec<[f64; 3]>> {
+        for (i, r) in positions.iter().enumerate() {
+            if r.iter().any(|x| !x.is_finite()) {
+                return Err(Error::param(
+                    format!("positions[{i}]"),
+                    format!("{r:?}"),
+                    "must be finite",
+                ));
+            }
+        }
+        self.check_inside_walls(fluid, positions)?;
+        let block = fluid.block().clone();
+        let a = self.agrid;
+        let stencils: Vec<Stencil> = positions
+            .iter()
+            .map(|r| stencil(&block, fluid.walls(), [r[0] / a, r[1] / a, r[2] / a]))
+            .collect();
+        let u_nodes = fluid.node_velocities();
+        Ok(stencils
+            .iter()
+            .map(|st| interpolate(st, u_nodes).map(|u| u * self.u_from_lattice))
+            .collect())
+    }
+
+    /// On an axis with walls, particles must lie between them (0 ≤ r ≤ L).
+    fn check_inside_walls(&self, fluid: &Fluid, positions: &[[f64; 3]]) -> Result<()> {
+        let walls = fluid.walls();
+        let shape = fluid.shape();
+        for a in (0..3).filter(|&a| walls.walled(a)) {
+            let l = shape[a] as f64 * self.agrid;
+            if let Some(i) = positions.iter().position(|r| !(0.0..=l).contains(&r[a])) {
+                let axis = ["x", "y", "z"][a];
+                return Err(Error::param(
+                    format!("particle {i} position {axis}"),
+                    positions[i][a],
+                    format!(
+                        "must lie between the walls, 0 <= {axis} <= {l} (confine the particles \
+                         with a reflecting wall in the MD)"
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Particle ids key the noise: two equal ids would get the same noise. Checked when the ids
+    /// differ from the last ones checked (a comparison per call otherwise).
+    fn check_unique_ids(&self, ids: &[u64]) -> Result<()> {
+        let mut guard = self.scratch.lock().unwrap_or_else(|e| e.into_inner());
+        let Scratch {
+            checked_ids: last,
+            sorted_ids: sorted,
+            ..
+        } = &mut *guard;
+        if last.as_slice() == ids {
+            return Ok(());
+        }
+        sorted.clear();
+        sorted.extend_from_slice(ids);
+        sorted.sort_unstable();
+        if let Some(w) = sorted.windows(2).find(|w| w[0] == w[1]) {
+            let id = w[0];
+            let first = ids.iter().position(|&x| x == id).unwrap_or(0);
+            let second = ids.iter().rposition(|&x| x == id).unwrap_or(0);
+            last.clear();
+            return Err(Error::param(
+                format!("ids[{second}]"),
+                id,
+                format!("must be unique: ids[{first}] is {id} too (ids key the particle noise)"),
+            ));
+        }
+        last.clear();
+        last.extend_from_slice(ids);
         Ok(())
     }
 

@@ -57,6 +57,10 @@ pub struct Fluid {
     /// The per-node forces applied in the last step (same layout as `force_field`); the
     /// coupling's predictor of the coming step's force (see `node_velocities`).
     last_force_field: Option<Vec<f64>>,
+    /// Momentum (lattice units) the walls and solids have received since the fluid was made:
+    /// by bounce-back, and from particles coupled next to them (the boundary corners of the
+    /// coupling stencil). Fluid + particles + this is conserved.
+    boundary_momentum: [f64; 3],
     steps_done: u64,
     pool: Option<rayon::ThreadPool>,
     warnings: Vec<String>,
@@ -113,6 +117,8 @@ struct StepStats {
     min_rho: f64,
     max_u2: f64,
     finite: bool,
+    /// Momentum the walls and solids received by bounce-back in this step (lattice units).
+    wall: [f64; 3],
 }
 
 impl StepStats {
@@ -120,12 +126,15 @@ impl StepStats {
         min_rho: f64::INFINITY,
         max_u2: 0.0,
         finite: true,
+        wall: [0.0; 3],
     };
+    /// Merge `o` into `self`; sums depend on the order, so callers merge in plane order.
     fn merge(self, o: StepStats) -> StepStats {
         StepStats {
             min_rho: self.min_rho.min(o.min_rho),
             max_u2: self.max_u2.max(o.max_u2),
             finite: self.finite && o.finite,
+            wall: std::array::from_fn(|a| self.wall[a] + o.wall[a]),
         }
     }
 }
@@ -162,6 +171,7 @@ impl Fluid {
             velocity_todo: Vec::new(),
             velocity_vals: Vec::new(),
             last_force_field: None,
+            boundary_momentum: [0.0; 3],
             steps_done: 0,
             pool: None,
             warnings: Vec::new(),
@@ -453,6 +463,21 @@ impl Fluid {
         p.map(|v| self.lp.units.momentum_from_lattice(v))
     }
 
+    /// Momentum (MD units) the walls and solid nodes have taken up since the fluid was made
+    /// (or loaded): by bounce-back of the fluid, and the share of the coupling forces that the
+    /// stencil puts on boundary corners. Fluid + particles + this is conserved to round-off.
+    pub fn boundary_momentum(&self) -> [f64; 3] {
+        self.boundary_momentum
+            .map(|v| self.lp.units.momentum_from_lattice(v))
+    }
+
+    /// Count momentum (lattice units) handed to the walls by the particle coupling.
+    pub(crate) fn add_boundary_momentum(&mut self, p: [f64; 3]) {
+        for a in 0..3 {
+            self.boundary_momentum[a] += p[a];
+        }
+    }
+
     /// Momentum (MD units) queued for node (x, y, z) in the next step.
     pub fn pending_momentum_at(&self, x: usize, y: usize, z: usize) -> [f64; 3] {
         let f = self.node_force(x, y, z);
@@ -653,6 +678,7 @@ impl Fluid {
         };
         std::mem::swap(&mut self.f, &mut self.f_next);
         self.velocity_epoch += 1;
+        self.add_boundary_momentum(stats.wall);
         if let Some(ff) = self.force_field.take() {
             let mut old = self.last_force_field.replace(ff).unwrap_or_default();
             old.resize(3 * self.block.len(), 0.0);
@@ -856,13 +882,25 @@ impl Fluid {
                             collide_row::<false>(this, &rowio, row_out, diag)
                         };
                         st = st.merge(s);
+                        // Bounce-back in the coming stream: n*_opp leaves towards the wall and
+                        // comes back as n_i = n*_opp + δ, so the fluid gains c_i (2 n*_opp + δ)
+                        // and the wall the opposite (counted now; the reported fluid momentum
+                        // is that of the coming pre-collision populations).
+                        for l in this.links.row_links(row) {
+                            let (x, i) = (l.x as usize, l.i as usize);
+                            let q = 2.0 * row_out[OPP[i] * nx + x] + l.delta;
+                            for a in 0..3 {
+                                st.wall[a] -= C[i][a] as f64 * q;
+                            }
+                        }
                     }
                     st
                 },
             )
-            .reduce(|| StepStats::START, StepStats::merge);
+            .collect::<Vec<_>>();
         self.f_next = next;
-        stats
+        // In plane order, so that the sums are the same for any thread count.
+        stats.into_iter().fold(StepStats::START, StepStats::merge)
     }
 }
 

@@ -17,6 +17,8 @@ use crate::rng::{self, NoiseKind, Stream};
 use forces::{min_image, BondKind, CellList, PairPotential};
 
 /// What the particles are immersed in.
+// One per System: the size of the variants does not matter.
+#[allow(clippy::large_enum_variant)]
 pub enum Solvent {
     /// The fluctuating lattice Boltzmann fluid and its coupling.
     Lattice {
@@ -58,6 +60,8 @@ pub struct System {
     solvent_forces: Vec<[f64; 3]>,
     cells: CellList,
     steps: u64,
+    /// Momentum taken up by the reflecting walls (see [`System::wall_momentum`]).
+    wall_momentum: [f64; 3],
 }
 
 impl System {
@@ -135,6 +139,7 @@ impl System {
             solvent_forces: Vec::new(),
             cells: CellList::default(),
             steps: 0,
+            wall_momentum: [0.0; 3],
         }
     }
 
@@ -208,6 +213,18 @@ impl System {
                 "must be finite",
             ));
         }
+        let walled = self.walled_axes();
+        for a in (0..3).filter(|&a| walled[a]) {
+            let l = self.box_l[a];
+            if !(0.0..=l).contains(&position[a]) {
+                let axis = ["x", "y", "z"][a];
+                return Err(Error::param(
+                    format!("particle {i} position {axis}"),
+                    position[a],
+                    format!("must lie between the walls, 0 <= {axis} <= {l}"),
+                ));
+            }
+        }
         let r = self.friction() * self.dt / mass;
         if r >= 2.0 {
             return Err(Error::param(
@@ -265,6 +282,62 @@ impl System {
         Ok(())
     }
 
+    /// Axes with fluid walls (no periodic wrap there for the particles).
+    fn walled_axes(&self) -> [bool; 3] {
+        match &self.solvent {
+            Solvent::Lattice { fluid, .. } => std::array::from_fn(|a| fluid.walls().walled(a)),
+            Solvent::Langevin { .. } => [false; 3],
+        }
+    }
+
+    /// Specular reflection at the walls of axis `a` (the planes 0 and L of the LB walls):
+    /// a particle of particle `i` that moved to `x` beyond a wall is mirrored back and its
+    /// velocity component reversed; the wall takes up the momentum 2 m v (counted in
+    /// [`System::wall_momentum`]).
+    fn reflect(&mut self, i: usize, a: usize, x: f64) -> Result<f64> {
+        let l = self.box_l[a];
+        let y = if x < 0.0 {
+            -x
+        } else if x > l {
+            2.0 * l - x
+        } else {
+            return Ok(x);
+        };
+        if !(0.0..=l).contains(&y) {
+            return Err(Error::Unstable {
+                step: self.steps,
+                reason: format!(
+                    "MD step {}: particle {i} moved by more than the channel width {l} in one \
+                     step (position {x:e} along axis {a})",
+                    self.steps
+                ),
+            });
+        }
+        let v = self.velocities[i][a];
+        self.wall_momentum[a] += 2.0 * self.mass[i] * v;
+        self.velocities[i][a] = -v;
+        self.unwrapped[i][a] += y - x;
+        Ok(y)
+    }
+
+    /// Momentum (MD units) the reflecting walls have taken up from the particles.
+    pub fn wall_momentum(&self) -> [f64; 3] {
+        self.wall_momentum
+    }
+
+    /// Box for minimum images and cells: walled axes get 3L, so that no pair or bond is
+    /// wrapped across a wall (positions lie in [0, L] there).
+    fn image_box(&self) -> [f64; 3] {
+        let walled = self.walled_axes();
+        std::array::from_fn(|a| {
+            if walled[a] {
+                3.0 * self.box_l[a]
+            } else {
+                self.box_l[a]
+            }
+        })
+    }
+
     /// Conservative + external forces at the current positions into `self.forces`.
     fn conservative_forces(&mut self) -> Result<()> {
         let n = self.len();
@@ -272,11 +345,12 @@ impl System {
             let t = self.type_force[self.types[i]];
             self.forces[i] = std::array::from_fn(|a| self.external[i][a] + t[a]);
         }
+        let image = self.image_box();
         if let Some(p) = self.pair {
-            self.cells.build(&self.positions, self.box_l, p.cutoff);
+            self.cells.build(&self.positions, image, p.cutoff);
             let forces = &mut self.forces;
             self.cells
-                .for_each_pair(&self.positions, self.box_l, p.cutoff, |i, j, d, r2| {
+                .for_each_pair(&self.positions, image, p.cutoff, |i, j, d, r2| {
                     let s = p.force_over_r(r2);
                     for a in 0..3 {
                         forces[i][a] += s * d[a];
@@ -285,7 +359,7 @@ impl System {
                 });
         }
         for &(i, j, kind) in &self.bonds {
-            let d = min_image(self.positions[i], self.positions[j], self.box_l);
+            let d = min_image(self.positions[i], self.positions[j], image);
             let r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
             let s = kind.force_over_r(r2).map_err(|r| Error::Unstable {
                 step: self.steps,
@@ -308,13 +382,19 @@ impl System {
         if self.steps == 0 {
             self.conservative_forces()?;
         }
+        let walled = self.walled_axes();
         for i in 0..self.len() {
             let h = 0.5 * dt / self.mass[i];
             for a in 0..3 {
                 self.velocities[i][a] += h * (self.forces[i][a] + self.solvent_forces[i][a]);
                 let dx = dt * self.velocities[i][a];
                 self.unwrapped[i][a] += dx;
-                self.positions[i][a] = (self.positions[i][a] + dx).rem_euclid(self.box_l[a]);
+                let x = self.positions[i][a] + dx;
+                self.positions[i][a] = if walled[a] {
+                    self.reflect(i, a, x)?
+                } else {
+                    x.rem_euclid(self.box_l[a])
+                };
             }
         }
         self.conservative_forces()?;

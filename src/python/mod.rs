@@ -248,6 +248,13 @@ impl PyFluid {
         (p[0], p[1], p[2])
     }
 
+    /// Momentum the walls and solids have taken up (bounce-back and the coupling's share next
+    /// to them); fluid + particles + this is conserved.
+    fn boundary_momentum(&self) -> (f64, f64, f64) {
+        let p = self.inner.boundary_momentum();
+        (p[0], p[1], p[2])
+    }
+
     fn kinetic_temperature(&self) -> f64 {
         self.inner.kinetic_temperature()
     }
@@ -373,6 +380,24 @@ impl PyCoupling {
             .forces(&mut fluid.inner, p, &mut out)
             .map_err(to_pyerr)?;
         let flat: Vec<f64> = out.into_iter().flatten().collect();
+        shaped(py, flat, &[r.len(), 3])
+    }
+
+    /// The fluid velocity u(r) (N, 3) that particles at `positions` see in this MD step, the u
+    /// of F = -friction (v - u(r)) + noise (not `Fluid.velocity`: see docs/physics.md).
+    fn fluid_velocity<'py>(
+        &self,
+        py: Python<'py>,
+        positions: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        let positions = array2("positions", positions)?;
+        let r = rows3("positions", &positions)?;
+        let mut fluid = self.fluid.borrow_mut(py);
+        let u = self
+            .inner
+            .fluid_velocity(&mut fluid.inner, r)
+            .map_err(to_pyerr)?;
+        let flat: Vec<f64> = u.into_iter().flatten().collect();
         shaped(py, flat, &[r.len(), 3])
     }
 
@@ -645,6 +670,13 @@ impl PySystem {
     /// Conserved total momentum of fluid + particles.
     fn total_momentum(&mut self, py: Python<'_>) -> (f64, f64, f64) {
         let p = self.with_fluid(py, |s| s.total_momentum());
+        (p[0], p[1], p[2])
+    }
+
+    /// Momentum the reflecting walls took up from the particles (fluid + particles +
+    /// `fluid.boundary_momentum()` + this is conserved).
+    fn wall_momentum(&self) -> (f64, f64, f64) {
+        let p = self.inner.wall_momentum();
         (p[0], p[1], p[2])
     }
 

@@ -128,6 +128,22 @@ fn config_errors_name_key_value_and_range() {
 }
 
 #[test]
+fn two_walls_on_one_face_are_refused() {
+    use fluctlb::io::config::Config;
+    let base = "[fluid]\nshape = [8, 8, 8]\nviscosity = 0.1\n";
+    let two = format!(
+        "{base}[[wall]]\nface = \"zhi\"\n[[wall]]\nface = \"zlo\"\n\
+         [[wall]]\nface = \"zlo\"\nvelocity = [0.01, 0.0, 0.0]\n"
+    );
+    let e = Config::parse(&two).unwrap_err().to_string();
+    for p in ["wall.face = zlo", "entries 2 and 3", "give each face once"] {
+        assert!(e.contains(p), "{e:?} lacks {p:?}");
+    }
+    let ok = format!("{base}[[wall]]\nface = \"zlo\"\n[[wall]]\nface = \"zhi\"\n");
+    assert_eq!(Config::parse(&ok).unwrap().walls().unwrap().len(), 2);
+}
+
+#[test]
 fn bench_prints_mlups_and_bytes() {
     let out = bin()
         .args([

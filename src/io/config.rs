@@ -244,6 +244,22 @@ impl Config {
                 ));
             }
         }
+        // One [[wall]] per face: a second one would silently replace the first.
+        let walls = c.walls()?;
+        for (j, (face, _)) in walls.iter().enumerate() {
+            if let Some(i) = walls[..j].iter().position(|(f, _)| f == face) {
+                return Err(Error::param(
+                    "wall.face",
+                    face.name(),
+                    format!(
+                        "[[wall]] entries {} and {} both name face {}: give each face once",
+                        i + 1,
+                        j + 1,
+                        face.name()
+                    ),
+                ));
+            }
+        }
         Ok(c)
     }
 

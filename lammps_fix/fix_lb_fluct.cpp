@@ -18,6 +18,7 @@
 #include "error.h"
 #include "force.h"
 #include "group.h"
+#include "modify.h"
 #include "update.h"
 
 #include "fluctlb.h"
@@ -27,6 +28,7 @@
 #include <cmath>
 #include <cstdlib>
 #include <cstring>
+#include <sstream>
 
 using namespace LAMMPS_NS;
 using namespace FixConst;
@@ -40,7 +42,7 @@ FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
                "Fix lb/fluct runs on one MPI rank only (this run has {}): the fluid is not "
                "decomposed across ranks yet; run with a single rank",
                comm->nprocs);
-  if (domain->triclinic) error->all(FLERR, "Fix lb/fluct needs an orthogonal box");
+  check_box();
   if (update->whichflag == 2 || std::strcmp(update->integrate_style, "verlet") != 0)
     error->all(FLERR, "Fix lb/fluct needs run_style verlet (got {})", update->integrate_style);
 
@@ -130,6 +132,9 @@ FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
         for (int a = 0; a < 3; a++) w.v[a] = number("wall velocity", arg[i + 1 + a]);
         i += 4;
       }
+      for (auto &o : walls)
+        if (o.face == w.face)
+          error->all(FLERR, "Fix lb/fluct: wall {} given twice: give each face once", FACES[w.face]);
       walls.push_back(w);
     } else if (std::strcmp(kw, "output") == 0) {
       need(i, 2, kw);
@@ -174,6 +179,19 @@ FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
     if (!wall_axis[a] && !domain->periodicity[a])
       error->all(FLERR, "Fix lb/fluct: the non-periodic {} boundary needs wall {}lo or {}hi",
                  "xyz"[a], "xyz"[a], "xyz"[a]);
+  }
+  // The engine walls both faces of a walled axis: say so when only one is given.
+  bool face_given[6] = {false, false, false, false, false, false};
+  for (auto &w : walls) face_given[w.face] = true;
+  for (int f = 0; f < 6; f++)
+    if (face_given[f] && !face_given[f ^ 1] && comm->me == 0)
+      error->warning(FLERR,
+                     "Fix lb/fluct: wall {} without wall {}: the fluid's {} face is a wall at "
+                     "rest too (both faces of a walled axis are walls)",
+                     FACES[f], FACES[f ^ 1], FACES[f ^ 1]);
+  for (int a = 0; a < 3; a++) {
+    box_lo[a] = domain->boxlo[a];
+    box_hi[a] = domain->boxhi[a];
   }
 
   mvv2e = force->mvv2e;
@@ -228,8 +246,36 @@ void FixLbFluct::create()
   solvent = nullptr;
   check(fluctlb_solvent_new(&params, &solvent), "creating the fluid");
   for (auto &w : walls_) check(fluctlb_solvent_add_wall(solvent, w.face, w.v), FACES[w.face]);
+  // The engine's warnings, one per line: each gets its own "WARNING:" line.
   const char *warn = fluctlb_solvent_warnings(solvent);
-  if (warn && *warn && comm->me == 0) error->warning(FLERR, "Fix lb/fluct: {}", warn);
+  if (!warn || !*warn || comm->me != 0) return;
+  std::istringstream lines(warn);
+  std::string line;
+  while (std::getline(lines, line))
+    if (!line.empty()) error->warning(FLERR, "Fix lb/fluct: {}", line);
+}
+
+// What the grid made at creation cannot follow: a triclinic, 2d or shrink-wrapped box (here and
+// in init(), since change_box can switch them between runs).
+void FixLbFluct::check_box()
+{
+  if (domain->dimension == 2)
+    error->all(FLERR,
+               "Fix lb/fluct needs a 3d simulation (dimension 3), got dimension 2: the D3Q19 "
+               "fluid is three-dimensional");
+  if (domain->triclinic)
+    error->all(FLERR,
+               "Fix lb/fluct needs an orthogonal box, got a triclinic one (xy {} xz {} yz {}): "
+               "the fluid grid is rectangular",
+               domain->xy, domain->xz, domain->yz);
+  const char *code = "pfsm";
+  for (int a = 0; a < 3; a++)
+    for (int side = 0; side < 2; side++)
+      if (domain->boundary[a][side] >= 2)
+        error->all(FLERR,
+                   "Fix lb/fluct: boundary {} {} is shrink-wrapped ('{}'): the fluid grid is made "
+                   "once from the box; use p (periodic) or f (fixed, with a fluid wall)",
+                   "xyz"[a], side ? "hi" : "lo", code[domain->boundary[a][side]]);
 }
 
 FixLbFluct::~FixLbFluct()
@@ -253,6 +299,38 @@ void FixLbFluct::init()
 {
   if (std::strcmp(update->integrate_style, "verlet") != 0)
     error->all(FLERR, "Fix lb/fluct needs run_style verlet (got {})", update->integrate_style);
+  // One fluid per simulation: a second fix lb/fluct would be a second solvent in the same box
+  // (atoms in both groups thermostatted twice, the two groups not seeing each other's flow).
+  for (auto &f : modify->get_fix_by_style("^lb/fluct$"))
+    if (f != this)
+      error->all(FLERR,
+                 "Fix lb/fluct: fixes {} and {} are both lb/fluct; use one fix lb/fluct (one "
+                 "fluid) with a group holding every atom to couple",
+                 id, f->id);
+  check_box();
+  // The grid is made once from the box: refuse fixes that change it during the run ...
+  for (auto &f : modify->get_fix_list())
+    if (f->box_change & ~BOX_CHANGE_DOMAIN)
+      error->all(FLERR,
+                 "Fix lb/fluct cannot be used with fix {} (style {}), which changes the box "
+                 "size or shape: the fluid grid is made once from the box",
+                 f->id, f->style);
+  if (domain->box_change_size || domain->box_change_shape || domain->deform_flag)
+    error->all(FLERR,
+               "Fix lb/fluct cannot be used while the box changes size or shape: the fluid "
+               "grid is made once from the box");
+  // ... and a box changed between runs (change_box).
+  bool same = true;
+  for (int a = 0; a < 3; a++)
+    same = same && domain->boxlo[a] == box_lo[a] && domain->boxhi[a] == box_hi[a];
+  if (!same)
+    error->all(FLERR,
+               "Fix lb/fluct: the box changed from ({} {} {})-({} {} {}) when the fluid was "
+               "made to ({} {} {})-({} {} {}); the fluid grid cannot follow: unfix and define "
+               "the fix again for a new fluid",
+               box_lo[0], box_lo[1], box_lo[2], box_hi[0], box_hi[1], box_hi[2],
+               domain->boxlo[0], domain->boxlo[1], domain->boxlo[2], domain->boxhi[0],
+               domain->boxhi[1], domain->boxhi[2]);
   if (update->dt == params.dt) return;
   // A `timestep` command after the fix: rebuild the fluid before the first step.
   if (host_step > 0)

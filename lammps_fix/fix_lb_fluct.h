@@ -37,6 +37,7 @@ class FixLbFluct : public Fix {
   };
   std::vector<Wall> walls_;
   double tau = 0.0;
+  double box_lo[3] = {0, 0, 0}, box_hi[3] = {0, 0, 0};    // the box the fluid was made for
   double mvv2e = 1.0, ftm2v = 1.0;
   uint64_t host_step = 0;    // force computations done (the engine's step key)
   int output_every = 0;
@@ -51,6 +52,7 @@ class FixLbFluct : public Fix {
   bigint vector_step = -1;    // timestep at which vector was computed
 
   void create();
+  void check_box();
   void check(int status, const char *what);
   void gather();
   void add_forces();

@@ -288,6 +288,155 @@ def _re(s):
     return re.escape(s)
 
 
+SETUP = (
+    "units lj\n{pre}region b {region}\ncreate_box 1 b\nmass 1 1.0\n"
+    "create_atoms 1 random 10 1 NULL\ntimestep 0.01\n"
+)
+
+
+@pytest.mark.parametrize(
+    "pre, region, commands, message",
+    [
+        (
+            "",
+            "block 0 6 0 6 0 6",
+            ["fix nve all nve", f"fix lb all lb/fluct {BASE}", "run 10"]
+            + ["change_box all x final 0 8 remap", "run 10"],
+            "changed from (0 0 0)-(6 6 6) when the fluid was made to (0 0 0)-(8 6 6)",
+        ),
+        (
+            "",
+            "block 0 6 0 6 0 6",
+            ["fix nve all nve", f"fix lb all lb/fluct {BASE}"]
+            + ["fix d all deform 1 x final 0 8", "run 10"],
+            "cannot be used with fix d (style deform), which changes the box size or shape",
+        ),
+        (
+            "",
+            "block 0 6 0 6 0 6",
+            [f"fix lb all lb/fluct {BASE}", "fix n all npt temp 1 1 1 iso 1 1 1"]
+            + ["run 10"],
+            "cannot be used with fix n (style npt), which changes the box size or shape",
+        ),
+        (
+            "boundary p p s\n",
+            "block 0 6 0 6 0 6",
+            [f"fix lb all lb/fluct {BASE} wall zlo wall zhi"],
+            "boundary z lo is shrink-wrapped ('s')",
+        ),
+        (
+            "boundary p m p\n",
+            "block 0 6 0 6 0 6",
+            [f"fix lb all lb/fluct {BASE} wall ylo wall yhi"],
+            "boundary y lo is shrink-wrapped ('m')",
+        ),
+        (
+            "",
+            "prism 0 6 0 6 0 6 1 0 0",
+            [f"fix lb all lb/fluct {BASE}"],
+            "needs an orthogonal box, got a triclinic one (xy 1 xz 0 yz 0)",
+        ),
+        (
+            "",
+            "block 0 6 0 6 0 6",
+            ["fix nve all nve", f"fix lb all lb/fluct {BASE}", "run 10"]
+            + ["change_box all triclinic", "run 10"],
+            "needs an orthogonal box, got a triclinic one",
+        ),
+        (
+            "dimension 2\n",
+            "block 0 6 0 6 -0.5 0.5",
+            [f"fix lb all lb/fluct {BASE}"],
+            "needs a 3d simulation (dimension 3), got dimension 2",
+        ),
+        (
+            "",
+            "block 0 6 0 6 0 6",
+            ["group half id 1:5", f"fix lb all lb/fluct {BASE}"]
+            + [f"fix lb2 half lb/fluct {BASE}", "run 10"],
+            "fixes lb and lb2 are both lb/fluct; use one fix lb/fluct (one fluid)",
+        ),
+        (
+            "boundary p p f\n",
+            "block 0 6 0 6 0 6",
+            [f"fix lb all lb/fluct {BASE} wall zlo wall zhi wall zlo velocity 0.1 0 0"],
+            "wall zlo given twice: give each face once",
+        ),
+    ],
+    ids=[
+        "change_box",
+        "deform",
+        "npt",
+        "shrink_s",
+        "shrink_m",
+        "prism",
+        "change_box_triclinic",
+        "dimension2",
+        "two_fixes",
+        "wall_twice",
+    ],
+)
+def test_box_changes_and_misuse_refused(pre, region, commands, message):
+    """What the grid made at creation cannot follow (box changes, triclinic, 2d, shrink-wrap),
+    and two fluids or two walls on one face, are LAMMPS errors (not a run on the old grid)."""
+    lmp = new_lammps()
+    lmp.commands_string(SETUP.format(pre=pre, region=region))
+    for c in commands[:-1]:
+        lmp.command(c)
+    with pytest.raises(Exception, match=_re(message)):
+        lmp.command(commands[-1])
+    lmp.close()
+
+
+def test_new_fix_after_change_box_and_fix_balance_run():
+    """The way out the change_box message names (unfix, define the fix again) runs; fix balance
+    (sub-domains only, the box stays) is accepted."""
+    lmp = new_lammps()
+    lmp.commands_string(SETUP.format(pre="", region="block 0 6 0 6 0 6"))
+    lmp.commands_string(f"fix nve all nve\nfix lb all lb/fluct {BASE}\nrun 10")
+    lmp.commands_string("unfix lb\nchange_box all x final 0 8 remap")
+    lmp.commands_string(
+        f"fix lb all lb/fluct {BASE}\nfix bal all balance 5 1.1 shift x 5 1.1\nrun 10"
+    )
+    assert lmp.extract_global("ntimestep") == 20
+    lmp.close()
+
+
+def test_warnings_one_line_each(tmp_path):
+    """Every warning of the fix is a LAMMPS "WARNING:" line: a wall on one face (the other is a
+    wall at rest too) and the engine's warnings, one line each (here three: lattice viscosity
+    0.005 < 0.01, Boltzmann number 0.17 > 0.1, friction*tau/(density*agrid^3) = 0.5 > 0.3)."""
+    script = tmp_path / "in.warn"
+    script.write_text(
+        "units lj\nboundary p p f\nregion b block 0 6 0 6 0 6\ncreate_box 1 b\nmass 1 1.0\n"
+        "create_atoms 1 random 10 1 NULL\ntimestep 0.01\nfix nve all nve\n"
+        "fix w all wall/reflect zlo EDGE zhi EDGE\n"
+        "fix lb all lb/fluct agrid 1.0 tau 0.1 density 1.0 viscosity 0.05 kT 1.0 "
+        "friction 5.0 seed 1 wall zlo\nrun 20\n"
+    )
+    r = subprocess.run(
+        [str(VENV_BIN / "lmp"), "-in", str(script), "-log", "none"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    lines = (r.stdout + r.stderr).splitlines()
+    ours = [i for i, t in enumerate(lines) if "Fix lb/fluct" in t]
+    assert all(lines[i].startswith("WARNING: Fix lb/fluct: ") for i in ours), lines
+    # The engine's lines have no continuation lines without the prefix.
+    text = "\n".join(lines)
+    for part in ["Boltzmann number", "lattice kinematic viscosity", "friction*tau"]:
+        (line,) = [t for t in lines if part in t]
+        assert line.startswith("WARNING: Fix lb/fluct: "), text
+    assert (
+        "WARNING: Fix lb/fluct: wall zlo without wall zhi: the fluid's zhi face is a wall "
+        "at rest too" in text
+    )
+    assert "Loop time" in r.stdout
+
+
 def test_timestep_after_fix_and_change_during_run():
     """A `timestep` after the fix rebuilds the fluid before the first step; a change after the
     fluid started is refused."""

@@ -4,6 +4,7 @@ Keyword arguments are in MD units, as in the Rust engine; fields are numpy array
 """
 
 from ._errors import (
+    BusyError,
     ConfigError,
     FluctlbError,
     FluctlbIOError,
@@ -16,6 +17,7 @@ from ._native import D3Q19_VELOCITIES, D3Q19_WEIGHTS, Coupling, Fluid, System
 __all__ = [
     "D3Q19_VELOCITIES",
     "D3Q19_WEIGHTS",
+    "BusyError",
     "ConfigError",
     "Coupling",
     "FluctlbError",

@@ -25,5 +25,9 @@ class FluctlbIOError(FluctlbError, OSError):
     """File output failed."""
 
 
+class BusyError(FluctlbError, RuntimeError):
+    """The object is in use by another thread (a ``step()`` or ``run()`` with the GIL released)."""
+
+
 class InternalError(FluctlbError, RuntimeError):
     """A bug in fluctlb caught at a language boundary; please report it."""

@@ -139,7 +139,13 @@ class LBForce(openmm.Force):
         noise="gaussian",
         threads=0,
     ):
-        kt = KB * _value("temperature", temperature)
+        t = _value("temperature", temperature)
+        if not (np.isfinite(t) and t >= 0):
+            raise LBForceParameterError(
+                f"invalid parameter temperature = {temperature}: must be a finite number "
+                ">= 0 (kelvin)"
+            )
+        kt = KB * t
         fluid_kw = {
             "agrid": _value("agrid", agrid),
             "tau": _value("tau", tau),
@@ -149,11 +155,11 @@ class LBForce(openmm.Force):
             if bulk_viscosity is None
             else _value("bulk_viscosity", bulk_viscosity),
             "kT": kt,
-            "seed": int(seed),
+            "seed": seed,
             "force_density": tuple(_value("force_density", f) for f in force_density),
             "ghost_modes": ghost_modes,
             "noise": noise,
-            "threads": int(threads),
+            "threads": threads,
         }
         if particle_friction is not None:
             particle_friction = [_value("friction", g) for g in particle_friction]
@@ -165,7 +171,7 @@ class LBForce(openmm.Force):
             lambda shape: Fluid(shape, **fluid_kw),
             _value("friction", friction),
             kT=kt,
-            seed=int(seed),
+            seed=seed,
             noise=noise,
             particles=particles,
             particle_friction=particle_friction,

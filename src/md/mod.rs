@@ -190,6 +190,45 @@ impl System {
         velocity: [f64; 3],
     ) -> Result<usize> {
         let i = self.positions.len();
+        self.check_particle(i, mass, position, velocity)?;
+        Ok(self.push_particle(ty, mass, position, velocity))
+    }
+
+    /// Add particles of type `ty` and mass `mass` (velocities: one per position); all are
+    /// checked before any is added, so an error leaves the system as it was.
+    pub fn add_particles(
+        &mut self,
+        ty: usize,
+        mass: f64,
+        positions: &[[f64; 3]],
+        velocities: &[[f64; 3]],
+    ) -> Result<Vec<usize>> {
+        if velocities.len() != positions.len() {
+            return Err(Error::param(
+                "velocities",
+                format!("length {}", velocities.len()),
+                format!("must equal the number of positions {}", positions.len()),
+            ));
+        }
+        let n0 = self.positions.len();
+        for (k, (r, v)) in positions.iter().zip(velocities).enumerate() {
+            self.check_particle(n0 + k, mass, *r, *v)?;
+        }
+        Ok(positions
+            .iter()
+            .zip(velocities)
+            .map(|(r, v)| self.push_particle(ty, mass, *r, *v))
+            .collect())
+    }
+
+    /// The checks of [`System::add_particle`] for particle index `i`.
+    fn check_particle(
+        &self,
+        i: usize,
+        mass: f64,
+        position: [f64; 3],
+        velocity: [f64; 3],
+    ) -> Result<()> {
         if !(mass.is_finite() && mass > 0.0) {
             return Err(Error::param(
                 format!("mass[{i}]"),
@@ -218,6 +257,17 @@ impl System {
                 ),
             ));
         }
+        Ok(())
+    }
+
+    fn push_particle(
+        &mut self,
+        ty: usize,
+        mass: f64,
+        position: [f64; 3],
+        velocity: [f64; 3],
+    ) -> usize {
+        let i = self.positions.len();
         self.ids.push(i as u64);
         self.types.push(ty);
         self.mass.push(mass);
@@ -232,7 +282,7 @@ impl System {
         if self.type_force.len() <= ty {
             self.type_force.resize(ty + 1, [0.0; 3]);
         }
-        Ok(i)
+        i
     }
 
     /// Set the pair potential between all particles.
@@ -252,16 +302,21 @@ impl System {
 
     /// Bond particles i and j.
     pub fn add_bond(&mut self, i: usize, j: usize, kind: BondKind) -> Result<()> {
+        self.add_bonds(&[(i, j)], kind)
+    }
+
+    /// Bond each pair (i, j); all are checked before any is added.
+    pub fn add_bonds(&mut self, pairs: &[(usize, usize)], kind: BondKind) -> Result<()> {
         kind.validate()?;
         let n = self.len();
-        if i >= n || j >= n || i == j {
+        if let Some(&(i, j)) = pairs.iter().find(|&&(i, j)| i >= n || j >= n || i == j) {
             return Err(Error::param(
                 "bond",
                 format!("({i}, {j})"),
                 format!("needs two different particles below {n}"),
             ));
         }
-        self.bonds.push((i, j, kind));
+        self.bonds.extend(pairs.iter().map(|&(i, j)| (i, j, kind)));
         Ok(())
     }
 

@@ -1,9 +1,16 @@
 //! The Python module `fluctlb._native` (pyo3 + numpy): thin wrappers that convert and forward.
 //! Parameters are keyword arguments in MD units as in the Rust engine; fields come back as
-//! numpy arrays (x slowest); `step` releases the GIL and checks for Ctrl-C between chunks of
-//! steps. Errors map once, in [`to_pyerr`], onto the exception tree of `fluctlb._errors`.
+//! numpy arrays (x slowest); `step` releases the GIL and checks for Ctrl-C every ~0.1 s.
+//! Errors map once, in [`to_pyerr`], onto the exception tree of `fluctlb._errors`.
+//!
+//! The classes are `frozen` and keep their engine object in a `Mutex`: a call while another
+//! thread holds it (a `step` or `run` with the GIL released) raises `BusyError`, not a panic.
 
 mod openmm;
+
+use std::borrow::Cow;
+use std::sync::{Mutex, MutexGuard, TryLockError};
+use std::time::{Duration, Instant};
 
 use numpy::{
     IntoPyArray, PyArray1, PyArrayDyn, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2,
@@ -48,6 +55,94 @@ fn param_err(name: &str, value: impl std::fmt::Display, valid: &str) -> PyErr {
     to_pyerr(Error::param(name, value, valid))
 }
 
+/// `fluctlb.BusyError` for an object another thread is using.
+fn busy(what: &str) -> PyErr {
+    let msg = format!(
+        "{what} is in use by another thread (a step() or run() is running); wait for it \
+         (join the thread) before using it"
+    );
+    Python::attach(|py| {
+        match py
+            .import("fluctlb._errors")
+            .and_then(|m| m.getattr("BusyError"))
+            .and_then(|c| c.call1((msg,)))
+        {
+            Ok(obj) => PyErr::from_value(obj),
+            Err(err) => err,
+        }
+    })
+}
+
+/// Lock `m` without waiting: `BusyError` naming `what` if another thread holds it.
+fn lock<'a, T>(m: &'a Mutex<T>, what: &str) -> PyResult<MutexGuard<'a, T>> {
+    match m.try_lock() {
+        Ok(g) => Ok(g),
+        Err(TryLockError::Poisoned(p)) => Ok(p.into_inner()),
+        Err(TryLockError::WouldBlock) => Err(busy(what)),
+    }
+}
+
+/// Wall time between Ctrl-C checks of `Fluid.step` and `System.run`.
+const SIGNAL_CHECK: Duration = Duration::from_millis(100);
+
+/// Call `step` up to `n` times, stopping once [`SIGNAL_CHECK`] has passed; the number done.
+fn for_a_while(
+    n: u64,
+    mut step: impl FnMut() -> crate::error::Result<()>,
+) -> crate::error::Result<u64> {
+    let t = Instant::now();
+    let mut done = 0;
+    while done < n {
+        step()?;
+        done += 1;
+        if t.elapsed() >= SIGNAL_CHECK {
+            break;
+        }
+    }
+    Ok(done)
+}
+
+/// An integer in 0 ..= 2^64 − 1 from any Python object, or a `ParameterError` naming `name`
+/// with the value as given.
+fn u64_arg(name: &str, obj: &Bound<'_, PyAny>, valid: &str) -> PyResult<u64> {
+    obj.extract::<u64>().map_err(|_| {
+        let shown = obj
+            .str()
+            .map(|s| s.to_string())
+            .unwrap_or_else(|_| "?".into());
+        param_err(name, shown, valid)
+    })
+}
+
+/// A `seed` keyword: an integer in 0 ..= 2^64 − 1.
+struct Seed(u64);
+
+impl<'a, 'py> FromPyObject<'a, 'py> for Seed {
+    type Error = PyErr;
+    fn extract(obj: Borrowed<'a, 'py, PyAny>) -> PyResult<Self> {
+        u64_arg(
+            "seed",
+            &obj,
+            "must be an integer in 0 ..= 18446744073709551615 (2^64 - 1)",
+        )
+        .map(Seed)
+    }
+}
+
+/// A `threads` keyword: an integer >= 0 (0: all cores).
+struct Threads(usize);
+
+impl<'a, 'py> FromPyObject<'a, 'py> for Threads {
+    type Error = PyErr;
+    fn extract(obj: Borrowed<'a, 'py, PyAny>) -> PyResult<Self> {
+        let valid = "must be an integer in 0 ..= 18446744073709551615 (0: all cores)";
+        let n = u64_arg("threads", &obj, valid)?;
+        usize::try_from(n)
+            .map(Threads)
+            .map_err(|_| param_err("threads", n, valid))
+    }
+}
+
 /// A float64 2-d numpy array from any object, or a `TypeError` naming the argument, the type,
 /// shape and dtype it got (no silent conversion of other dtypes).
 fn array2<'py>(name: &str, obj: &Bound<'py, PyAny>) -> PyResult<PyReadonlyArray2<'py, f64>> {
@@ -62,8 +157,9 @@ fn array2<'py>(name: &str, obj: &Bound<'py, PyAny>) -> PyResult<PyReadonlyArray2
     })
 }
 
-/// An (N, 3) float64 C-contiguous array as a slice of [f64; 3], or a clear error naming it.
-fn rows3<'a>(name: &str, a: &'a PyReadonlyArray2<'_, f64>) -> PyResult<&'a [[f64; 3]]> {
+/// An (N, 3) float64 array as rows [f64; 3], or a clear error naming it: C-contiguous arrays
+/// are used in place, any other layout (Fortran order, strided views) is copied row by row.
+fn rows3<'a>(name: &str, a: &'a PyReadonlyArray2<'_, f64>) -> PyResult<Cow<'a, [[f64; 3]]>> {
     let shape = a.shape();
     if shape.len() != 2 || shape[1] != 3 {
         return Err(param_err(
@@ -72,23 +168,77 @@ fn rows3<'a>(name: &str, a: &'a PyReadonlyArray2<'_, f64>) -> PyResult<&'a [[f64
             "must have shape (N, 3)",
         ));
     }
-    let flat = a
-        .as_slice()
-        .map_err(|_| param_err(name, "a non-contiguous array", "must be C-contiguous"))?;
-    // SAFETY: [f64; 3] has the layout of three consecutive f64, and flat.len() = 3 N.
-    Ok(unsafe { std::slice::from_raw_parts(flat.as_ptr() as *const [f64; 3], shape[0]) })
+    if a.is_c_contiguous() {
+        if let Ok(flat) = a.as_slice() {
+            // SAFETY: [f64; 3] has the layout of three consecutive f64, and flat.len() = 3 N.
+            let rows =
+                unsafe { std::slice::from_raw_parts(flat.as_ptr() as *const [f64; 3], shape[0]) };
+            return Ok(Cow::Borrowed(rows));
+        }
+    }
+    Ok(Cow::Owned(
+        a.as_array()
+            .rows()
+            .into_iter()
+            .map(|r| [r[0], r[1], r[2]])
+            .collect(),
+    ))
+}
+
+/// A 1-d array as a slice: in place if contiguous, else copied.
+fn slice1<'a, T: numpy::Element + Copy>(a: &'a PyReadonlyArray1<'_, T>) -> Cow<'a, [T]> {
+    match a.as_slice() {
+        Ok(s) => Cow::Borrowed(s),
+        Err(_) => Cow::Owned(a.as_array().iter().copied().collect()),
+    }
 }
 
 /// A fluctuating D3Q19 lattice Boltzmann fluid (see the README for every keyword).
-#[pyclass(name = "Fluid", module = "fluctlb._native")]
+#[pyclass(name = "Fluid", module = "fluctlb._native", frozen)]
 pub struct PyFluid {
-    inner: Fluid,
+    inner: Mutex<Fluid>,
+    /// What couples particles to this fluid ("a Coupling", "a System"), if anything.
+    coupled: Mutex<Option<&'static str>>,
+}
+
+impl PyFluid {
+    fn new_from(inner: Fluid) -> Self {
+        PyFluid {
+            inner: Mutex::new(inner),
+            coupled: Mutex::new(None),
+        }
+    }
+
+    /// The engine fluid, or `BusyError` while another thread steps it.
+    fn lock(&self) -> PyResult<MutexGuard<'_, Fluid>> {
+        lock(&self.inner, "Fluid")
+    }
+
+    /// Mark the fluid as coupled by `by`; a `ParameterError` if something already is (two
+    /// couplings would step it twice per MD step).
+    fn claim(&self, by: &'static str) -> PyResult<()> {
+        let mut c = self.coupled.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(other) = *c {
+            return Err(param_err(
+                "fluid",
+                format!("already coupled to {other}"),
+                "one Coupling or System per Fluid (a second would step the fluid twice per MD \
+                 step); delete the other one first",
+            ));
+        }
+        *c = Some(by);
+        Ok(())
+    }
+
+    fn release(&self) {
+        *self.coupled.lock().unwrap_or_else(|e| e.into_inner()) = None;
+    }
 }
 
 #[pymethods]
 impl PyFluid {
     #[new]
-    #[pyo3(signature = (shape, agrid=1.0, tau=1.0, density=1.0, viscosity=1.0/6.0, bulk_viscosity=None, kT=0.0, seed=0, force_density=(0.0, 0.0, 0.0), ghost_modes="zero", noise="gaussian", threads=0))]
+    #[pyo3(signature = (shape, agrid=1.0, tau=1.0, density=1.0, viscosity=1.0/6.0, bulk_viscosity=None, kT=0.0, seed=Seed(0), force_density=(0.0, 0.0, 0.0), ghost_modes="zero", noise="gaussian", threads=Threads(0)))]
     #[allow(non_snake_case, clippy::too_many_arguments)]
     fn new(
         shape: (usize, usize, usize),
@@ -98,11 +248,11 @@ impl PyFluid {
         viscosity: f64,
         bulk_viscosity: Option<f64>,
         kT: f64,
-        seed: u64,
+        seed: Seed,
         force_density: (f64, f64, f64),
         ghost_modes: &str,
         noise: &str,
-        threads: usize,
+        threads: Threads,
     ) -> PyResult<Self> {
         let params = FluidParams {
             shape: [shape.0, shape.1, shape.2],
@@ -112,31 +262,32 @@ impl PyFluid {
             viscosity,
             bulk_viscosity,
             kt: kT,
-            seed,
+            seed: seed.0,
             force_density: [force_density.0, force_density.1, force_density.2],
             ghost_modes: GhostModes::parse(ghost_modes, "ghost_modes").map_err(to_pyerr)?,
             noise: NoiseKind::parse(noise, "noise").map_err(to_pyerr)?,
         };
         let mut inner = Fluid::new(params).map_err(to_pyerr)?;
-        inner.set_threads(threads).map_err(to_pyerr)?;
-        Ok(PyFluid { inner })
+        inner.set_threads(threads.0).map_err(to_pyerr)?;
+        Ok(PyFluid::new_from(inner))
     }
 
-    /// Advance `n` LB steps with the GIL released; Ctrl-C stops between chunks of steps;
+    /// Advance `n` LB steps with the GIL released; Ctrl-C stops it (checked every ~0.1 s);
     /// `progress` shows a bar.
     #[pyo3(signature = (n=1, progress=false))]
-    fn step(&mut self, py: Python<'_>, n: u64, progress: bool) -> PyResult<()> {
+    fn step(&self, py: Python<'_>, n: u64, progress: bool) -> PyResult<()> {
         let bar = if progress {
             indicatif::ProgressBar::new(n)
         } else {
             indicatif::ProgressBar::hidden()
         };
-        let chunk = (1u64 << 22) / self.inner.block().len() as u64 + 1;
+        let mut guard = self.lock()?;
+        let fluid = &mut *guard;
         let mut left = n;
         while left > 0 {
-            let k = left.min(chunk);
-            let fluid = &mut self.inner;
-            py.detach(|| fluid.run(k)).map_err(to_pyerr)?;
+            let k = py
+                .detach(|| for_a_while(left, || fluid.step()))
+                .map_err(to_pyerr)?;
             left -= k;
             bar.inc(k);
             py.check_signals()?;
@@ -146,58 +297,65 @@ impl PyFluid {
     }
 
     #[getter]
-    fn shape(&self) -> (usize, usize, usize) {
-        let [x, y, z] = self.inner.shape();
-        (x, y, z)
+    fn shape(&self) -> PyResult<(usize, usize, usize)> {
+        let [x, y, z] = self.lock()?.shape();
+        Ok((x, y, z))
     }
 
     #[getter]
-    fn steps_done(&self) -> u64 {
-        self.inner.steps_done()
+    fn steps_done(&self) -> PyResult<u64> {
+        Ok(self.lock()?.steps_done())
     }
 
-    /// Mass density, (nx, ny, nz).
+    /// Mass density, (nx, ny, nz); a read-only copy.
     #[getter]
     fn density<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
-        let [x, y, z] = self.inner.shape();
-        shaped(py, self.inner.density_field(), &[x, y, z])
+        let f = self.lock()?;
+        let [x, y, z] = f.shape();
+        read_only(shaped(py, f.density_field(), &[x, y, z])?)
     }
 
-    /// Hydrodynamic velocity (j + f/2)/ρ, (nx, ny, nz, 3).
+    /// Hydrodynamic velocity (j + f/2)/ρ, (nx, ny, nz, 3); a read-only copy.
     #[getter]
     fn velocity<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
-        let [x, y, z] = self.inner.shape();
-        shaped(py, self.inner.velocity_field(), &[x, y, z, 3])
+        let f = self.lock()?;
+        let [x, y, z] = f.shape();
+        read_only(shaped(py, f.velocity_field(), &[x, y, z, 3])?)
     }
 
-    /// Second moment of the populations, (nx, ny, nz, 3, 3).
+    /// Second moment of the populations, (nx, ny, nz, 3, 3); a read-only copy.
     #[getter]
     fn pressure_tensor<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
-        let [x, y, z] = self.inner.shape();
-        shaped(py, self.inner.pressure_tensor_field(), &[x, y, z, 3, 3])
+        let f = self.lock()?;
+        let [x, y, z] = f.shape();
+        read_only(shaped(py, f.pressure_tensor_field(), &[x, y, z, 3, 3])?)
     }
 
     /// Pre-collision populations (nx, ny, nz, 19) in lattice units (mass per node), direction
-    /// order `fluctlb.D3Q19_VELOCITIES`. A copy: the engine stores them pulled and post-collision.
+    /// order `fluctlb.D3Q19_VELOCITIES`. A read-only copy (the engine stores them pulled and
+    /// post-collision): change them by assigning a whole array, `fluid.populations = p`.
     #[getter]
     fn get_populations<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
-        let [nx, ny, nz] = self.inner.shape();
+        let f = self.lock()?;
+        let [nx, ny, nz] = f.shape();
         let mut out = vec![0.0; nx * ny * nz * Q];
         for x in 0..nx {
             for y in 0..ny {
                 for z in 0..nz {
-                    let n = self.inner.populations_at(x, y, z);
+                    let n = f.populations_at(x, y, z);
                     let o = ((x * ny + y) * nz + z) * Q;
                     out[o..o + Q].copy_from_slice(&n);
                 }
             }
         }
-        shaped(py, out, &[nx, ny, nz, Q])
+        read_only(shaped(py, out, &[nx, ny, nz, Q])?)
     }
 
+    /// All populations at once, any memory layout; checked before any node is written.
     #[setter]
-    fn set_populations(&mut self, value: PyReadonlyArrayDyn<'_, f64>) -> PyResult<()> {
-        let [nx, ny, nz] = self.inner.shape();
+    fn set_populations(&self, value: PyReadonlyArrayDyn<'_, f64>) -> PyResult<()> {
+        let mut f = self.lock()?;
+        let [nx, ny, nz] = f.shape();
         if value.shape() != [nx, ny, nz, Q] {
             return Err(param_err(
                 "populations",
@@ -206,25 +364,19 @@ impl PyFluid {
             ));
         }
         let v = value.as_array();
+        if let Some((idx, _)) = v.indexed_iter().find(|(_, p)| !p.is_finite()) {
+            return Err(param_err(
+                "populations",
+                format!("non-finite at ({}, {}, {})", idx[0], idx[1], idx[2]),
+                "must be finite",
+            ));
+        }
         for x in 0..nx {
             for y in 0..ny {
                 for z in 0..nz {
                     let n: [f64; Q] = std::array::from_fn(|i| v[[x, y, z, i]]);
-                    if n.iter().any(|p| !p.is_finite()) {
-                        return Err(param_err(
-                            "populations",
-                            format!("non-finite at ({x}, {y}, {z})"),
-                            "must be finite",
-                        ));
-                    }
-                    if !self
-                        .inner
-                        .walls()
-                        .is_solid(self.inner.block().node(x, y, z))
-                    {
-                        self.inner
-                            .set_populations_at(x, y, z, &n)
-                            .map_err(to_pyerr)?;
+                    if !f.walls().is_solid(f.block().node(x, y, z)) {
+                        f.set_populations_at(x, y, z, &n).map_err(to_pyerr)?;
                     }
                 }
             }
@@ -232,38 +384,39 @@ impl PyFluid {
         Ok(())
     }
 
-    fn total_mass(&self) -> f64 {
-        self.inner.total_mass()
+    fn total_mass(&self) -> PyResult<f64> {
+        Ok(self.lock()?.total_mass())
     }
 
-    fn total_momentum(&self) -> (f64, f64, f64) {
-        let p = self.inner.total_momentum();
-        (p[0], p[1], p[2])
+    fn total_momentum(&self) -> PyResult<(f64, f64, f64)> {
+        let p = self.lock()?.total_momentum();
+        Ok((p[0], p[1], p[2]))
     }
 
     /// Momentum queued by the coupling for the next LB step (half of it is already in
     /// `total_momentum()`).
-    fn pending_momentum(&self) -> (f64, f64, f64) {
-        let p = self.inner.pending_momentum();
-        (p[0], p[1], p[2])
+    fn pending_momentum(&self) -> PyResult<(f64, f64, f64)> {
+        let p = self.lock()?.pending_momentum();
+        Ok((p[0], p[1], p[2]))
     }
 
-    fn kinetic_temperature(&self) -> f64 {
-        self.inner.kinetic_temperature()
+    fn kinetic_temperature(&self) -> PyResult<f64> {
+        Ok(self.lock()?.kinetic_temperature())
     }
 
     /// Make `face` ("xlo" … "zhi") a no-slip wall moving with `velocity` (tangential).
     #[pyo3(signature = (face, velocity=(0.0, 0.0, 0.0)))]
-    fn add_wall(&mut self, face: &str, velocity: (f64, f64, f64)) -> PyResult<()> {
+    fn add_wall(&self, face: &str, velocity: (f64, f64, f64)) -> PyResult<()> {
         let f = Face::parse(face).map_err(to_pyerr)?;
-        self.inner
+        self.lock()?
             .add_wall(f, [velocity.0, velocity.1, velocity.2])
             .map_err(to_pyerr)
     }
 
     /// Solid nodes from a boolean (nx, ny, nz) array.
-    fn set_solid(&mut self, mask: PyReadonlyArray3<'_, bool>) -> PyResult<()> {
-        let [nx, ny, nz] = self.inner.shape();
+    fn set_solid(&self, mask: PyReadonlyArray3<'_, bool>) -> PyResult<()> {
+        let mut f = self.lock()?;
+        let [nx, ny, nz] = f.shape();
         if mask.shape() != [nx, ny, nz] {
             return Err(param_err(
                 "mask",
@@ -280,14 +433,22 @@ impl PyFluid {
                 }
             }
         }
-        self.inner.set_solid(flat).map_err(to_pyerr)
+        f.set_solid(flat).map_err(to_pyerr)
     }
 
     /// Warnings about parameters that work but lose accuracy.
     #[getter]
-    fn warnings(&self) -> Vec<String> {
-        self.inner.warnings().to_vec()
+    fn warnings(&self) -> PyResult<Vec<String>> {
+        Ok(self.lock()?.warnings().to_vec())
     }
+}
+
+/// Make a fresh array read-only (writes raise instead of changing a copy that is then lost).
+fn read_only<'py, T>(a: Bound<'py, T>) -> PyResult<Bound<'py, T>> {
+    let kw = pyo3::types::PyDict::new(a.py());
+    kw.set_item("write", false)?;
+    a.as_any().call_method("setflags", (), Some(&kw))?;
+    Ok(a)
 }
 
 fn shaped<'py>(
@@ -301,35 +462,43 @@ fn shaped<'py>(
 use numpy::PyReadonlyArrayDyn;
 
 /// Friction + noise coupling of point particles to a `Fluid` (physics.md §7).
-#[pyclass(name = "Coupling", module = "fluctlb._native")]
+#[pyclass(name = "Coupling", module = "fluctlb._native", frozen)]
 pub struct PyCoupling {
     fluid: Py<PyFluid>,
-    inner: Coupling,
+    inner: Mutex<Coupling>,
+}
+
+impl Drop for PyCoupling {
+    fn drop(&mut self) {
+        self.fluid.get().release();
+    }
 }
 
 #[pymethods]
 impl PyCoupling {
     #[new]
-    #[pyo3(signature = (fluid, friction, dt, kT=None, seed=0, noise="gaussian"))]
+    #[pyo3(signature = (fluid, friction, dt, kT=None, seed=Seed(0), noise="gaussian"))]
     #[allow(non_snake_case)]
     fn new(
         fluid: Bound<'_, PyFluid>,
         friction: f64,
         dt: f64,
         kT: Option<f64>,
-        seed: u64,
+        seed: Seed,
         noise: &str,
     ) -> PyResult<Self> {
-        let params = coupling_params(friction, dt, kT, seed, noise)?;
-        let inner = Coupling::new(&fluid.borrow().inner, params).map_err(to_pyerr)?;
+        let params = coupling_params(friction, dt, kT, seed.0, noise)?;
+        let pf = fluid.get();
+        let inner = Coupling::new(&*pf.lock()?, params).map_err(to_pyerr)?;
+        pf.claim("a Coupling")?;
         Ok(PyCoupling {
             fluid: fluid.unbind(),
-            inner,
+            inner: Mutex::new(inner),
         })
     }
 
     /// Coupling forces (N, 3) at this MD step; their opposite times dt goes to the fluid.
-    /// `positions`, `velocities`: (N, 3) float64 C-contiguous; `ids` (N,) uint64 noise keys;
+    /// `positions`, `velocities`: (N, 3) float64 (any layout); `ids` (N,) uint64 noise keys;
     /// `friction` (N,) per-particle Γ.
     #[pyo3(signature = (positions, velocities, ids=None, friction=None))]
     fn forces<'py>(
@@ -346,50 +515,38 @@ impl PyCoupling {
         );
         let r = rows3("positions", &positions)?;
         let v = rows3("velocities", &velocities)?;
-        let ids_s = match &ids {
-            Some(a) => Some(
-                a.as_slice()
-                    .map_err(|_| param_err("ids", "non-contiguous", "must be C-contiguous"))?,
-            ),
-            None => None,
-        };
-        let g_s = match &friction {
-            Some(a) => Some(
-                a.as_slice()
-                    .map_err(|_| param_err("friction", "non-contiguous", "must be C-contiguous"))?,
-            ),
-            None => None,
-        };
+        let ids_s = ids.as_ref().map(slice1);
+        let g_s = friction.as_ref().map(slice1);
         let mut out = vec![[0.0; 3]; r.len()];
-        let mut fluid = self.fluid.borrow_mut(py);
+        let coupling = lock(&self.inner, "Coupling")?;
+        let mut fluid = self.fluid.get().lock()?;
         let p = Particles {
-            positions: r,
-            velocities: v,
-            ids: ids_s,
-            friction: g_s,
+            positions: &r,
+            velocities: &v,
+            ids: ids_s.as_deref(),
+            friction: g_s.as_deref(),
             coupled: None,
         };
-        self.inner
-            .forces(&mut fluid.inner, p, &mut out)
-            .map_err(to_pyerr)?;
+        coupling.forces(&mut fluid, p, &mut out).map_err(to_pyerr)?;
         let flat: Vec<f64> = out.into_iter().flatten().collect();
         shaped(py, flat, &[r.len(), 3])
     }
 
     /// Close the MD step: every tau/dt calls the fluid advances one LB step (returns True).
-    fn end_step(&mut self, py: Python<'_>) -> PyResult<bool> {
-        let mut fluid = self.fluid.borrow_mut(py);
-        self.inner.end_step(&mut fluid.inner).map_err(to_pyerr)
+    fn end_step(&self) -> PyResult<bool> {
+        let mut coupling = lock(&self.inner, "Coupling")?;
+        let mut fluid = self.fluid.get().lock()?;
+        coupling.end_step(&mut fluid).map_err(to_pyerr)
     }
 
     #[getter]
-    fn steps_per_lb(&self) -> u64 {
-        self.inner.steps_per_lb()
+    fn steps_per_lb(&self) -> PyResult<u64> {
+        Ok(lock(&self.inner, "Coupling")?.steps_per_lb())
     }
 
     #[getter]
-    fn warnings(&self) -> Vec<String> {
-        self.inner.warnings().to_vec()
+    fn warnings(&self) -> PyResult<Vec<String>> {
+        Ok(lock(&self.inner, "Coupling")?.warnings().to_vec())
     }
 }
 
@@ -437,66 +594,89 @@ fn placeholder() -> PyResult<Fluid> {
     .map_err(to_pyerr)
 }
 
-/// The native MD (velocity Verlet, LB coupling between the half kicks) on a `Fluid`.
-#[pyclass(name = "System", module = "fluctlb._native")]
-pub struct PySystem {
-    fluid: Py<PyFluid>,
-    inner: crate::md::System,
+/// The engine side of a `System`.
+struct SystemState {
+    sys: crate::md::System,
     /// Set once numpy views of the particle arrays exist: the arrays must not move then.
     exported: bool,
 }
 
+/// The native MD (velocity Verlet, LB coupling between the half kicks) on a `Fluid`.
+#[pyclass(name = "System", module = "fluctlb._native", frozen)]
+pub struct PySystem {
+    fluid: Py<PyFluid>,
+    inner: Mutex<SystemState>,
+}
+
+impl Drop for PySystem {
+    fn drop(&mut self) {
+        self.fluid.get().release();
+    }
+}
+
 impl PySystem {
+    fn lock(&self) -> PyResult<MutexGuard<'_, SystemState>> {
+        lock(&self.inner, "System")
+    }
+
     /// Run `f` with the user's fluid swapped into the engine.
-    fn with_fluid<R>(&mut self, py: Python<'_>, f: impl FnOnce(&mut crate::md::System) -> R) -> R {
-        let mut pf = self.fluid.borrow_mut(py);
-        std::mem::swap(
-            self.inner.fluid_mut().expect("lattice solvent"),
-            &mut pf.inner,
-        );
-        let r = f(&mut self.inner);
-        std::mem::swap(
-            self.inner.fluid_mut().expect("lattice solvent"),
-            &mut pf.inner,
-        );
-        r
+    fn with_fluid<R>(&self, f: impl FnOnce(&mut crate::md::System) -> R) -> PyResult<R> {
+        let mut st = self.lock()?;
+        let mut pf = self.fluid.get().lock()?;
+        let sys = &mut st.sys;
+        std::mem::swap(sys.fluid_mut().expect("lattice solvent"), &mut *pf);
+        let r = f(sys);
+        std::mem::swap(sys.fluid_mut().expect("lattice solvent"), &mut *pf);
+        Ok(r)
     }
 }
 
 #[pymethods]
 impl PySystem {
     #[new]
-    #[pyo3(signature = (fluid, dt, friction, kT=None, seed=0, noise="gaussian"))]
+    #[pyo3(signature = (fluid, dt, friction, kT=None, seed=Seed(0), noise="gaussian"))]
     #[allow(non_snake_case)]
     fn new(
         fluid: Bound<'_, PyFluid>,
         dt: f64,
         friction: f64,
         kT: Option<f64>,
-        seed: u64,
+        seed: Seed,
         noise: &str,
     ) -> PyResult<Self> {
-        let params = coupling_params(friction, dt, kT, seed, noise)?;
+        let params = coupling_params(friction, dt, kT, seed.0, noise)?;
+        let pf = fluid.get();
+        let mut user = pf.lock()?;
         // Validate first, so that an error leaves the user's fluid where it is.
-        Coupling::new(&fluid.borrow().inner, params.clone()).map_err(to_pyerr)?;
-        let real = std::mem::replace(&mut fluid.borrow_mut().inner, placeholder()?);
-        let mut inner = crate::md::System::new(real, params).map_err(to_pyerr)?;
-        // The engine keeps a placeholder; the Python Fluid keeps the real fluid.
-        std::mem::swap(
-            inner.fluid_mut().expect("lattice solvent"),
-            &mut fluid.borrow_mut().inner,
-        );
+        Coupling::new(&user, params.clone()).map_err(to_pyerr)?;
+        pf.claim("a System")?;
+        let made = placeholder().and_then(|p| {
+            let real = std::mem::replace(&mut *user, p);
+            match crate::md::System::new(real, params) {
+                Ok(mut inner) => {
+                    // The engine keeps a placeholder; the Python Fluid keeps the real fluid.
+                    std::mem::swap(inner.fluid_mut().expect("lattice solvent"), &mut *user);
+                    Ok(inner)
+                }
+                Err(e) => Err(to_pyerr(e)),
+            }
+        });
+        drop(user);
+        let inner = made.inspect_err(|_| pf.release())?;
         Ok(PySystem {
             fluid: fluid.unbind(),
-            inner,
-            exported: false,
+            inner: Mutex::new(SystemState {
+                sys: inner,
+                exported: false,
+            }),
         })
     }
 
-    /// Add particles from (N, 3) positions (and velocities); `masses` and `types` scalars or (N,).
+    /// Add particles from (N, 3) positions (and velocities), any memory layout; `masses` and
+    /// `types` scalars. All rows are checked before any particle is added.
     #[pyo3(signature = (positions, velocities=None, masses=1.0, types=0))]
     fn add_particles(
-        &mut self,
+        &self,
         positions: &Bound<'_, PyAny>,
         velocities: Option<&Bound<'_, PyAny>>,
         masses: f64,
@@ -504,7 +684,8 @@ impl PySystem {
     ) -> PyResult<Vec<usize>> {
         let positions = array2("positions", positions)?;
         let velocities = velocities.map(|v| array2("velocities", v)).transpose()?;
-        if self.exported {
+        let mut st = self.lock()?;
+        if st.exported {
             return Err(param_err(
                 "add_particles",
                 "called after positions/velocities/forces were read",
@@ -512,44 +693,30 @@ impl PySystem {
             ));
         }
         let r = rows3("positions", &positions)?;
-        let v: Vec<[f64; 3]> = match &velocities {
-            Some(a) => {
-                let v = rows3("velocities", a)?;
-                if v.len() != r.len() {
-                    return Err(param_err(
-                        "velocities",
-                        format!("length {}", v.len()),
-                        &format!("must equal the number of positions {}", r.len()),
-                    ));
-                }
-                v.to_vec()
-            }
-            None => vec![[0.0; 3]; r.len()],
+        let v = match &velocities {
+            Some(a) => rows3("velocities", a)?,
+            None => Cow::Owned(vec![[0.0; 3]; r.len()]),
         };
-        r.iter()
-            .zip(&v)
-            .map(|(ri, vi)| {
-                self.inner
-                    .add_particle(types, masses, *ri, *vi)
-                    .map_err(to_pyerr)
-            })
-            .collect()
+        st.sys
+            .add_particles(types, masses, &r, &v)
+            .map_err(to_pyerr)
     }
 
     /// WCA (default) or shifted LJ between all particles.
     #[pyo3(signature = (epsilon=1.0, sigma=1.0, cutoff=None))]
-    fn set_pair(&mut self, epsilon: f64, sigma: f64, cutoff: Option<f64>) -> PyResult<()> {
+    fn set_pair(&self, epsilon: f64, sigma: f64, cutoff: Option<f64>) -> PyResult<()> {
         let mut p = crate::md::forces::PairPotential::wca(epsilon, sigma);
         if let Some(c) = cutoff {
             p.cutoff = c;
         }
-        self.inner.set_pair(p).map_err(to_pyerr)
+        self.lock()?.sys.set_pair(p).map_err(to_pyerr)
     }
 
-    /// Bonds from an (M, 2) integer array: kind "fene" or "harmonic" with k and r0.
+    /// Bonds from an (M, 2) integer array: kind "fene" or "harmonic" with k and r0. All pairs
+    /// are checked before any bond is added.
     #[pyo3(signature = (pairs, kind="fene", k=30.0, r0=1.5))]
     fn add_bonds(
-        &mut self,
+        &self,
         pairs: PyReadonlyArray2<'_, i64>,
         kind: &str,
         k: f64,
@@ -569,6 +736,7 @@ impl PySystem {
                 "must have shape (M, 2)",
             ));
         }
+        let mut ij = Vec::with_capacity(a.nrows());
         for row in a.rows() {
             let (i, j) = (row[0], row[1]);
             if i < 0 || j < 0 {
@@ -578,43 +746,46 @@ impl PySystem {
                     "indices must be >= 0",
                 ));
             }
-            self.inner
-                .add_bond(i as usize, j as usize, b)
-                .map_err(to_pyerr)?;
+            ij.push((i as usize, j as usize));
         }
-        Ok(())
+        self.lock()?.sys.add_bonds(&ij, b).map_err(to_pyerr)
     }
 
-    /// `n` MD steps with the GIL released (Ctrl-C between chunks); `progress` shows a bar.
+    /// `n` MD steps with the GIL released (Ctrl-C checked every ~0.1 s); `progress` shows a bar.
     #[pyo3(signature = (n, progress=false))]
-    fn run(&mut self, py: Python<'_>, n: u64, progress: bool) -> PyResult<()> {
+    fn run(&self, py: Python<'_>, n: u64, progress: bool) -> PyResult<()> {
         let bar = if progress {
             indicatif::ProgressBar::new(n)
         } else {
             indicatif::ProgressBar::hidden()
         };
-        let chunk = 1000u64; // MD steps between Ctrl-C checks
+        let mut st = self.lock()?;
+        let mut pf = self.fluid.get().lock()?;
+        let sys = &mut st.sys;
+        std::mem::swap(sys.fluid_mut().expect("lattice solvent"), &mut *pf);
         let mut left = n;
-        while left > 0 {
-            let k = left.min(chunk);
-            let fluid = self.fluid.clone_ref(py);
-            let mut pf = fluid.borrow_mut(py);
-            let sys = &mut self.inner;
-            std::mem::swap(sys.fluid_mut().expect("lattice solvent"), &mut pf.inner);
-            let r = py.detach(|| sys.run(k));
-            std::mem::swap(sys.fluid_mut().expect("lattice solvent"), &mut pf.inner);
-            drop(pf);
-            r.map_err(to_pyerr)?;
-            bar.inc(k);
-            left -= k;
-            py.check_signals()?;
-        }
+        let r = loop {
+            if left == 0 {
+                break Ok(());
+            }
+            match py.detach(|| for_a_while(left, || sys.step())) {
+                Ok(k) => {
+                    bar.inc(k);
+                    left -= k;
+                }
+                Err(e) => break Err(to_pyerr(e)),
+            }
+            if let Err(e) = py.check_signals() {
+                break Err(e);
+            }
+        };
+        std::mem::swap(sys.fluid_mut().expect("lattice solvent"), &mut *pf);
         bar.finish_and_clear();
-        Ok(())
+        r
     }
 
-    fn __len__(&self) -> usize {
-        self.inner.len()
+    fn __len__(&self) -> PyResult<usize> {
+        Ok(self.lock()?.sys.len())
     }
 
     /// Read-only numpy view (N, 3) of the live positions (wrapped into the box).
@@ -638,14 +809,14 @@ impl PySystem {
         view(slf, |s| &s.forces)
     }
 
-    fn particle_temperature(&self) -> f64 {
-        self.inner.particle_temperature()
+    fn particle_temperature(&self) -> PyResult<f64> {
+        Ok(self.lock()?.sys.particle_temperature())
     }
 
     /// Conserved total momentum of fluid + particles.
-    fn total_momentum(&mut self, py: Python<'_>) -> (f64, f64, f64) {
-        let p = self.with_fluid(py, |s| s.total_momentum());
-        (p[0], p[1], p[2])
+    fn total_momentum(&self) -> PyResult<(f64, f64, f64)> {
+        let p = self.with_fluid(|s| s.total_momentum())?;
+        Ok((p[0], p[1], p[2]))
     }
 
     #[getter]
@@ -661,9 +832,9 @@ fn view<'py>(
     which: fn(&crate::md::System) -> &Vec<[f64; 3]>,
 ) -> PyResult<Bound<'py, PyAny>> {
     let (ptr, n) = {
-        let mut me = slf.borrow_mut();
-        me.exported = true;
-        let v = which(&me.inner);
+        let mut st = slf.get().lock()?;
+        st.exported = true;
+        let v = which(&st.sys);
         (v.as_ptr() as *const f64, v.len())
     };
     // SAFETY: the Vec lives inside the pyclass object passed as the array's base, so it outlives
@@ -672,8 +843,5 @@ fn view<'py>(
         let a = numpy::ndarray::ArrayView2::from_shape_ptr((n, 3), ptr);
         numpy::PyArray2::borrow_from_array(&a, slf.into_any())
     };
-    let kw = pyo3::types::PyDict::new(arr.py());
-    kw.set_item("write", false)?;
-    arr.call_method("setflags", (), Some(&kw))?;
-    Ok(arr.into_any())
+    read_only(arr.into_any())
 }

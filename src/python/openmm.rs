@@ -17,7 +17,7 @@ use std::sync::Mutex;
 use numpy::{PyArrayDyn, PyReadonlyArray1};
 use pyo3::prelude::*;
 
-use super::{array2, coupling_params, rows3, shaped, to_pyerr, PyFluid};
+use super::{array2, coupling_params, rows3, shaped, slice1, to_pyerr, PyFluid, Seed};
 use crate::coupling::{CouplingParams, HostCoupling, Particles};
 use crate::error::{Error, Result};
 
@@ -83,10 +83,10 @@ impl PyHostCoupling {
             ));
         }
         let shape = crate::lattice::grid_shape(box_l, self.agrid)?;
-        let same = self
-            .fluid
-            .as_ref()
-            .is_some_and(|f| f.borrow(py).inner.shape() == shape);
+        let same = match &self.fluid {
+            Some(f) => fluid_lock(f)?.shape() == shape,
+            None => false,
+        };
         if !same {
             if self.host.as_ref().is_some_and(|h| h.last_step().is_some()) {
                 return Err(Error::param(
@@ -103,8 +103,8 @@ impl PyHostCoupling {
             self.fluid = Some(made);
             self.host = None;
         }
-        let fluid = self.fluid.as_ref().expect("just made").borrow(py);
-        box_matches(&fluid.inner, box_l)?;
+        let fluid = fluid_lock(self.fluid.as_ref().expect("just made"))?;
+        box_matches(&fluid, box_l)?;
         if let Some(p) = &self.particles {
             if let Some(&bad) = p.iter().find(|&&i| i >= n) {
                 return Err(Error::param(
@@ -127,7 +127,7 @@ impl PyHostCoupling {
                 ));
             }
             self.host = Some(HostCoupling::new(
-                &fluid.inner,
+                &fluid,
                 CouplingParams {
                     dt,
                     ..self.params.clone()
@@ -142,19 +142,17 @@ impl PyHostCoupling {
     /// every particle coupled the host's arrays are used as they are (no copy).
     fn compute_impl(
         &mut self,
-        py: Python<'_>,
         step: u64,
         x: &[[f64; 3]],
         v: &[[f64; 3]],
         box_l: [f64; 3],
         out: &mut [[f64; 3]],
     ) -> Result<()> {
-        let mut fluid = self
-            .fluid
-            .as_ref()
-            .ok_or_else(|| Error::param("LBForce", "not in a Context", "no Context attached"))?
-            .borrow_mut(py);
-        box_matches(&fluid.inner, box_l)?;
+        let mut fluid =
+            fluid_lock(self.fluid.as_ref().ok_or_else(|| {
+                Error::param("LBForce", "not in a Context", "no Context attached")
+            })?)?;
+        box_matches(&fluid, box_l)?;
         let host = self
             .host
             .as_mut()
@@ -171,7 +169,7 @@ impl PyHostCoupling {
                 friction,
                 coupled: None,
             };
-            return host.forces(&mut fluid.inner, step, particles, out);
+            return host.forces(&mut fluid, step, particles, out);
         };
         // A selection: gather it, compute, scatter (zero for the others).
         self.xs.clear();
@@ -191,7 +189,7 @@ impl PyHostCoupling {
             friction,
             coupled: None,
         };
-        host.forces(&mut fluid.inner, step, particles, &mut self.out)?;
+        host.forces(&mut fluid, step, particles, &mut self.out)?;
         out.fill([0.0; 3]);
         for (&i, f) in p.iter().zip(&self.out) {
             out[i] = *f;
@@ -206,7 +204,7 @@ impl PyHostCoupling {
     /// (any shape; it validates friction and kT now). `particles`: System indices to couple
     /// (None: all); `particle_friction`: their Γ (None: `friction`).
     #[new]
-    #[pyo3(signature = (probe, factory, friction, kT=None, seed=0, noise="gaussian",
+    #[pyo3(signature = (probe, factory, friction, kT=None, seed=Seed(0), noise="gaussian",
                         particles=None, particle_friction=None))]
     #[allow(non_snake_case, clippy::too_many_arguments)]
     fn new(
@@ -214,13 +212,13 @@ impl PyHostCoupling {
         factory: Py<PyAny>,
         friction: f64,
         kT: Option<f64>,
-        seed: u64,
+        seed: Seed,
         noise: &str,
         particles: Option<Vec<usize>>,
         particle_friction: Option<Vec<f64>>,
     ) -> PyResult<Self> {
-        let probe = &probe.borrow().inner;
-        let params = coupling_params(friction, probe.params().tau, kT, seed, noise)?;
+        let probe = &*probe.get().lock()?;
+        let params = coupling_params(friction, probe.params().tau, kT, seed.0, noise)?;
         let check = HostCoupling::new(probe, params.clone()).map_err(to_pyerr)?;
         if let Some(g) = &particle_friction {
             check.coupling().check_frictions(g).map_err(to_pyerr)?;
@@ -290,7 +288,10 @@ impl PyHostCoupling {
         );
         let (x, v) = (rows3("positions", &x)?, rows3("velocities", &v)?);
         let mut out = vec![[0.0; 3]; x.len()];
-        self.compute_impl(py, step, x, v, box_l, &mut out)
+        if let Some(f) = &self.fluid {
+            drop(f.get().lock()?); // BusyError if another thread steps the fluid
+        }
+        self.compute_impl(step, &x, &v, box_l, &mut out)
             .map_err(to_pyerr)?;
         let flat: Vec<f64> = out.into_iter().flatten().collect();
         shaped(py, flat, &[x.len(), 3])
@@ -302,16 +303,13 @@ impl PyHostCoupling {
     #[pyo3(signature = (masses, velocities, owed_kick=0.0))]
     fn total_momentum<'py>(
         &self,
-        py: Python<'py>,
         masses: PyReadonlyArray1<'py, f64>,
         velocities: &Bound<'py, PyAny>,
         owed_kick: f64,
     ) -> PyResult<(f64, f64, f64)> {
         let v = array2("velocities", velocities)?;
         let v = rows3("velocities", &v)?;
-        let m = masses
-            .as_slice()
-            .map_err(|_| to_pyerr(Error::param("masses", "non-contiguous", "C-contiguous")))?;
+        let m = slice1(&masses);
         let (Some(host), Some(fluid)) = (&self.host, &self.fluid) else {
             return Err(to_pyerr(Error::param(
                 "LBForce",
@@ -320,7 +318,7 @@ impl PyHostCoupling {
             )));
         };
         let p = host
-            .total_momentum(&fluid.borrow(py).inner, m, v, owed_kick)
+            .total_momentum(&*fluid.get().lock()?, &m, &v, owed_kick)
             .map_err(to_pyerr)?;
         Ok((p[0], p[1], p[2]))
     }
@@ -338,14 +336,19 @@ impl PyHostCoupling {
     }
 
     /// Write fluid + coupling state to `path` (pair with `Simulation.saveCheckpoint`).
-    fn save_state(&self, py: Python<'_>, path: PathBuf) -> PyResult<()> {
+    fn save_state(&self, path: PathBuf) -> PyResult<()> {
         let host = self.host().map_err(to_pyerr)?;
-        let fluid = self.fluid.as_ref().expect("a host has a fluid").borrow(py);
-        crate::io::state::save(&path, &fluid.inner, Some(host)).map_err(to_pyerr)
+        let fluid = self
+            .fluid
+            .as_ref()
+            .expect("a host has a fluid")
+            .get()
+            .lock()?;
+        crate::io::state::save(&path, &fluid, Some(host)).map_err(to_pyerr)
     }
 
     /// Restore a state written by `save_state` (pair with `Simulation.loadCheckpoint`).
-    fn load_state(&mut self, py: Python<'_>, path: PathBuf) -> PyResult<()> {
+    fn load_state(&mut self, path: PathBuf) -> PyResult<()> {
         let Some(fluid) = &self.fluid else {
             return Err(to_pyerr(Error::param(
                 "LBForce",
@@ -353,7 +356,7 @@ impl PyHostCoupling {
                 "create the Context (Simulation) first, then load the state",
             )));
         };
-        let mut fluid = fluid.borrow_mut(py);
+        let mut fluid = fluid.get().lock()?;
         let host = self.host.as_mut().ok_or_else(|| {
             to_pyerr(Error::param(
                 "LBForce",
@@ -361,7 +364,7 @@ impl PyHostCoupling {
                 "create the Context (Simulation) first, then load the state",
             ))
         })?;
-        crate::io::state::load(&path, &mut fluid.inner, Some(host)).map_err(to_pyerr)
+        crate::io::state::load(&path, &mut fluid, Some(host)).map_err(to_pyerr)
     }
 }
 
@@ -394,6 +397,32 @@ fn lookup(key: u64) -> Result<Py<PyHostCoupling>> {
                      process: build it there with fluctlb.openmm.LBForce)",
                 )
             })
+    })
+}
+
+/// The engine fluid of a host, or an error if another thread is stepping it.
+fn fluid_lock(f: &Py<PyFluid>) -> Result<std::sync::MutexGuard<'_, crate::Fluid>> {
+    f.get().inner.try_lock().or_else(|e| match e {
+        std::sync::TryLockError::Poisoned(p) => Ok(p.into_inner()),
+        std::sync::TryLockError::WouldBlock => Err(Error::param(
+            "LBForce",
+            "fluid in use by another thread",
+            "do not step force.fluid from another thread while the Context runs",
+        )),
+    })
+}
+
+/// The host behind a key, or an error if it is already in use (re-entrant call).
+fn host_mut<'py>(
+    py: Python<'py>,
+    obj: &'py Py<PyHostCoupling>,
+) -> Result<PyRefMut<'py, PyHostCoupling>> {
+    obj.try_borrow_mut(py).map_err(|_| {
+        Error::param(
+            "LBForce",
+            "in use by another thread",
+            "one thread at a time may use an LBForce's Context",
+        )
     })
 }
 
@@ -467,17 +496,18 @@ extern "C" fn cb_attach(
         let obj = lookup(key)?;
         // SAFETY: the C++ side passes 3 box lengths.
         let b = unsafe { std::slice::from_raw_parts(box_l, 3) };
-        Python::attach(|py| {
-            obj.borrow_mut(py)
-                .attach_impl(py, dt, [b[0], b[1], b[2]], n)
-        })
+        Python::attach(|py| host_mut(py, &obj)?.attach_impl(py, dt, [b[0], b[1], b[2]], n))
     })
 }
 
 extern "C" fn cb_detach(key: u64) {
     let _ = catch_unwind(|| {
         if let Ok(obj) = lookup(key) {
-            Python::attach(|py| obj.borrow_mut(py).detach());
+            Python::attach(|py| {
+                if let Ok(mut h) = obj.try_borrow_mut(py) {
+                    h.detach();
+                }
+            });
         }
     });
 }
@@ -517,10 +547,7 @@ extern "C" fn cb_compute(
         };
         // SAFETY: 3 box lengths.
         let b = unsafe { std::slice::from_raw_parts(box_l, 3) };
-        Python::attach(|py| {
-            obj.borrow_mut(py)
-                .compute_impl(py, step, x, v, [b[0], b[1], b[2]], out)
-        })
+        Python::attach(|py| host_mut(py, &obj)?.compute_impl(step, x, v, [b[0], b[1], b[2]], out))
     })
 }
 

@@ -32,9 +32,10 @@ def test_coupling_forces_read_any_layout(layout):
     ref = c.forces(x, v)
     assert not layout(x).flags.c_contiguous
     c2 = fluctlb.Coupling(fluctlb.Fluid((4, 4, 4)), friction=0.5, dt=1.0)
+    assert np.array_equal(c2.forces(layout(x), layout(v)), ref)
     ids = np.repeat(np.arange(6, dtype=np.uint64), 2)[::2]
     g = np.repeat(np.full(6, 0.5), 2)[::2]
-    assert np.array_equal(c2.forces(layout(x), layout(v), ids=ids, friction=g), ref)
+    assert np.array_equal(c2.forces(x, v, ids=ids, friction=g), ref)
 
 
 def test_system_and_fluid_read_any_layout():

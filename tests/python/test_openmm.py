@@ -253,7 +253,11 @@ def test_selection_and_per_particle_friction():
         ({"viscosity": -1.0}, "viscosity = -1"),
         ({"density": 0.0}, "density = 0"),
         ({"friction": 1e6}, "friction*tau/(density*agrid^3)"),
-        ({"temperature": -5.0}, "kT = -0.04157"),
+        (
+            {"temperature": -5.0},
+            "temperature = -5.0: must be a finite number >= 0 (kelvin)",
+        ),
+        ({"seed": -1}, "seed = -1"),
         (
             {"agrid": 1.0 * unit.kelvin},
             "agrid = 1.0 K: must be in units compatible with nanometer",

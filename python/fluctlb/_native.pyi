@@ -29,6 +29,7 @@ class Fluid:
     def shape(self) -> tuple[int, int, int]: ...
     @property
     def steps_done(self) -> int: ...
+    # density, velocity, pressure_tensor, populations: read-only copies (writes raise)
     @property
     def density(self) -> npt.NDArray[np.float64]: ...  # (nx, ny, nz)
     @property
@@ -36,7 +37,7 @@ class Fluid:
     @property
     def pressure_tensor(self) -> npt.NDArray[np.float64]: ...  # (nx, ny, nz, 3, 3)
     @property
-    def populations(self) -> npt.NDArray[np.float64]: ...  # (nx, ny, nz, 19), a copy
+    def populations(self) -> npt.NDArray[np.float64]: ...  # (nx, ny, nz, 19)
     @populations.setter
     def populations(self, value: npt.NDArray[np.float64]) -> None: ...
     @property

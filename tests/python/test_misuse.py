@@ -128,7 +128,7 @@ def busy_while(target, probes, timeout=20.0):
 def test_a_fluid_stepped_in_a_thread_is_busy_not_a_panic():
     f = fluctlb.Fluid((24, 24, 24))
     seen = busy_while(
-        lambda: f.step(400),
+        lambda: f.step(1000),
         [
             lambda: f.density,
             f.total_mass,
@@ -139,21 +139,21 @@ def test_a_fluid_stepped_in_a_thread_is_busy_not_a_panic():
     for e in seen:
         assert isinstance(e, fluctlb.BusyError), repr(e)
         assert "Fluid is in use by another thread" in str(e)
-    assert f.steps_done == 400
+    assert f.steps_done == 1000
 
 
 def test_coupling_and_system_on_a_busy_fluid():
     f = fluctlb.Fluid((24, 24, 24))
     c = fluctlb.Coupling(f, friction=0.5, dt=1.0)
     x, v = particles()
-    seen = busy_while(lambda: f.step(400), [lambda: c.forces(x, v), c.end_step])
+    seen = busy_while(lambda: f.step(1000), [lambda: c.forces(x, v), c.end_step])
     assert seen is not None
     assert all(isinstance(e, fluctlb.BusyError) for e in seen), seen
     g = fluctlb.Fluid((24, 24, 24))
     s = fluctlb.System(g, dt=1.0, friction=0.1)
     s.add_particles(x)
     seen = busy_while(
-        lambda: s.run(400), [lambda: s.positions, lambda: len(s), g.total_mass]
+        lambda: s.run(1000), [lambda: s.positions, lambda: len(s), g.total_mass]
     )
     assert seen is not None
     assert all(isinstance(e, fluctlb.BusyError) for e in seen), seen

@@ -159,3 +159,16 @@ fn unstable_run_names_the_step() {
     }
     assert!(e.to_string().contains("unstable at LB step"), "{e}");
 }
+
+#[test]
+fn huge_legal_shape_is_an_error_not_an_abort() {
+    // 6.4e10 nodes < MAX_NODES = 2^40, but 304 B per node = 19.5 TB: refused up front.
+    let msg = err(FluidParams {
+        shape: [4000, 4000, 4000],
+        ..FluidParams::default()
+    });
+    contains_all(
+        &msg,
+        &["shape = [4000, 4000, 4000]", "needs 19.5 TB", "populations"],
+    );
+}

@@ -22,7 +22,7 @@ use rayon::prelude::*;
 
 use crate::error::{Error, Result};
 use crate::lattice::d3q19::{C, CS2, OPP, Q, W};
-use crate::lattice::Block;
+use crate::lattice::{memory, Block};
 use crate::rng::{self, Stream};
 use boundaries::{Face, LinkTable, Source, Walls};
 use collision::{collide, Relaxation, NOISY};
@@ -136,13 +136,24 @@ impl Fluid {
         let block = Block::whole(params.shape)?;
         let (lp, mut warnings) = params.to_lattice()?;
         let rel = Relaxation::new(&lp);
+        // Two grids of Q f64 per node, allocated fallibly: a legal but huge shape is an error.
         let len = Q * block.len();
-        let mut f = vec![0.0; len];
+        let shape = format!("{:?}", block.shape);
+        let what = format!(
+            "the populations ({} nodes x {} B)",
+            block.len(),
+            2 * Q * std::mem::size_of::<f64>()
+        );
+        memory::check_bytes("shape", &shape, 2 * 8 * len as u128, &what)?;
+        let grid = "one grid of populations";
+        let mut f = memory::try_filled(len, 0.0, "shape", &shape, grid)?;
         // Rest state: n*_i = w_i ρ in every x-row of every direction.
         let nx = block.shape[0];
         for (b, chunk) in f.chunks_exact_mut(nx).enumerate() {
             chunk.fill(W[b % Q] * lp.rho);
         }
+        let mut f_next = memory::try_filled(len, 0.0, "shape", &shape, grid)?;
+        f_next.copy_from_slice(&f);
         let walls = Walls::default();
         let links = walls.build_links(&block, lp.rho);
         let mut fluid = Fluid {
@@ -150,7 +161,7 @@ impl Fluid {
             lp,
             rel,
             block,
-            f_next: f.clone(),
+            f_next,
             f,
             force_field: None,
             walls,

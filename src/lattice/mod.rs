@@ -7,6 +7,7 @@
 //! periodic wrap plays the part of the halo exchange.
 
 pub mod d3q19;
+pub mod memory;
 
 use crate::error::{Error, Result};
 

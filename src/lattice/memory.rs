@@ -1,0 +1,93 @@
+//! Fallible allocation of user-sized buffers: a legal but huge size gives an error naming the
+//! parameter and the bytes, never an abort of the host process.
+
+use crate::error::{Error, Result};
+
+/// `b` bytes as a short decimal size ("152.0 GB").
+pub fn bytes_text(b: u128) -> String {
+    let units = ["B", "kB", "MB", "GB", "TB", "PB", "EB"];
+    let mut v = b as f64;
+    let mut u = 0;
+    while v >= 1000.0 && u + 1 < units.len() {
+        v /= 1000.0;
+        u += 1;
+    }
+    if u == 0 {
+        format!("{b} B")
+    } else {
+        format!("{v:.1} {}", units[u])
+    }
+}
+
+/// Physical memory plus swap in bytes, where the system says (Linux `/proc/meminfo`).
+fn memory_limit() -> Option<u128> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let kib = |key: &str| -> Option<u128> {
+        let line = text.lines().find(|l| l.starts_with(key))?;
+        line.split_whitespace().nth(1)?.parse().ok()
+    };
+    Some((kib("MemTotal:")? + kib("SwapTotal:").unwrap_or(0)) * 1024)
+}
+
+/// Refuse `bytes` for `what` when no allocation can provide them: beyond `isize::MAX` or beyond
+/// the machine's memory plus swap (an overcommitting kernel would grant them, then kill the
+/// process on first touch). `name = value` is the parameter the size comes from.
+pub fn check_bytes(name: &str, value: &str, bytes: u128, what: &str) -> Result<()> {
+    let refuse = |why: String| {
+        Err(Error::param(
+            name,
+            value,
+            format!("needs {} for {what}; {why}", bytes_text(bytes)),
+        ))
+    };
+    if bytes > isize::MAX as u128 {
+        return refuse("more than an address space holds".into());
+    }
+    if let Some(limit) = memory_limit() {
+        if bytes > limit {
+            return refuse(format!(
+                "this machine has {} of memory and swap",
+                bytes_text(limit)
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// A vector of `len` copies of `value`, or an error naming `name = value_text` and the bytes
+/// when it cannot be allocated.
+pub fn try_filled<T: Clone>(
+    len: usize,
+    value: T,
+    name: &str,
+    value_text: &str,
+    what: &str,
+) -> Result<Vec<T>> {
+    let bytes = len as u128 * std::mem::size_of::<T>() as u128;
+    check_bytes(name, value_text, bytes, what)?;
+    let mut v = Vec::new();
+    if v.try_reserve_exact(len).is_err() {
+        return Err(Error::param(
+            name,
+            value_text,
+            format!("needs {} for {what}; allocation failed", bytes_text(bytes)),
+        ));
+    }
+    v.resize(len, value);
+    Ok(v)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sizes_read_short() {
+        assert_eq!(bytes_text(512), "512 B");
+        assert_eq!(bytes_text(152_000_000_000), "152.0 GB");
+        let e = try_filled(usize::MAX / 8, 0.0f64, "n", "huge", "the test")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("n = huge") && e.contains("needs 18.4 EB"), "{e}");
+    }
+}

@@ -20,6 +20,17 @@ typedef enum FluctlbStatus {
 } FluctlbStatus;
 
 // A fluid with its host coupling. Opaque to C.
+//
+// Threading: calls on one handle are serialised by a lock inside it, so two threads calling
+// at once wait for each other (no data race, no speed-up); the strings and bytes a call
+// returns are valid only until the next call on the handle from any thread, so threads that
+// share a handle must coordinate. Different handles are independent and may be used from
+// different threads at the same time. A handle must not be freed while another thread uses
+// it.
+//
+// After a caught panic (status 5, `FLUCTLB_INTERNAL`) the handle's state may be half
+// updated: every later call on it fails with status 5 and a message naming the panic, until
+// [`fluctlb_solvent_load_state`] restores a saved state (or the handle is freed).
 typedef struct FluctlbSolvent FluctlbSolvent;
 
 // Parameters of a solvent: fluid and coupling, in MD units. Fill with
@@ -80,7 +91,8 @@ int32_t fluctlb_solvent_new(const struct FluctlbParams *params, struct FluctlbSo
 void fluctlb_solvent_free(struct FluctlbSolvent *h);
 
 // Message of the last failure on `h` (NULL: of the last failed `fluctlb_solvent_new` on this
-// thread). Valid until the next call on the same handle (thread).
+// thread). Valid until the next call on the same handle (from any thread) or, for NULL, the
+// next failing call on this thread.
 //
 // # Safety
 // `h` is NULL or a live handle.
@@ -184,7 +196,8 @@ int32_t fluctlb_solvent_check_frictions(struct FluctlbSolvent *h, size_t n, cons
 int32_t fluctlb_solvent_save_state(struct FluctlbSolvent *h, const uint8_t **data, size_t *len);
 
 // Restore a state of [`fluctlb_solvent_save_state`] (`len` bytes at `data`); refused, with
-// nothing changed, if it does not fit this solvent (shape, τ/Δt).
+// nothing changed, if it does not fit this solvent (shape, τ/Δt). Also makes a handle usable
+// again after a caught panic (see [`FluctlbSolvent`]).
 //
 // # Safety
 // `h` live; `data` points to `len` readable bytes.

@@ -371,3 +371,106 @@ fn grid_shape_and_friction_checks() {
     );
     unsafe { fluctlb_solvent_free(h) };
 }
+
+#[test]
+fn bogus_counts_are_refused_before_any_read() {
+    let h = new(&params()).unwrap();
+    let x = [1.0; 3];
+    let mut out = [0.0; 3];
+    // 3n wraps to 0 in 64 bits for n = 2^64/3 + 1 (old code read and wrote out of bounds).
+    for n in [usize::MAX / 3 + 1, usize::MAX, (1usize << 40) + 1] {
+        let rc = unsafe {
+            fluctlb_solvent_forces(
+                h,
+                1,
+                n,
+                x.as_ptr(),
+                x.as_ptr(),
+                null(),
+                null(),
+                out.as_mut_ptr(),
+            )
+        };
+        assert_eq!(rc, 1);
+        let m = message(h);
+        assert!(
+            m.contains(&format!("n = {n}: at most 1099511627776 particles")),
+            "{m}"
+        );
+        let rc = unsafe { fluctlb_solvent_last_forces(h, n, null(), out.as_mut_ptr()) };
+        assert_eq!(rc, 1, "{}", message(h));
+        let rc = unsafe {
+            fluctlb_solvent_total_momentum(h, n, x.as_ptr(), x.as_ptr(), 0, out.as_mut_ptr())
+        };
+        assert_eq!(rc, 1, "{}", message(h));
+        let rc = unsafe { fluctlb_solvent_check_frictions(h, n, x.as_ptr()) };
+        assert_eq!(rc, 1, "{}", message(h));
+    }
+    assert_eq!(out, [0.0; 3], "nothing written");
+    // A byte length beyond the address space is refused too.
+    let rc = unsafe { fluctlb_solvent_load_state(h, x.as_ptr().cast(), usize::MAX) };
+    assert_eq!(rc, 1);
+    assert!(
+        message(h).contains("exceeds the address space"),
+        "{}",
+        message(h)
+    );
+    // The handle still works.
+    let rc = unsafe { fluctlb_solvent_end_step(h) };
+    assert_eq!(rc, 0, "{}", message(h));
+    unsafe { fluctlb_solvent_free(h) };
+}
+
+#[test]
+fn calls_from_two_threads_on_one_handle_are_serialised() {
+    let h = new(&params()).unwrap();
+    let addr = h as usize;
+    let g = gas(8);
+    let worker = |steps: std::ops::Range<u64>| {
+        let g = &g;
+        move || {
+            let h = addr as *mut FluctlbSolvent;
+            let mut out = vec![0.0; 24];
+            let mut done = 0;
+            for step in steps {
+                let rc = unsafe {
+                    fluctlb_solvent_forces(
+                        h,
+                        step,
+                        8,
+                        g.x.as_ptr(),
+                        g.v.as_ptr(),
+                        g.ids.as_ptr(),
+                        null(),
+                        out.as_mut_ptr(),
+                    )
+                };
+                done += (rc == 0) as u32;
+                let mut kt = 0.0;
+                assert_eq!(
+                    unsafe {
+                        fluctlb_solvent_observables(h, null_mut(), &mut kt, null_mut(), null_mut())
+                    },
+                    0
+                );
+                assert!(kt.is_finite());
+            }
+            done
+        }
+    };
+    // Both threads walk steps 0..200; every step is accepted once (by whichever thread comes
+    // first, or by both when it is a repeat of the current step) and the handle stays sound.
+    let (a, b) = std::thread::scope(|s| {
+        let a = s.spawn(worker(0..200));
+        let b = s.spawn(worker(0..200));
+        (a.join().unwrap(), b.join().unwrap())
+    });
+    assert!(a + b >= 200, "{a} + {b}");
+    let mut md = 0;
+    assert_eq!(
+        unsafe { fluctlb_solvent_observables(h, null_mut(), null_mut(), null_mut(), &mut md) },
+        0
+    );
+    assert!(md >= 150, "md steps {md}");
+    unsafe { fluctlb_solvent_free(h) };
+}

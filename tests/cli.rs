@@ -234,3 +234,156 @@ fn particle_config_errors_are_named() {
         }
     }
 }
+
+/// Exit code and stderr of a config that must be refused (exit 1, never a signal).
+fn refused(d: &std::path::Path, name: &str, text: &str) -> String {
+    let cfg = d.join(format!("{name}.toml"));
+    std::fs::write(&cfg, text).unwrap();
+    let out = run_cfg(&cfg, &d.join(format!("o_{name}")));
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert_eq!(out.status.code(), Some(1), "{name}: {err}");
+    err
+}
+
+#[test]
+fn huge_shapes_and_counts_are_errors_not_aborts() {
+    let d = tmpdir("huge");
+    let err = refused(
+        &d,
+        "shape",
+        "[fluid]\nshape = [4000, 4000, 4000]\nviscosity = 0.1\n",
+    );
+    assert!(
+        err.contains("fluid.shape = [4000, 4000, 4000]") && err.contains("needs 19.5 TB"),
+        "{err}"
+    );
+    let p = "[fluid]\nshape = [8, 8, 8]\nviscosity = 0.1\n[particles]\nkind = \"tracers\"\nfriction = 0.4\ndt = 1.0\n";
+    let err = refused(&d, "n", &format!("{p}n = 1000000000000\n"));
+    assert!(
+        err.contains("particles.n = 1000000000000") && err.contains("needs 256.0 TB"),
+        "{err}"
+    );
+}
+
+#[test]
+fn zero_particles_and_zero_threads_are_refused_clearly() {
+    let d = tmpdir("zero");
+    let p = "[fluid]\nshape = [8, 8, 8]\nviscosity = 0.1\n[particles]\nfriction = 0.4\ndt = 1.0\n";
+    let err = refused(&d, "n0", &format!("{p}kind = \"tracers\"\nn = 0\n"));
+    assert!(err.contains("particles.n = 0: must be >= 1"), "{err}");
+    let xyz = d.join("empty.xyz");
+    std::fs::write(&xyz, "0\nno atoms\n").unwrap();
+    let err = refused(
+        &d,
+        "xyz0",
+        &format!("{p}kind = \"xyz\"\nfile = \"{}\"\n", xyz.display()),
+    );
+    assert!(err.contains("holds 0 particles"), "{err}");
+    let out = bin()
+        .args(["bench", "--size", "8", "--threads", "1", "--threads", "0"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("--threads = 0: each thread count must be >= 1"),
+        "{err}"
+    );
+}
+
+#[test]
+fn stale_fields_are_moved_and_an_unstable_run_dumps_its_last_fields() {
+    let d = tmpdir("fields");
+    let o = d.join("o");
+    std::fs::create_dir_all(o.join("fields")).unwrap();
+    std::fs::write(o.join("fields/density_00099999.npy"), b"old").unwrap();
+    let cfg = d.join("c.toml");
+    // f/ρ = 0.05 per step with no wall: Mach 1 within 12 steps (tests/bad_input.rs).
+    std::fs::write(
+        &cfg,
+        "[fluid]\nshape = [4, 4, 4]\nviscosity = 0.16666666666666666\nforce_density = [0.05, 0.0, 0.0]\n[run]\nsteps = 100\noutput_every = 1\n",
+    )
+    .unwrap();
+    let out = run_cfg(&cfg, &o);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.contains("unstable at LB step"), "{err}");
+    assert!(
+        err.contains("moved 1 .npy file(s) of an earlier run"),
+        "{err}"
+    );
+    let names: Vec<String> = std::fs::read_dir(o.join("fields"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(!names.iter().any(|n| n.contains("00099999")), "{names:?}");
+    assert!(
+        names.iter().any(|n| n.starts_with("unstable_density_")),
+        "{names:?}"
+    );
+    assert!(err.contains("wrote the last fields"), "{err}");
+    let moved = std::fs::read_dir(&o)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.to_string_lossy().contains("fields_earlier_run_"))
+        .expect("marked folder");
+    assert!(moved.join("density_00099999.npy").exists());
+}
+
+#[cfg(unix)]
+#[test]
+fn sigint_leaves_whole_rows_and_final_fields() {
+    let d = tmpdir("sigint");
+    let cfg = d.join("c.toml");
+    std::fs::write(
+        &cfg,
+        "[fluid]\nshape = [8, 8, 8]\nviscosity = 0.1\nkT = 1e-4\n[run]\nsteps = 100000000\noutput_every = 1\n",
+    )
+    .unwrap();
+    let o = d.join("o");
+    let child = bin()
+        .args([
+            "run",
+            cfg.to_str().unwrap(),
+            "--out",
+            o.to_str().unwrap(),
+            "--quiet",
+        ])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let csv = o.join("observables.csv");
+    let t0 = std::time::Instant::now();
+    while std::fs::read_to_string(&csv).map_or(0, |s| s.lines().count()) < 50 {
+        assert!(t0.elapsed().as_secs() < 60, "no rows written");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let st = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(130), "{err}");
+    assert!(err.contains("interrupted at LB step"), "{err}");
+    let text = std::fs::read_to_string(&csv).unwrap();
+    assert!(text.ends_with('\n'));
+    let cols: Vec<usize> = text.lines().map(|l| l.split(',').count()).collect();
+    assert!(cols.iter().all(|&c| c == 7), "{cols:?}");
+    for l in text.lines().skip(1) {
+        assert!(l.split(',').all(|v| v.parse::<f64>().is_ok()), "{l}");
+    }
+    let last: u64 = text
+        .lines()
+        .last()
+        .unwrap()
+        .split(',')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    let dens = o.join(format!("fields/density_{last:08}.npy"));
+    assert!(dens.exists(), "no final fields {}", dens.display());
+}

@@ -10,6 +10,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use fluctlb::analysis;
 use fluctlb::bench::{self, Kernel, BYTES_PER_NODE};
 use fluctlb::io::{config::Config, npy};
+use fluctlb::lattice::memory;
 use fluctlb::md::observables::{self as md_obs, Correlator};
 use fluctlb::{Error, Fluid, NoiseKind, Result};
 
@@ -26,7 +27,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Run a TOML configuration; writes observables.csv and .npy fields into --out.
+    /// Run a TOML configuration; writes observables.csv and .npy fields into --out. Ctrl-C
+    /// stops at the next step, writes the final fields and exits with status 130.
     Run {
         config: PathBuf,
         #[arg(long, default_value = "out")]
@@ -43,7 +45,7 @@ enum Command {
         /// Cubic lattice edges.
         #[arg(long = "size", default_values_t = vec![32, 64, 128])]
         sizes: Vec<usize>,
-        /// Thread counts.
+        /// Thread counts (each >= 1).
         #[arg(long = "threads", default_values_t = vec![1, 2])]
         threads: Vec<usize>,
         /// Kernels: deterministic, uniform, gaussian.
@@ -61,8 +63,46 @@ enum Command {
     },
 }
 
+/// SIGINT stops a run at the next step boundary (the CSV stays whole and the final fields are
+/// written); a second SIGINT kills as usual.
+mod interrupt {
+    use std::sync::atomic::{AtomicBool, Ordering};
+
+    static STOP: AtomicBool = AtomicBool::new(false);
+
+    /// True once SIGINT has arrived.
+    pub fn requested() -> bool {
+        STOP.load(Ordering::SeqCst)
+    }
+
+    #[cfg(unix)]
+    pub fn install() {
+        const SIGINT: i32 = 2;
+        const SIG_DFL: usize = 0;
+        extern "C" {
+            fn signal(signum: i32, handler: usize) -> usize;
+        }
+        extern "C" fn on_sigint(_: i32) {
+            STOP.store(true, Ordering::SeqCst);
+            // SAFETY: signal() is async-signal-safe (POSIX); restores the default action.
+            unsafe { signal(SIGINT, SIG_DFL) };
+        }
+        // SAFETY: installs a handler that only stores to an atomic and calls signal().
+        unsafe { signal(SIGINT, on_sigint as extern "C" fn(i32) as usize) };
+    }
+
+    #[cfg(not(unix))]
+    pub fn install() {}
+}
+
+/// Exit status of a run stopped by SIGINT (128 + 2, as a shell reports it).
+const EXIT_INTERRUPTED: u8 = 130;
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    if matches!(cli.command, Command::Run { .. }) {
+        interrupt::install();
+    }
     let r = match cli.command {
         Command::Run {
             config,
@@ -80,6 +120,7 @@ fn main() -> ExitCode {
         } => bench_cmd(&sizes, &threads, &kernels, seconds, copy_mib, particles),
     };
     match r {
+        Ok(()) if interrupt::requested() => ExitCode::from(EXIT_INTERRUPTED),
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("fluctlb: error: {e}");
@@ -95,19 +136,67 @@ fn io_err(path: &Path) -> impl Fn(std::io::Error) -> Error + '_ {
     }
 }
 
-fn write_fields(fluid: &Fluid, dir: &Path) -> Result<()> {
+/// Write density and velocity as `{prefix}density_{step}.npy` and `{prefix}velocity_…`.
+fn write_fields(fluid: &Fluid, dir: &Path, prefix: &str) -> Result<()> {
     let [nx, ny, nz] = fluid.shape();
     let step = fluid.steps_done();
     npy::write_f64(
-        &dir.join(format!("density_{step:08}.npy")),
+        &dir.join(format!("{prefix}density_{step:08}.npy")),
         &[nx, ny, nz],
         &fluid.density_field(),
     )?;
     npy::write_f64(
-        &dir.join(format!("velocity_{step:08}.npy")),
+        &dir.join(format!("{prefix}velocity_{step:08}.npy")),
         &[nx, ny, nz, 3],
         &fluid.velocity_field(),
     )
+}
+
+/// Move the .npy files an earlier run left in `dir` to a marked sibling folder, so that every
+/// field in `dir` belongs to this run; says so on stderr.
+fn move_stale_fields(dir: &Path) -> Result<()> {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return Ok(());
+    };
+    let stale: Vec<PathBuf> = entries
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_file() && p.extension().is_some_and(|x| x == "npy"))
+        .collect();
+    if stale.is_empty() {
+        return Ok(());
+    }
+    let stamp = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    let name = dir
+        .file_name()
+        .map_or("fields".into(), |n| n.to_string_lossy());
+    let mut dest = dir.with_file_name(format!("{name}_earlier_run_{stamp}"));
+    let mut k = 1;
+    while dest.exists() {
+        dest = dir.with_file_name(format!("{name}_earlier_run_{stamp}_{k}"));
+        k += 1;
+    }
+    std::fs::create_dir_all(&dest).map_err(io_err(&dest))?;
+    for p in &stale {
+        let to = dest.join(p.file_name().expect("file name"));
+        std::fs::rename(p, &to).map_err(io_err(p))?;
+    }
+    eprintln!(
+        "fluctlb: moved {} .npy file(s) of an earlier run from {} to {}",
+        stale.len(),
+        dir.display(),
+        dest.display()
+    );
+    Ok(())
+}
+
+/// A CSV writer that hands the file whole rows only (a row is written at its newline), so an
+/// interrupted or failed run leaves a file that parses.
+fn csv_file(path: &Path) -> Result<std::io::LineWriter<std::fs::File>> {
+    Ok(std::io::LineWriter::new(
+        std::fs::File::create(path).map_err(io_err(path))?,
+    ))
 }
 
 fn run(config: &Path, out: &Path, threads: Option<usize>, quiet: bool) -> Result<()> {
@@ -129,9 +218,10 @@ fn run(config: &Path, out: &Path, threads: Option<usize>, quiet: bool) -> Result
         eprintln!("fluctlb: warning: {w}");
     }
     std::fs::create_dir_all(out).map_err(io_err(out))?;
+    let fields_dir = out.join("fields");
+    move_stale_fields(&fields_dir)?;
     let csv_path = out.join("observables.csv");
-    let mut csv =
-        std::io::BufWriter::new(std::fs::File::create(&csv_path).map_err(io_err(&csv_path))?);
+    let mut csv = csv_file(&csv_path)?;
     let header = "step,time,mass,momentum_x,momentum_y,momentum_z,kT_fluid";
     writeln!(
         csv,
@@ -161,8 +251,8 @@ fn run(config: &Path, out: &Path, threads: Option<usize>, quiet: bool) -> Result
         let p = fluid.total_momentum();
         let kt = fluid.kinetic_temperature();
         let amp = wave.map(|w| analysis::shear_wave_amplitude(fluid, w.mode));
-        write!(
-            csv,
+        // One write per row: the line writer passes it to the file whole.
+        let mut row = format!(
             "{},{t},{:.17e},{:.17e},{:.17e},{:.17e},{:.17e}",
             fluid.steps_done(),
             fluid.total_mass(),
@@ -170,33 +260,55 @@ fn run(config: &Path, out: &Path, threads: Option<usize>, quiet: bool) -> Result
             p[1],
             p[2],
             kt
-        )
-        .and_then(|_| match amp {
-            Some(a) => writeln!(csv, ",{a:.17e}"),
-            None => writeln!(csv),
-        })
-        .map_err(io_err(&csv_path))?;
+        );
+        if let Some(a) = amp {
+            row += &format!(",{a:.17e}");
+        }
+        writeln!(csv, "{row}").map_err(io_err(&csv_path))?;
         samples.push((t, kt, amp.unwrap_or(0.0)));
         Ok(())
     };
     record(&fluid, &mut csv)?;
-    let fields_dir = out.join("fields");
     std::fs::create_dir_all(&fields_dir).map_err(io_err(&fields_dir))?;
     for s in 1..=steps {
-        fluid.step()?;
+        if interrupt::requested() {
+            break;
+        }
+        if let Err(e) = fluid.step() {
+            bar.abandon();
+            if matches!(e, Error::Unstable { .. }) {
+                // The last state is what a user needs to see what went wrong.
+                write_fields(&fluid, &fields_dir, "unstable_")?;
+                eprintln!(
+                    "fluctlb: wrote the last fields to {}",
+                    fields_dir
+                        .join(format!("unstable_*_{:08}.npy", fluid.steps_done()))
+                        .display()
+                );
+            }
+            return Err(e);
+        }
         if s % cfg.run.output_every == 0 {
             record(&fluid, &mut csv)?;
         }
         if cfg.run.fields_every > 0 && s % cfg.run.fields_every == 0 {
-            write_fields(&fluid, &fields_dir)?;
+            write_fields(&fluid, &fields_dir, "")?;
         }
         bar.inc(1);
     }
     bar.finish_and_clear();
-    write_fields(&fluid, &fields_dir)?;
+    write_fields(&fluid, &fields_dir, "")?;
     csv.flush().map_err(io_err(&csv_path))?;
 
     println!("wrote {} and {}", csv_path.display(), fields_dir.display());
+    if interrupt::requested() {
+        eprintln!(
+            "fluctlb: interrupted at LB step {} of {steps}; the CSV and the fields of that step \
+             are written",
+            fluid.steps_done()
+        );
+        return Ok(());
+    }
     if params.kt > 0.0 && samples.len() > 4 {
         // Second half of the run: the fluid has thermalised (momentum relaxes in ~L²/ν steps at
         // most, but the node-level kT within a few steps).
@@ -276,8 +388,7 @@ fn run_particles(cfg: &Config, out: &Path, threads: Option<usize>, quiet: bool) 
     }
     std::fs::create_dir_all(out).map_err(io_err(out))?;
     let csv_path = out.join("particles.csv");
-    let mut csv =
-        std::io::BufWriter::new(std::fs::File::create(&csv_path).map_err(io_err(&csv_path))?);
+    let mut csv = csv_file(&csv_path)?;
     writeln!(
         csv,
         "step,time,kT_particles,momentum_x,momentum_y,momentum_z,msd"
@@ -289,16 +400,25 @@ fn run_particles(cfg: &Config, out: &Path, threads: Option<usize>, quiet: bool) 
     let groups = VACF_GROUPS.min(n).max(1);
     let per = n / groups;
     let levels = ((steps.max(32) as f64 / 16.0).log2().ceil() as usize + 1).max(2);
-    let mut corr: Vec<Correlator> = (0..groups)
-        .map(|_| Correlator::new(3 * per, 16, levels, dt))
-        .collect();
+    let mut corr: Vec<Correlator> = if cfg.analysis.vacf && per > 0 {
+        (0..groups)
+            .map(|_| Correlator::new(3 * per, 16, levels, dt))
+            .collect()
+    } else {
+        Vec::new()
+    };
     let mut buf = vec![0.0; 3 * per];
     let start = sys.unwrapped.clone();
     let mut samples: Vec<(f64, f64, f64)> = Vec::new(); // (time, kT, msd)
     let mut group_msd: Vec<Vec<f64>> = vec![Vec::new(); groups];
     let bar = progress(quiet, steps, "MD steps");
+    let mut done = 0;
     for step in 1..=steps {
+        if interrupt::requested() {
+            break;
+        }
         sys.step()?;
+        done = step;
         if cfg.analysis.vacf && per > 0 {
             for (g, c) in corr.iter_mut().enumerate() {
                 for p in 0..per {
@@ -331,6 +451,10 @@ fn run_particles(cfg: &Config, out: &Path, threads: Option<usize>, quiet: bool) 
     bar.finish_and_clear();
     csv.flush().map_err(io_err(&csv_path))?;
     println!("wrote {}", csv_path.display());
+    if interrupt::requested() {
+        eprintln!("fluctlb: interrupted at MD step {done} of {steps}; the CSV is written");
+        return Ok(());
+    }
     let kt_in = params.kt;
     if samples.len() >= 4 {
         let half = &samples[samples.len() / 2..];
@@ -392,7 +516,7 @@ fn run_particles(cfg: &Config, out: &Path, threads: Option<usize>, quiet: bool) 
     if cfg.analysis.vacf && per > 0 {
         let results: Vec<Vec<(f64, f64)>> = corr.iter().map(|c| c.result()).collect();
         let vpath = out.join("vacf.csv");
-        let mut v = std::io::BufWriter::new(std::fs::File::create(&vpath).map_err(io_err(&vpath))?);
+        let mut v = csv_file(&vpath)?;
         let rho = params.density;
         let nu = params.viscosity / rho;
         let d_tail = samples.last().map_or(0.0, |s| s.2 / (6.0 * s.0));
@@ -455,6 +579,30 @@ fn bench_cmd(
             other => NoiseKind::parse(other, "--kernel").map(Kernel::Fluctuating),
         })
         .collect::<Result<_>>()?;
+    if let Some(t) = threads.iter().find(|&&t| t == 0) {
+        return Err(Error::param(
+            "--threads",
+            t,
+            "each thread count must be >= 1 (bench times the counts it is given)",
+        ));
+    }
+    if copy_mib == 0 {
+        return Err(Error::param("--copy-mib", copy_mib, "must be >= 1"));
+    }
+    if !(seconds.is_finite() && seconds > 0.0) {
+        return Err(Error::param(
+            "--seconds",
+            seconds,
+            "must be a finite number > 0",
+        ));
+    }
+    let copy_bytes = 2 * copy_mib as u128 * (1 << 20);
+    memory::check_bytes(
+        "--copy-mib",
+        &copy_mib.to_string(),
+        copy_bytes,
+        "two copy buffers",
+    )?;
     println!("bytes moved per node update: {BYTES_PER_NODE} (19 f64 read + 19 written)");
     let mut bound = Vec::new();
     for &t in threads {

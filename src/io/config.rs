@@ -287,6 +287,34 @@ impl Config {
     }
 }
 
+/// Rough bytes per particle of a [`crate::System`] and its coupling (positions, velocities,
+/// forces, stencils).
+const BYTES_PER_PARTICLE: u128 = 256;
+
+/// A user-given particle count: at least 1, and one whose arrays fit in memory.
+fn check_count(name: &str, n: usize) -> Result<()> {
+    if n == 0 {
+        return Err(Error::param(
+            name,
+            0,
+            "must be >= 1 (leave out [particles] for a run without particles)",
+        ));
+    }
+    if n as u64 > crate::lattice::MAX_NODES {
+        return Err(Error::param(
+            name,
+            n,
+            format!("at most {} particles", crate::lattice::MAX_NODES),
+        ));
+    }
+    crate::lattice::memory::check_bytes(
+        name,
+        &n.to_string(),
+        n as u128 * BYTES_PER_PARTICLE,
+        "the particles",
+    )
+}
+
 impl ParticlesSection {
     /// Build the particle system on `fluid` (or, for `solvent = "langevin"`, in a box of the
     /// fluid's size without it). Errors name the `particles.` key.
@@ -314,6 +342,9 @@ impl ParticlesSection {
             )),
         }
         .map_err(|e| e.in_section("particles"))?;
+        if matches!(self.kind.as_str(), "tracers" | "polymer") {
+            check_count("particles.n", self.n)?;
+        }
         let uniform =
             |i: u64, j: u32| open01(block(self.seed, Stream::Particle, u64::MAX >> 30, i, j)[0]);
         let add = |s: &mut crate::System, r: [f64; 3], v: [f64; 3]| {
@@ -403,6 +434,12 @@ impl ParticlesSection {
                     .ok_or_else(|| {
                         Error::Config(format!("{path}: first line must be the particle count"))
                     })?;
+                if n == 0 {
+                    return Err(Error::Config(format!(
+                        "{path}: holds 0 particles; a run with particles needs at least 1"
+                    )));
+                }
+                check_count(&format!("particle count in {path}"), n)?;
                 lines.next();
                 for (k, line) in lines.take(n).enumerate() {
                     let f: Vec<&str> = line.split_whitespace().collect();

@@ -94,3 +94,34 @@ fn restored_run_continues_bitwise() {
     assert!(e.contains("I/O error"), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn truncated_states_say_so_with_the_sizes() {
+    let dir = std::env::temp_dir().join(format!("fluctlb-trunc-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (mut f1, mut h1) = build([4, 4, 4], 0.01);
+    drive(&mut f1, &mut h1, 0, 3);
+    let bytes = state::to_bytes(&f1, Some(&h1)).unwrap();
+    let full = bytes.len();
+    // Cut inside the populations (header 44 B, then 8 + 19·64·8 B) and inside the host part.
+    for cut in [20, 1000, full - 5] {
+        let path = dir.join(format!("cut{cut}.state"));
+        std::fs::write(&path, &bytes[..cut]).unwrap();
+        let (mut f2, mut h2) = build([4, 4, 4], 0.01);
+        let e = state::load(&path, &mut f2, Some(&mut h2))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("truncated: expected at least")
+                && e.contains(&format!("the file has {cut}")),
+            "{e}"
+        );
+        assert!(!e.contains("fill whole buffer"), "{e}");
+        let e = state::from_bytes(&bytes[..cut], &mut f2, Some(&mut h2))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("truncated"), "{e}");
+        assert_eq!(f2.steps_done(), 0, "nothing changed");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}

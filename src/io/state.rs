@@ -80,12 +80,32 @@ impl<T: Write> W<'_, T> {
 struct R<'a, T: Read> {
     r: T,
     path: &'a Path,
+    /// Bytes read so far and the size of the file, for the "truncated" message.
+    pos: u64,
+    total: u64,
 }
 
 impl<T: Read> R<'_, T> {
+    /// Refuse a read of `n` more bytes that the file does not hold (before allocating them).
+    fn need(&self, n: u64) -> Result<()> {
+        let end = self.pos.saturating_add(n);
+        if end > self.total {
+            return Err(self.bad(format!(
+                "truncated: expected at least {end} bytes, the file has {}",
+                self.total
+            )));
+        }
+        Ok(())
+    }
+    fn fill(&mut self, b: &mut [u8]) -> Result<()> {
+        self.need(b.len() as u64)?;
+        self.r.read_exact(b).map_err(io_error(self.path))?;
+        self.pos += b.len() as u64;
+        Ok(())
+    }
     fn bytes<const N: usize>(&mut self) -> Result<[u8; N]> {
         let mut b = [0u8; N];
-        self.r.read_exact(&mut b).map_err(io_error(self.path))?;
+        self.fill(&mut b)?;
         Ok(b)
     }
     fn u64(&mut self) -> Result<u64> {
@@ -101,8 +121,9 @@ impl<T: Read> R<'_, T> {
                 "an array of {n} values where {expect} were expected"
             )));
         }
+        self.need(8 * n as u64)?;
         let mut buf = vec![0u8; 8 * n];
-        self.r.read_exact(&mut buf).map_err(io_error(self.path))?;
+        self.fill(&mut buf)?;
         Ok(buf
             .chunks_exact(8)
             .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")))
@@ -139,7 +160,8 @@ pub fn to_bytes(fluid: &Fluid, host: Option<&HostCoupling>) -> Result<Vec<u8>> {
 
 /// Restore a state from bytes of [`to_bytes`]; as [`load`].
 pub fn from_bytes(bytes: &[u8], fluid: &mut Fluid, host: Option<&mut HostCoupling>) -> Result<()> {
-    load_from(bytes, Path::new("<restart data>"), fluid, host)
+    let total = bytes.len() as u64;
+    load_from(bytes, total, Path::new("<restart data>"), fluid, host)
 }
 
 fn save_to(w: impl Write, path: &Path, fluid: &Fluid, host: Option<&HostCoupling>) -> Result<()> {
@@ -179,16 +201,23 @@ fn save_to(w: impl Write, path: &Path, fluid: &Fluid, host: Option<&HostCoupling
 /// with the same shape (and the same τ/Δt). Nothing is changed if the file does not fit.
 pub fn load(path: &Path, fluid: &mut Fluid, host: Option<&mut HostCoupling>) -> Result<()> {
     let file = File::open(path).map_err(io_error(path))?;
-    load_from(BufReader::new(file), path, fluid, host)
+    let total = file.metadata().map_err(io_error(path))?.len();
+    load_from(BufReader::new(file), total, path, fluid, host)
 }
 
 fn load_from(
     r: impl Read,
+    total: u64,
     path: &Path,
     fluid: &mut Fluid,
     host: Option<&mut HostCoupling>,
 ) -> Result<()> {
-    let mut r = R { r, path };
+    let mut r = R {
+        r,
+        path,
+        pos: 0,
+        total,
+    };
     if &r.bytes::<8>()? != MAGIC || u32::from_le_bytes(r.bytes()?) != VERSION {
         return Err(r.bad("no fluctlb state header (version 1)".into()));
     }
@@ -209,6 +238,7 @@ fn load_from(
         let [has_last, closed] = r.bytes::<2>()?;
         let last = r.u64()?;
         let n = r.u64()? as usize;
+        r.need((n as u64).saturating_mul(8 * 4))?; // ids and 3 forces each
         let ids = (0..n).map(|_| r.u64()).collect::<Result<Vec<_>>>()?;
         let flat = r.f64s(3 * n)?;
         Some(HostState {

@@ -34,6 +34,15 @@ pub enum Error {
     Internal(String),
 }
 
+/// A float that `Display` spelled out in hundreds of digits (1e308, 1e-300) in exponent form;
+/// every other text (integers up to u64, names) unchanged.
+fn short_number(text: String) -> String {
+    match text.parse::<f64>() {
+        Ok(v) if text.len() > 24 => format!("{v:e}"),
+        _ => text,
+    }
+}
+
 /// Shorthand for `std::result::Result<T, fluctlb::Error>`.
 pub type Result<T> = std::result::Result<T, Error>;
 
@@ -46,7 +55,7 @@ impl Error {
     ) -> Self {
         Error::InvalidParameter {
             name: name.into(),
-            value: value.to_string(),
+            value: short_number(value.to_string()),
             valid: valid.into(),
         }
     }

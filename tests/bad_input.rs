@@ -72,7 +72,7 @@ fn each_parameter_is_checked() {
             viscosity: 1e-18,
             ..d()
         }),
-        &["viscosity = 0.000000000000000001", "(-1, 1)"],
+        &["viscosity = 1e-18", "(-1, 1)"],
     );
     // Thermal fluctuations of 100 % per node.
     contains_all(
@@ -171,4 +171,54 @@ fn huge_legal_shape_is_an_error_not_an_abort() {
         &msg,
         &["shape = [4000, 4000, 4000]", "needs 19.5 TB", "populations"],
     );
+}
+
+#[test]
+fn messages_keep_floats_short_and_blame_the_right_parameter() {
+    let d = FluidParams::default;
+    let e = err(FluidParams {
+        viscosity: -1e308,
+        ..d()
+    });
+    contains_all(&e, &["viscosity = -1e308", "> 0"]);
+    assert!(e.len() < 120, "{e}");
+    // A tiny agrid makes the lattice viscosity huge: the message names the combination and
+    // agrid's value, not viscosity alone.
+    let e = err(FluidParams {
+        agrid: 1e-200,
+        ..d()
+    });
+    contains_all(
+        &e,
+        &[
+            "viscosity*tau/(density*agrid^2) = ",
+            "agrid = 1e-200",
+            "(-1, 1)",
+        ],
+    );
+    assert!(e.len() < 300, "{e}");
+    let e = err(FluidParams { tau: 1e300, ..d() });
+    contains_all(&e, &["tau = 1e300"]);
+}
+
+#[test]
+fn overlapping_wca_particles_are_named() {
+    use fluctlb::md::forces::PairPotential;
+    let mut s = fluctlb::System::langevin([8.0; 3], 0.01, 1.0, 1.0, 1).unwrap();
+    for x in [1.0, 1.5, 1.6] {
+        s.add_particle(0, 1.0, [x, 2.0, 2.0], [0.0; 3]).unwrap();
+    }
+    s.set_pair(PairPotential::wca(1.0, 1.0)).unwrap();
+    let e = s.step().unwrap_err();
+    assert!(matches!(e, Error::InvalidParameter { .. }), "{e:?}");
+    // The closest pair is named, with its distance.
+    contains_all(
+        &e.to_string(),
+        &[
+            "positions = particles 1 and 2 at distance 1.0000e-1",
+            "overlap",
+            "sigma/2 = 0.5",
+        ],
+    );
+    assert_eq!(s.steps_done(), 0, "nothing moved");
 }

@@ -161,12 +161,17 @@ impl FluidParams {
         ];
         for (key, value, g, v) in named {
             // Mathematically inside (−1, 1) for every ν > 0; floating point reaches ±1 only for
-            // absurd viscosities, which must not pass silently.
+            // absurd lattice viscosities. The lattice viscosity comes from four parameters, and
+            // any of them can be the bad one: name the combination and each value.
             if !(g > -1.0 && g < 1.0) {
                 return Err(Error::param(
-                    key,
-                    format!("{value} (lattice kinematic {v:e}, relaxation parameter {g})"),
-                    "the relaxation parameter must lie in (-1, 1)",
+                    format!("{key}*tau/(density*agrid^2)"),
+                    format!("{v:e}"),
+                    format!(
+                        "this lattice kinematic viscosity gives the relaxation parameter {g}, \
+                         which must lie in (-1, 1); check {key} = {value:e}, tau = {tau:e}, \
+                         density = {density:e}, agrid = {agrid:e}"
+                    ),
                 ));
             }
         }

@@ -39,6 +39,12 @@ impl PairPotential {
         Ok(())
     }
 
+    /// Pairs closer than σ/2 overlap: their repulsion (U ≈ 4ε·2¹² ≈ 1.6e4 ε) cannot be
+    /// integrated, and no thermal run reaches it.
+    pub fn overlap_r2(&self) -> f64 {
+        0.25 * self.sigma * self.sigma
+    }
+
     /// Force magnitude over distance, F(r)/r (so that F_vec = (F/r) · r_vec), for r² < rc².
     #[inline]
     pub fn force_over_r(&self, r2: f64) -> f64 {

@@ -275,14 +275,42 @@ impl System {
         if let Some(p) = self.pair {
             self.cells.build(&self.positions, self.box_l, p.cutoff);
             let forces = &mut self.forces;
+            let mut overlap: Option<(usize, usize, f64)> = None;
             self.cells
                 .for_each_pair(&self.positions, self.box_l, p.cutoff, |i, j, d, r2| {
+                    if r2 < p.overlap_r2() && overlap.is_none_or(|o| r2 < o.2) {
+                        overlap = Some((i.min(j), i.max(j), r2));
+                    }
                     let s = p.force_over_r(r2);
                     for a in 0..3 {
                         forces[i][a] += s * d[a];
                         forces[j][a] -= s * d[a];
                     }
                 });
+            if let Some((i, j, r2)) = overlap {
+                let r = r2.sqrt();
+                return Err(if self.steps == 0 {
+                    // Given positions: the set-up is at fault.
+                    Error::param(
+                        "positions",
+                        format!("particles {i} and {j} at distance {r:.4e}"),
+                        format!(
+                            "overlap: pairs must start at least sigma/2 = {} apart",
+                            0.5 * p.sigma
+                        ),
+                    )
+                } else {
+                    Error::Unstable {
+                        step: self.steps,
+                        reason: format!(
+                            "MD step {}: particles {i} and {j} came within {r:.4e} \
+                             (< sigma/2 = {}); use a smaller dt",
+                            self.steps,
+                            0.5 * p.sigma
+                        ),
+                    }
+                });
+            }
         }
         for &(i, j, kind) in &self.bonds {
             let d = min_image(self.positions[i], self.positions[j], self.box_l);

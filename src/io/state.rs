@@ -90,10 +90,16 @@ impl<T: Read> R<'_, T> {
     fn need(&self, n: u64) -> Result<()> {
         let end = self.pos.saturating_add(n);
         if end > self.total {
-            return Err(self.bad(format!(
-                "truncated: expected at least {end} bytes, the file has {}",
-                self.total
-            )));
+            return Err(Error::Io {
+                path: self.path.display().to_string(),
+                source: std::io::Error::new(
+                    std::io::ErrorKind::UnexpectedEof,
+                    format!(
+                        "truncated: expected at least {end} bytes, the file has {}",
+                        self.total
+                    ),
+                ),
+            });
         }
         Ok(())
     }

@@ -85,3 +85,71 @@ fn effective_friction_g_is_independent_of_l() {
     }
     println!("g = {mean:.3} (nu = 1/6, Gamma = {GAMMA}, path along a node line)");
 }
+
+/// `effective_friction` (pinned particle, positions over the cell): on a node line
+/// (offsets δy = δz = 0, averaged over δx) it must agree with the dragged particle above
+/// (g ≈ 8.6; both deterministic, so the 3 % tolerance covers the difference between a pinned
+/// and a slowly moving particle and the x sampling, not noise); the cell average lies between
+/// the node-line and cell-centre values; and the result does not depend on the box (8 vs 12
+/// nodes, 1 % as above).
+#[test]
+fn effective_friction_function_matches_the_drag_and_is_box_independent() {
+    use fluctlb::coupling::{effective_friction, FrictionScan};
+    let p = FluidParams {
+        viscosity: NU,
+        ..Default::default()
+    };
+    let c = CouplingParams {
+        friction: GAMMA,
+        dt: 1.0,
+        ..Default::default()
+    };
+    let t0 = std::time::Instant::now();
+    let e8 = effective_friction(&p, &c, FrictionScan::default()).unwrap();
+    println!(
+        "g mean {:.3}, min {:.3}, max {:.3}, mobility spread {:.3} ({:.1} s)",
+        e8.g_mean,
+        e8.g_min,
+        e8.g_max,
+        e8.mobility_spread,
+        t0.elapsed().as_secs_f64()
+    );
+    // On a node line (δy = δz = 0), the x offsets a dragged particle passes through.
+    let pinned = CouplingParams {
+        kt: Some(0.0),
+        ..c.clone()
+    };
+    let line_p = FluidParams {
+        shape: [8; 3],
+        ..p.clone()
+    };
+    let line: Vec<f64> = (0..8)
+        .map(|k| {
+            let d = [(k as f64 + 0.5) / 8.0, 0.0, 0.0];
+            fluctlb::coupling::effective::mobility_at(&line_p, &pinned, d).unwrap()
+        })
+        .collect();
+    let hasimoto = fluctlb::analysis::HASIMOTO / (6.0 * std::f64::consts::PI * NU * 8.0);
+    let mu_line = line.iter().sum::<f64>() / line.len() as f64 + hasimoto;
+    let g_line = 1.0 / (NU * (mu_line - 1.0 / GAMMA));
+    let g_drag = fluctlb::analysis::fitted_g(drag(16, 0.02), GAMMA, NU, 1.0, 16.0);
+    println!("g near a node line {g_line:.3}, dragged {g_drag:.3}");
+    assert!((g_line / g_drag - 1.0).abs() < 0.03, "{g_line} vs {g_drag}");
+    assert!(e8.g_min < g_line && g_line < e8.g_max);
+    assert!(e8.g_min < e8.g_mean && e8.g_mean < e8.g_max);
+    let e12 = effective_friction(
+        &p,
+        &c,
+        FrictionScan {
+            box_nodes: 12,
+            per_axis: 4,
+        },
+    )
+    .unwrap();
+    assert!(
+        (e12.g_mean / e8.g_mean - 1.0).abs() < 0.01,
+        "L = 12: {} vs L = 8: {}",
+        e12.g_mean,
+        e8.g_mean
+    );
+}

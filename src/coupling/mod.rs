@@ -23,6 +23,7 @@
 //!   next LB step; the noise is sized by the MD time step Δt.
 //! * **Noise** is keyed by (seed, MD step, particle id), independent of the particle order.
 
+pub mod effective;
 pub mod host;
 pub mod interpolation;
 
@@ -34,6 +35,7 @@ use crate::error::{Error, Result};
 use crate::fluid::Fluid;
 use crate::lattice::MAX_NODES;
 use crate::rng::{self, NoiseKind, Stream};
+pub use effective::{effective_friction, EffectiveFriction, FrictionScan};
 pub use host::HostCoupling;
 use interpolation::{interpolate, interpolate_nodes, stencil, Stencil};
 

@@ -60,6 +60,7 @@ pub struct Fluid {
     steps_done: u64,
     pool: Option<rayon::ThreadPool>,
     warnings: Vec<String>,
+    stability: StabilityMonitor,
 }
 
 /// Scratch space for one row, reused across rows of a thread.
@@ -107,11 +108,15 @@ macro_rules! per_noisy_mode {
     };
 }
 
-/// Extremes seen in one step, for the stability check.
+/// Extremes and sums seen in one step, for the stability check (lattice units).
 #[derive(Clone, Copy, Debug)]
 struct StepStats {
     min_rho: f64,
     max_u2: f64,
+    /// Largest node kinetic energy ρu² (twice the energy).
+    max_e: f64,
+    /// Σ ρu² over the nodes.
+    sum_e: f64,
     finite: bool,
 }
 
@@ -119,15 +124,68 @@ impl StepStats {
     const START: StepStats = StepStats {
         min_rho: f64::INFINITY,
         max_u2: 0.0,
+        max_e: 0.0,
+        sum_e: 0.0,
         finite: true,
     };
     fn merge(self, o: StepStats) -> StepStats {
         StepStats {
             min_rho: self.min_rho.min(o.min_rho),
             max_u2: self.max_u2.max(o.max_u2),
+            max_e: self.max_e.max(o.max_e),
+            sum_e: self.sum_e + o.sum_e,
             finite: self.finite && o.finite,
         }
     }
+}
+
+/// Steps over which a steadily growing peak kinetic energy counts as a divergence.
+const GROWTH_WINDOW: usize = 8;
+/// Growth of the peak kinetic energy over [`GROWTH_WINDOW`] steps that counts as divergence.
+const GROWTH_FACTOR: f64 = 8.0;
+/// A node with ρu² above ρ̄c_s² + this many k_BT is no thermal fluctuation: for a Gaussian
+/// momentum ρu²/k_BT is χ² with 3 degrees of freedom, P(χ²₃ > 100) ≈ 2e-21 per node and step.
+const THERMAL_BOUND: f64 = 100.0;
+
+/// What the stability check remembers between steps: the peak ρu² of the last steps.
+#[derive(Clone, Debug, Default)]
+struct StabilityMonitor {
+    peaks: std::collections::VecDeque<f64>,
+}
+
+/// The state of one node as a step collided it, for error messages.
+#[derive(Clone, Copy, Debug)]
+struct NodeReport {
+    xyz: [usize; 3],
+    rho: f64,
+    u: [f64; 3],
+}
+
+impl NodeReport {
+    fn speed(&self) -> f64 {
+        (self.u[0] * self.u[0] + self.u[1] * self.u[1] + self.u[2] * self.u[2]).sqrt()
+    }
+}
+
+impl std::fmt::Display for NodeReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let [x, y, z] = self.xyz;
+        let [ux, uy, uz] = self.u;
+        write!(
+            f,
+            "node ({x}, {y}, {z}) (density {:.3e}, velocity ({ux:.3e}, {uy:.3e}, {uz:.3e}))",
+            self.rho
+        )
+    }
+}
+
+/// The nodes a failed stability check points at.
+#[derive(Clone, Copy, Debug, Default)]
+struct Culprits {
+    /// First node (x fastest) whose density or velocity is not finite.
+    non_finite: Option<NodeReport>,
+    lowest_density: Option<NodeReport>,
+    fastest: Option<NodeReport>,
 }
 
 impl Fluid {
@@ -165,6 +223,7 @@ impl Fluid {
             steps_done: 0,
             pool: None,
             warnings: Vec::new(),
+            stability: StabilityMonitor::default(),
         };
         warnings.extend(fluid.check_flow()?);
         fluid.warnings = warnings;
@@ -640,8 +699,14 @@ impl Fluid {
         self.velocity_epoch += 1;
     }
 
-    /// Advance by one LB step. On an instability (non-finite or non-positive density, or a
-    /// node faster than the speed of sound) the step is done but an [`Error::Unstable`] names it.
+    /// Advance by one LB step. On an instability the step is done but an [`Error::Unstable`]
+    /// names the step, the cause and the node. Instabilities are: a non-finite density or
+    /// velocity, a density ≤ 0, and a node faster than the speed of sound c_s whose speed is
+    /// not thermal. Without noise every supersonic node counts; with noise a supersonic node
+    /// counts only if (a) the mean kinetic energy beyond the thermal 3k_BT per node is
+    /// supersonic (a deterministic flow above Mach 1), (b) its ρu² exceeds ρ̄c_s² +
+    /// 100 k_BT (no thermal fluctuation: ρu²/k_BT is χ²₃), or (c) the peak ρu² grew in each of
+    /// the last 8 steps, by 8× in all (a growing mode; thermal peaks are stationary).
     pub fn step(&mut self) -> Result<()> {
         let stats = match self.pool.take() {
             Some(pool) => {
@@ -661,26 +726,142 @@ impl Fluid {
         }
         let step = self.steps_done;
         self.steps_done += 1;
-        if !stats.finite || stats.min_rho.is_nan() || stats.min_rho <= 0.0 {
-            return Err(Error::Unstable {
+        match self.stability_check(&stats) {
+            None => Ok(()),
+            Some(reason) => Err(Error::Unstable {
                 step,
-                reason: format!(
-                    "LB step {step}: node density became non-finite or non-positive (minimum {:e})",
-                    stats.min_rho
+                reason: format!("LB step {step}: {reason}"),
+            }),
+        }
+    }
+
+    /// The cause of an instability seen in the step just done (see [`Fluid::step`]), if any.
+    fn stability_check(&mut self, st: &StepStats) -> Option<String> {
+        let peaks = &mut self.stability.peaks;
+        if peaks.len() > GROWTH_WINDOW {
+            peaks.pop_front();
+        }
+        peaks.push_back(st.max_e);
+        let peaks = &self.stability.peaks;
+        let cs = CS2.sqrt();
+        if !st.finite || st.min_rho.is_nan() {
+            let c = self.culprits();
+            return Some(match (c.non_finite, c.fastest) {
+                (Some(n), _) => {
+                    let what = if !n.rho.is_finite() {
+                        "the density became non-finite"
+                    } else if n.u.iter().any(|v| !v.is_finite()) {
+                        "the velocity became non-finite"
+                    } else {
+                        "the velocity overflowed"
+                    };
+                    format!("{what} at {n}")
+                }
+                // Every node finite but the sums overflowed.
+                (None, Some(n)) => format!(
+                    "the kinetic energy overflowed: fastest {n}, speed {:.3e} (lattice units)",
+                    n.speed()
                 ),
+                (None, None) => "the populations became non-finite".to_string(),
             });
         }
-        if stats.max_u2 > CS2 {
-            return Err(Error::Unstable {
-                step,
-                reason: format!(
-                    "LB step {step}: flow speed {:.3} (lattice units) exceeds the speed of sound {:.3}",
-                    stats.max_u2.sqrt(),
-                    CS2.sqrt()
-                ),
-            });
+        if st.min_rho <= 0.0 {
+            let c = self.culprits();
+            let n = c.lowest_density.expect("fluid has nodes");
+            return Some(format!(
+                "the density became non-positive at {n} (mean density {:.3e}, lattice units)",
+                self.lp.rho
+            ));
         }
-        Ok(())
+        if st.max_u2 <= CS2 {
+            return None;
+        }
+        let (kt, rho) = (self.lp.kt, self.lp.rho);
+        let fastest = || {
+            let n = self.culprits().fastest.expect("fluid has nodes");
+            format!(
+                "fastest {n}, speed {:.3} (lattice units) > speed of sound {cs:.3}",
+                n.speed()
+            )
+        };
+        if kt == 0.0 {
+            return Some(format!(
+                "flow faster than the speed of sound: {}",
+                fastest()
+            ));
+        }
+        let mean_e = st.sum_e / self.block.len() as f64;
+        if mean_e - 3.0 * kt > rho * CS2 {
+            return Some(format!(
+                "the mean flow is supersonic: the kinetic energy beyond the thermal 3kT per \
+                 node gives a flow speed {:.3} (lattice units) > speed of sound {cs:.3}; {}",
+                ((mean_e - 3.0 * kt) / rho).sqrt(),
+                fastest()
+            ));
+        }
+        if st.max_e > rho * CS2 + THERMAL_BOUND * kt {
+            return Some(format!(
+                "a node is faster than any thermal fluctuation (density * speed^2 = {:.3e} > \
+                 mean density * c_s^2 + {THERMAL_BOUND} kT = {:.3e}): {}",
+                st.max_e,
+                rho * CS2 + THERMAL_BOUND * kt,
+                fastest()
+            ));
+        }
+        let grows = peaks.len() > GROWTH_WINDOW
+            && peaks.iter().zip(peaks.iter().skip(1)).all(|(a, b)| b > a)
+            && st.max_e > GROWTH_FACTOR * peaks[0];
+        if grows {
+            return Some(format!(
+                "a growing instability: the peak density * speed^2 grew in each of the last \
+                 {GROWTH_WINDOW} steps, {:.1} times in all; {}",
+                st.max_e / peaks[0],
+                fastest()
+            ));
+        }
+        None
+    }
+
+    /// Find the nodes behind a failed stability check of the step just done, re-read from the
+    /// populations that step collided (slow; only on failure).
+    fn culprits(&self) -> Culprits {
+        let [nx, ny, nz] = self.block.shape;
+        let mut buf = vec![0.0; Q * nx];
+        let mut c = Culprits::default();
+        let (mut lo, mut hi) = (f64::INFINITY, -1.0);
+        for z in 0..nz {
+            for y in 0..ny {
+                self.gather_row(&self.f_next, y, z, &mut buf);
+                for x in 0..nx {
+                    let n: [f64; Q] = std::array::from_fn(|i| buf[i * nx + x]);
+                    let m = modes::to_modes(&n);
+                    let f = |a: usize| {
+                        let k = ((z * 3 + a) * ny + y) * nx + x;
+                        self.lp.force[a] + self.last_force_field.as_ref().map_or(0.0, |ff| ff[k])
+                    };
+                    let rho = m[0];
+                    let u = std::array::from_fn(|a| (m[1 + a] + 0.5 * f(a)) / rho);
+                    let r = NodeReport {
+                        xyz: [x, y, z],
+                        rho,
+                        u,
+                    };
+                    let u2 = u[0] * u[0] + u[1] * u[1] + u[2] * u[2];
+                    if c.non_finite.is_none() && !(rho.is_finite() && u2.is_finite()) {
+                        c.non_finite = Some(r);
+                    }
+                    if rho < lo {
+                        lo = rho;
+                        c.lowest_density = Some(r);
+                    }
+                    if u2 > hi {
+                        hi = u2;
+                        c.fastest = Some(r);
+                    }
+                }
+            }
+        }
+        c
     }
 
     /// Advance by `n` steps, stopping at the first error.
@@ -939,12 +1120,15 @@ fn collide_row<const THERMAL: bool>(
     let mut st = StepStats::START;
     let mut sum = 0.0;
     for x in 0..nx {
+        let e = rho_row[x] * u2_row[x];
         st.min_rho = st.min_rho.min(rho_row[x]);
         st.max_u2 = st.max_u2.max(u2_row[x]);
+        st.max_e = st.max_e.max(e);
+        st.sum_e += e;
         // NaN anywhere makes the sum NaN (min/max would silently drop it).
         sum += rho_row[x] + u2_row[x];
     }
-    st.finite = sum.is_finite();
+    st.finite = sum.is_finite() && st.sum_e.is_finite();
     st
 }
 

@@ -44,6 +44,12 @@ pub const MACH_REFUSE: f64 = 0.5;
 /// Mach number above which a warning is given (compressibility error ~ Ma² ≳ 1 %).
 pub const MACH_WARN: f64 = 0.1;
 
+/// Boltzmann number √(k_BT/(ρ a³ c_s²)) above which a thermal fluid is refused: its node
+/// densities go negative within a few steps (measurements in [`FluidParams::to_lattice`]).
+pub const BOLTZMANN_REFUSE: f64 = 0.25;
+/// Boltzmann number above which a warning is given (density fluctuations > 10 %).
+pub const BOLTZMANN_WARN: f64 = 0.1;
+
 /// Everything that defines a fluid, in MD units. Construct with struct update syntax from
 /// [`FluidParams::default`] and pass to `Fluid::new`, which validates it.
 #[derive(Clone, Debug, PartialEq)]
@@ -183,21 +189,27 @@ impl FluidParams {
                  [0.01, 10]: gamma_s = {gs:.4} is close to -1 or 1 and the fluid is badly resolved"
             ));
         }
-        // Relative density fluctuation per node √(kT/(ρ c_s²)) = Bo (seed eq. 21).
+        // Relative density fluctuation per node √(kT/(ρ c_s²)) = Bo (seed eq. 21). Thermal runs
+        // end when a rare node reaches density ≤ 0; measured on 16³ (ν = 0.12 and 1/6, 6 seeds):
+        // Bo 0.16 runs 3000 steps, 0.18 mostly, 0.2 diverges after 90–1600 steps, 0.25 after
+        // 3–21 (8³: 6–92), 0.3 after 1–3. Refused where even small boxes last only a few steps.
         let bo = (kt / (rho * CS2)).sqrt();
-        if bo > 0.5 {
+        if bo > BOLTZMANN_REFUSE {
             return Err(Error::param(
                 "kT",
                 self.kt,
                 format!(
                     "thermal density fluctuations per node would be {:.0} % (Boltzmann number \
-                     sqrt(kT tau^2 / (density agrid^5 c_s^2)) = {bo:.3} > 0.5): densities go negative",
+                     sqrt(kT tau^2 / (density agrid^5 c_s^2)) = {bo:.3} > {BOLTZMANN_REFUSE}): \
+                     node densities go negative within a few steps",
                     100.0 * bo
                 ),
             ));
-        } else if bo > 0.1 {
+        } else if bo > BOLTZMANN_WARN {
             warnings.push(format!(
-                "Boltzmann number {bo:.3} > 0.1: node densities fluctuate by more than 10 %"
+                "Boltzmann number {bo:.3} > {BOLTZMANN_WARN}: node densities fluctuate by more \
+                 than 10 %; above 0.15 a rare node can reach density <= 0 and stop the run \
+                 (16^3 nodes: at 0.18 after ~10^4 steps, at 0.2 after a few hundred)"
             ));
         }
 

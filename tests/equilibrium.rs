@@ -120,7 +120,7 @@ fn equipartition_and_mode_variances() {
     }
 }
 
-/// Mean pressure tensor (ρ c_s² + k_BT/a³) δ_αβ: the thermal part kT is small next to ρc_s²,
+/// Mean pressure tensor (ρ c_s² + k_BT/a³) δ_αβ, physical and raw: the thermal part kT is small next to ρc_s²,
 /// so we test the excess tr Π/3 − ρ c_s² against kT (1 − 1/N) (and Π_αβ, α ≠ β, against 0).
 /// Per node, tr Π/3 = (m₄ + ρ)/3 fluctuates with variance (μρb₄ + μρ)/9 = 5kTρ/9, so one
 /// snapshot of N = 4096 nodes has a standard error of √(5ρ/(9 kT N)) ≈ 0.37 kT at kT = 1e-3;
@@ -129,21 +129,36 @@ fn equipartition_and_mode_variances() {
 fn mean_pressure_tensor() {
     let mut run = thermal_fluid(1.0, 1e-3, NoiseKind::Gaussian, GhostModes::Zero, 21);
     let n = run.fluid.fluid_nodes() as f64;
-    let mut diag = Vec::new();
-    let mut off = Vec::new();
+    let (mut diag, mut off) = (Vec::new(), Vec::new());
+    let (mut diag_raw, mut off_raw) = (Vec::new(), Vec::new());
     for _ in 0..800 {
         run.fluid.run(2).unwrap();
-        let p = run.fluid.mean_pressure_tensor();
+        let (p, r) = (
+            run.fluid.mean_pressure_tensor(),
+            run.fluid.mean_pressure_tensor_raw(),
+        );
         // Total mass is fixed, so ⟨ρ⟩ = ρ exactly and the mean of ρc_s² is known.
         diag.push((p[0][0] + p[1][1] + p[2][2]) / 3.0 - run.rho_l * CS2);
         off.push((p[0][1] + p[0][2] + p[1][2]) / 3.0);
+        diag_raw.push((r[0][0] + r[1][1] + r[2][2]) / 3.0 - run.rho_l * CS2);
+        off_raw.push((r[0][1] + r[0][2] + r[1][2]) / 3.0);
     }
-    check("pressure excess", &diag, run.kt_l * (1.0 - 1.0 / n), 0.03);
-    let (m, se) = block_mean_stderr(&off, BLOCKS);
-    assert!(
-        m.abs() < 4.0 * se && se < 0.03 * run.kt_l,
-        "off-diagonal {m:e} ± {se:e}"
-    );
+    // Raw second moment and physical stress Π^eq + ½(1+γ)Π^neq have the same mean: ⟨Π^neq⟩ =
+    // ⟨Π_raw⟩ − ⟨ρc_s² + ρuu⟩ = 0, both excesses being ⟨ρuu⟩ = kT (1 − 1/N) (+O(kT²/ρ)).
+    // The physical one fluctuates less (×½(1+γ) on Π^neq), so the same 3 % bound holds.
+    for (tag, diag, off) in [("", &diag, &off), (" (raw)", &diag_raw, &off_raw)] {
+        check(
+            &format!("pressure excess{tag}"),
+            diag,
+            run.kt_l * (1.0 - 1.0 / n),
+            0.03,
+        );
+        let (m, se) = block_mean_stderr(off, BLOCKS);
+        assert!(
+            m.abs() < 4.0 * se && se < 0.03 * run.kt_l,
+            "off-diagonal{tag} {m:e} ± {se:e}"
+        );
+    }
 }
 
 /// Maxwell distribution of node velocities: u_x √(ρ/kT) is standard normal (to O(√(kT/ρ))).

@@ -209,3 +209,54 @@ fn couette_profile() {
         );
     }
 }
+
+/// The pressure tensor is the physical stress: in a steady Couette flow u_x = U (z + ½)/H its
+/// xz component is −η U/(H a) (MD units) at every node, at lattice ν = 0.3 and
+/// 0.0144 (γ_s = 0.29 and −0.84). The raw second moment is larger by 2/(1 + γ_s) =
+/// (ν + 1/6)/ν (×1.56 and ×12.6). Non-unit a, τ, ρ check the conversion. The flow starts
+/// from the exact profile, so it only needs the stress to build up (≪ 1000 steps); the linear
+/// profile is exact for the LB, so we require 1e-6 (measured ≤ 3e-8; the issue asks for 1 %).
+#[test]
+fn pressure_tensor_is_the_viscous_stress() {
+    let h = 12usize;
+    let (agrid, tau, rho) = (0.5, 0.01, 0.85);
+    for nu_l in [0.3, 0.0144] {
+        let eta = nu_l * agrid * agrid / tau * rho;
+        let uw = 0.01 * agrid / tau; // lattice 0.01
+        let mut fl = Fluid::new(FluidParams {
+            shape: [4, 1, h],
+            agrid,
+            tau,
+            density: rho,
+            viscosity: eta,
+            ..Default::default()
+        })
+        .unwrap();
+        fl.add_wall(Face::ZHi, [uw, 0.0, 0.0]).unwrap();
+        fl.set_equilibrium(|_, _, z| (rho, [uw * (z as f64 + 0.5) / h as f64, 0.0, 0.0]))
+            .unwrap();
+        fl.run(1000).unwrap();
+        let want = -eta * uw / (h as f64 * agrid);
+        let (p, raw) = (fl.pressure_tensor_field(), fl.pressure_tensor_raw_field());
+        let mut worst = 0.0f64;
+        for z in 0..h {
+            let k = 9 * z; // node (0, 0, z); component (x, z) = 3·0 + 2
+            worst = worst.max((p[k + 2] / want - 1.0).abs());
+            assert!(
+                (p[k + 2] - p[k + 6]).abs() < 1e-12 * want.abs(),
+                "symmetric"
+            );
+        }
+        let ratio = fl.mean_pressure_tensor_raw()[0][2] / fl.mean_pressure_tensor()[0][2];
+        println!(
+            "nu={nu_l}: max |P_xz/(-eta du/dz) - 1| = {worst:.2e}, raw/physical = {ratio:.3}, raw at z=0 {:.3e}",
+            raw[2]
+        );
+        assert!(worst < 1e-6, "nu={nu_l}: {worst}");
+        let g = (6.0 * nu_l - 1.0) / (6.0 * nu_l + 1.0);
+        assert!(
+            (ratio / (2.0 / (1.0 + g)) - 1.0).abs() < 0.01,
+            "raw/physical {ratio}"
+        );
+    }
+}

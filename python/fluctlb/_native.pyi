@@ -36,6 +36,8 @@ class Fluid:
     @property
     def pressure_tensor(self) -> npt.NDArray[np.float64]: ...  # (nx, ny, nz, 3, 3)
     @property
+    def pressure_tensor_raw(self) -> npt.NDArray[np.float64]: ...  # Σ n_i c_i c_i
+    @property
     def populations(self) -> npt.NDArray[np.float64]: ...  # (nx, ny, nz, 19), a copy
     @populations.setter
     def populations(self, value: npt.NDArray[np.float64]) -> None: ...

@@ -5,7 +5,7 @@
 //! Fields are returned in C order with shape (nx, ny, nz[, ...]) — x slowest — as numpy users
 //! expect; solid nodes report density 0 and velocity 0.
 
-use super::collision::stress_equilibrium;
+use super::collision::{collide, stress_equilibrium};
 use super::modes::to_modes;
 use super::Fluid;
 use crate::lattice::d3q19::{B, C, CS2, Q};
@@ -117,14 +117,23 @@ impl Fluid {
         out
     }
 
-    /// Second moment Σ_i n_i c_iα c_iβ of the pre-collision populations (momentum flux),
-    /// shape (nx, ny, nz, 3, 3). Its equilibrium mean is (ρ c_s² + k_BT/a³) δ_αβ.
-    pub fn pressure_tensor_field(&self) -> Vec<f64> {
+    /// Physical pressure tensor (momentum flux) of one node, lattice units: the average of the
+    /// pre-collision second moment and the deterministic post-collision one, i.e.
+    /// Π^eq + ½(1 + γ)(Π^neq + ½(uf + fu)) with Π^eq = ρc_s² I + ρuu, u = (j + f/2)/ρ, γ_s on
+    /// the traceless part and γ_b on the trace (Guo forcing; as ESPResSo). In a flow its
+    /// deviatoric part is the viscous stress −ρν(∂u + ∂uᵀ) (bulk part with ν_b).
+    pub fn node_pressure_tensor(&self, v: &NodeView) -> [[f64; 3]; 3] {
+        let post = collide(&v.n, v.force, &self.rel, None).0;
+        let (a, b) = (second_moment(&v.n), second_moment(&post));
+        std::array::from_fn(|i| std::array::from_fn(|j| 0.5 * (a[i][j] + b[i][j])))
+    }
+
+    fn tensor_field(&self, node: impl Fn(&NodeView) -> [[f64; 3]; 3]) -> Vec<f64> {
         let mut out = vec![0.0; 9 * self.block.len()];
         let u = self.lp.units;
         self.for_each_fluid_node(|v| {
             let k = 9 * self.out_index(v.xyz);
-            let p = second_moment(&v.n);
+            let p = node(v);
             for a in 0..3 {
                 for b in 0..3 {
                     out[k + 3 * a + b] = u.stress_from_lattice(p[a][b]);
@@ -134,11 +143,10 @@ impl Fluid {
         out
     }
 
-    /// Mean of the pressure tensor over fluid nodes, MD units.
-    pub fn mean_pressure_tensor(&self) -> [[f64; 3]; 3] {
+    fn mean_tensor(&self, node: impl Fn(&NodeView) -> [[f64; 3]; 3]) -> [[f64; 3]; 3] {
         let mut s = [[0.0; 3]; 3];
         self.for_each_fluid_node(|v| {
-            let p = second_moment(&v.n);
+            let p = node(v);
             for a in 0..3 {
                 for b in 0..3 {
                     s[a][b] += p[a][b];
@@ -148,6 +156,31 @@ impl Fluid {
         let n = self.fluid_nodes() as f64;
         let u = self.lp.units;
         s.map(|row| row.map(|x| u.stress_from_lattice(x / n)))
+    }
+
+    /// Physical pressure tensor ([`Fluid::node_pressure_tensor`]), shape (nx, ny, nz, 3, 3),
+    /// MD units. At rest its equilibrium mean is (ρ c_s² + k_BT/a³) δ_αβ; in a shear flow
+    /// its off-diagonal part is −η ∂u_α/∂x_β (η the dynamic viscosity).
+    pub fn pressure_tensor_field(&self) -> Vec<f64> {
+        self.tensor_field(|v| self.node_pressure_tensor(v))
+    }
+
+    /// Raw second moment Σ_i n_i c_iα c_iβ of the pre-collision populations, shape
+    /// (nx, ny, nz, 3, 3), MD units (for Green–Kubo). Its equilibrium mean is also
+    /// (ρ c_s² + k_BT/a³) δ_αβ, but in a flow its viscous part is the physical one times
+    /// 2/(1 + γ) = (ν + 1/6)/ν (shear).
+    pub fn pressure_tensor_raw_field(&self) -> Vec<f64> {
+        self.tensor_field(|v| second_moment(&v.n))
+    }
+
+    /// Mean of the physical pressure tensor over fluid nodes, MD units.
+    pub fn mean_pressure_tensor(&self) -> [[f64; 3]; 3] {
+        self.mean_tensor(|v| self.node_pressure_tensor(v))
+    }
+
+    /// Mean of the raw second moment over fluid nodes, MD units.
+    pub fn mean_pressure_tensor_raw(&self) -> [[f64; 3]; 3] {
+        self.mean_tensor(|v| second_moment(&v.n))
     }
 
     /// Kinetic temperature of the fluid, ⟨ρ u²⟩ a³ / 3 over fluid nodes (energy, MD units).

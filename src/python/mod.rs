@@ -170,11 +170,19 @@ impl PyFluid {
         shaped(py, self.inner.velocity_field(), &[x, y, z, 3])
     }
 
-    /// Second moment of the populations, (nx, ny, nz, 3, 3).
+    /// Physical pressure tensor Π^eq + ½(1+γ)Π^neq (viscous stress in flows), (nx, ny, nz, 3, 3).
     #[getter]
     fn pressure_tensor<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
         let [x, y, z] = self.inner.shape();
         shaped(py, self.inner.pressure_tensor_field(), &[x, y, z, 3, 3])
+    }
+
+    /// Raw second moment Σ n_i c_i c_i of the pre-collision populations (for Green–Kubo),
+    /// (nx, ny, nz, 3, 3).
+    #[getter]
+    fn pressure_tensor_raw<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        let [x, y, z] = self.inner.shape();
+        shaped(py, self.inner.pressure_tensor_raw_field(), &[x, y, z, 3, 3])
     }
 
     /// Pre-collision populations (nx, ny, nz, 19) in lattice units (mass per node), direction

@@ -194,3 +194,14 @@ def test_python_and_cli_give_bitwise_the_same_fluid(tmp_path):
     f = fluctlb.Fluid((8, 6, 4), viscosity=0.2, kT=1e-4, seed=9, noise="uniform")
     f.step(25)
     assert np.array_equal(f.velocity, cli)
+
+
+def test_pressure_tensor_is_the_viscous_stress():
+    # Couette flow, lattice nu = 0.3: P_xz = -eta U/H; the raw moment is (nu + 1/6)/nu larger.
+    nu, h, uw = 0.3, 8, 0.01
+    f = fluctlb.Fluid((4, 1, h), viscosity=nu)
+    f.add_wall("zhi", (uw, 0.0, 0.0))
+    f.step(3000)
+    p, raw = f.pressure_tensor[..., 0, 2], f.pressure_tensor_raw[..., 0, 2]
+    assert np.allclose(p, -nu * uw / h, rtol=1e-4, atol=0)
+    assert np.allclose(raw, p * (nu + 1 / 6) / nu, rtol=1e-4, atol=0)

@@ -61,7 +61,8 @@ pub struct EffectiveFriction {
 impl EffectiveFriction {
     /// Γ_eff in a periodic box of edge `box_l` (MD length): 1/Γ_eff(L) = 1/Γ_eff − 2.837/(6πηL).
     pub fn gamma_eff_in_box(&self, box_l: f64) -> f64 {
-        1.0 / (1.0 / self.gamma_eff - HASIMOTO / (6.0 * std::f64::consts::PI * self.viscosity * box_l))
+        1.0 / (1.0 / self.gamma_eff
+            - HASIMOTO / (6.0 * std::f64::consts::PI * self.viscosity * box_l))
     }
 
     /// g of a mobility (infinite box).
@@ -84,7 +85,11 @@ pub fn effective_friction(
         return Err(Error::param("box_nodes", l, "must be between 4 and 64"));
     }
     if !(1..=16).contains(&scan.per_axis) {
-        return Err(Error::param("per_axis", scan.per_axis, "must be between 1 and 16"));
+        return Err(Error::param(
+            "per_axis",
+            scan.per_axis,
+            "must be between 1 and 16",
+        ));
     }
     let fp = FluidParams {
         shape: [l; 3],

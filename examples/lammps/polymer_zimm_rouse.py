@@ -2,7 +2,8 @@
 against the same chain with Langevin friction (fix langevin, no hydrodynamic interactions).
 
 Both use the same bead friction: the effective friction of a point particle in the LB fluid,
-1/ζ = 1/Γ + 1/(g η a) with g ≈ 8.6 (README, "effective friction"). Rouse predicts
+1/ζ = 1/Γ + 1/(g η a) with g measured for these parameters by fluctlb.effective_friction
+(position-averaged over the lattice cell; README, "Effective friction"). Rouse predicts
 D = kT/(N ζ); hydrodynamics add the Kirkwood term (Dünweg & Ladd 2009, eq. 150; seed eq. 51 for
 the periodic box):
     D_K = kT/(N ζ) + kT/(6π η N²) Σ_{i≠j} <1/r_ij> − 2.837 kT/(6π η L).
@@ -15,10 +16,15 @@ import subprocess
 import sys
 from pathlib import Path
 
+import fluctlb
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-N, L, KT, ETA, GAMMA, G, DT = 20, 16.0, 1.0, 2.0, 5.0, 8.6, 0.01
+N, L, KT, ETA, GAMMA, DT = 20, 16.0, 1.0, 2.0, 5.0, 0.01
+# The fluid of in.polymer: agrid 1, tau 0.01, density 1, viscosity 2.
+G = fluctlb.effective_friction(
+    GAMMA, agrid=1.0, tau=0.01, density=1.0, viscosity=ETA, dt=DT
+)["g"]
 ZETA = 1.0 / (1.0 / GAMMA + 1.0 / (G * ETA * 1.0))
 
 
@@ -98,7 +104,7 @@ def main():
         + KT / (6 * math.pi * ETA * N**2) * mean_inverse_distance(w / "pos_lb.dump")
         - 2.837297 * KT / (6 * math.pi * ETA * L)
     )
-    print(f"bead friction zeta = {ZETA:.3f} (Gamma = {GAMMA}, g = {G})")
+    print(f"bead friction zeta = {ZETA:.3f} (Gamma = {GAMMA}, g = {G:.2f} measured)")
     print(
         f"Langevin (Rouse): D = {d_rouse:.3e} ± {e_rouse:.1e}   Rouse kT/(N zeta) = {rouse:.3e}"
     )

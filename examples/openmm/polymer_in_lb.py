@@ -13,13 +13,14 @@ import argparse
 import math
 import sys
 
+import fluctlb
 import numpy as np
 import openmm
 from fluctlb.openmm import KB, LBForce
 from openmm import app, unit
 
 N, BOX, SIGMA, MASS, T = 30, 6.0, 0.3, 100.0, 300.0
-ETA, RHO, AGRID, TAU, GAMMA, DT, G = 600.0, 600.0, 0.5, 0.01, 750.0, 0.002, 8.6
+ETA, RHO, AGRID, TAU, GAMMA, DT = 600.0, 600.0, 0.5, 0.01, 750.0, 0.002
 
 
 def build():
@@ -111,7 +112,11 @@ def main():
     msd = np.array([((com[k:] - com[:-k]) ** 2).sum(axis=1).mean() for k in lags])
     d = np.polyfit(t[lags], msd, 1)[0] / 6
     kt = KB * T
-    zeta = 1 / (1 / GAMMA + 1 / (G * ETA * AGRID))
+    # g for these parameters (position-averaged over the lattice cell), not a fixed 8.6.
+    g = fluctlb.effective_friction(
+        GAMMA, agrid=AGRID, tau=TAU, density=RHO, viscosity=ETA, dt=DT
+    )["g"]
+    zeta = 1 / (1 / GAMMA + 1 / (g * ETA * AGRID))
     kirkwood = (
         kt / (N * zeta)
         + kt / (6 * math.pi * ETA * N**2) * np.mean(inv_r)

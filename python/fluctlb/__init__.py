@@ -12,7 +12,14 @@ from ._errors import (
     ParameterError,
     UnstableError,
 )
-from ._native import D3Q19_VELOCITIES, D3Q19_WEIGHTS, Coupling, Fluid, System
+from ._native import (
+    D3Q19_VELOCITIES,
+    D3Q19_WEIGHTS,
+    Coupling,
+    Fluid,
+    System,
+    effective_friction,
+)
 
 __all__ = [
     "D3Q19_VELOCITIES",
@@ -27,4 +34,5 @@ __all__ = [
     "ParameterError",
     "System",
     "UnstableError",
+    "effective_friction",
 ]

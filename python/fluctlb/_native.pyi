@@ -120,3 +120,17 @@ class System:
     def particle_temperature(self) -> float: ...
     def wall_momentum(self) -> tuple[float, float, float]: ...
     def total_momentum(self) -> tuple[float, float, float]: ...
+
+def effective_friction(
+    friction: float,
+    agrid: float = 1.0,
+    tau: float = 1.0,
+    density: float = 1.0,
+    viscosity: float = 1 / 6,
+    dt: float | None = None,
+    bulk_viscosity: float | None = None,
+    ghost_modes: str = "zero",
+    box_l: float | None = None,
+    box_nodes: int = 8,
+    per_axis: int = 4,
+) -> dict[str, float]: ...

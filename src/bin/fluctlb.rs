@@ -61,6 +61,31 @@ enum Command {
         #[arg(long, default_value_t = 0)]
         particles: usize,
     },
+    /// Measure the effective friction of a point particle, g of 1/Γ_eff = 1/Γ + 1/(g η a)
+    /// averaged over positions in the lattice cell, with its range (MD units throughout).
+    Friction {
+        /// Bare friction Γ.
+        #[arg(long)]
+        friction: f64,
+        #[arg(long, default_value_t = 1.0)]
+        agrid: f64,
+        #[arg(long, default_value_t = 1.0)]
+        tau: f64,
+        #[arg(long, default_value_t = 1.0)]
+        density: f64,
+        /// Dynamic viscosity η.
+        #[arg(long, default_value_t = 1.0 / 6.0)]
+        viscosity: f64,
+        /// MD time step (default: tau).
+        #[arg(long)]
+        dt: Option<f64>,
+        /// zero or trt.
+        #[arg(long, default_value = "zero")]
+        ghost_modes: String,
+        /// Also give Γ_eff in a periodic box of this edge (MD length).
+        #[arg(long)]
+        box_l: Option<f64>,
+    },
 }
 
 /// SIGINT stops a run at the next step boundary (the CSV stays whole and the final fields are
@@ -118,6 +143,28 @@ fn main() -> ExitCode {
             copy_mib,
             particles,
         } => bench_cmd(&sizes, &threads, &kernels, seconds, copy_mib, particles),
+        Command::Friction {
+            friction,
+            agrid,
+            tau,
+            density,
+            viscosity,
+            dt,
+            ghost_modes,
+            box_l,
+        } => friction_cmd(
+            fluctlb::FluidParams {
+                agrid,
+                tau,
+                density,
+                viscosity,
+                ..Default::default()
+            },
+            friction,
+            dt.unwrap_or(tau),
+            &ghost_modes,
+            box_l,
+        ),
     };
     match r {
         Ok(()) if interrupt::requested() => ExitCode::from(EXIT_INTERRUPTED),
@@ -127,6 +174,45 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+fn friction_cmd(
+    fluid: fluctlb::FluidParams,
+    friction: f64,
+    dt: f64,
+    ghost_modes: &str,
+    box_l: Option<f64>,
+) -> Result<()> {
+    let fluid = fluctlb::FluidParams {
+        ghost_modes: fluctlb::GhostModes::parse(ghost_modes, "ghost_modes")?,
+        ..fluid
+    };
+    let coupling = fluctlb::CouplingParams {
+        friction,
+        dt,
+        ..Default::default()
+    };
+    let e = fluctlb::coupling::effective_friction(
+        &fluid,
+        &coupling,
+        fluctlb::coupling::FrictionScan::default(),
+    )?;
+    let nu = fluid.viscosity / fluid.density * fluid.tau / (fluid.agrid * fluid.agrid);
+    let gl = friction * fluid.tau / (fluid.density * fluid.agrid.powi(3));
+    println!("lattice nu = {nu:.4}, friction*tau/(density*agrid^3) = {gl:.4}, tau/dt = {}", fluid.tau / dt);
+    println!(
+        "g = {:.3} (position average; {:.3} at the most mobile position, {:.3} at the least; \
+         mobility spread {:.1} %)",
+        e.g_mean,
+        e.g_min,
+        e.g_max,
+        100.0 * e.mobility_spread
+    );
+    println!("Gamma_eff (infinite box) = {:.6e}", e.gamma_eff);
+    if let Some(l) = box_l {
+        println!("Gamma_eff (periodic box L = {l}) = {:.6e}", e.gamma_eff_in_box(l));
+    }
+    Ok(())
 }
 
 fn io_err(path: &Path) -> impl Fn(std::io::Error) -> Error + '_ {

@@ -588,6 +588,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyFluid>()?;
     m.add_class::<PyCoupling>()?;
     m.add_class::<PySystem>()?;
+    m.add_function(wrap_pyfunction!(effective_friction, m)?)?;
     m.add_class::<openmm::PyHostCoupling>()?;
     m.add_function(wrap_pyfunction!(openmm::openmm_register, m)?)?;
     m.add_function(wrap_pyfunction!(openmm::openmm_callbacks, m)?)?;
@@ -598,6 +599,64 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     )?;
     m.add("D3Q19_WEIGHTS", PyArray1::from_slice(m.py(), &W))?;
     Ok(())
+}
+
+/// The effective friction of a point particle for these parameters (README, "Effective
+/// friction"): g of 1/Γ_eff = 1/Γ + 1/(g η a) averaged over positions in the lattice cell, its
+/// range, the mobility spread and Γ_eff in an infinite box and in a box of edge `box_l`.
+#[pyfunction]
+#[pyo3(signature = (friction, agrid=1.0, tau=1.0, density=1.0, viscosity=1.0/6.0, dt=None, bulk_viscosity=None, ghost_modes="zero", box_l=None, box_nodes=8, per_axis=4))]
+#[allow(clippy::too_many_arguments)]
+fn effective_friction<'py>(
+    py: Python<'py>,
+    friction: f64,
+    agrid: f64,
+    tau: f64,
+    density: f64,
+    viscosity: f64,
+    dt: Option<f64>,
+    bulk_viscosity: Option<f64>,
+    ghost_modes: &str,
+    box_l: Option<f64>,
+    box_nodes: usize,
+    per_axis: usize,
+) -> PyResult<Bound<'py, pyo3::types::PyDict>> {
+    let fp = FluidParams {
+        agrid,
+        tau,
+        density,
+        viscosity,
+        bulk_viscosity,
+        ghost_modes: GhostModes::parse(ghost_modes, "ghost_modes").map_err(to_pyerr)?,
+        ..Default::default()
+    };
+    let cp = CouplingParams {
+        friction,
+        dt: dt.unwrap_or(tau),
+        ..Default::default()
+    };
+    let scan = crate::coupling::FrictionScan {
+        box_nodes,
+        per_axis,
+    };
+    if let Some(l) = box_l {
+        if !(l.is_finite() && l > 0.0) {
+            return Err(param_err("box_l", l, "must be a finite number > 0"));
+        }
+    }
+    let e = py
+        .detach(|| crate::coupling::effective_friction(&fp, &cp, scan))
+        .map_err(to_pyerr)?;
+    let d = pyo3::types::PyDict::new(py);
+    d.set_item("g", e.g_mean)?;
+    d.set_item("g_min", e.g_min)?;
+    d.set_item("g_max", e.g_max)?;
+    d.set_item("mobility_spread", e.mobility_spread)?;
+    d.set_item("gamma_eff", e.gamma_eff)?;
+    if let Some(l) = box_l {
+        d.set_item("gamma_eff_box", e.gamma_eff_in_box(l))?;
+    }
+    Ok(d)
 }
 
 /// The coupling keywords shared by `Coupling` and `System`.

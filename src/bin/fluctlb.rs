@@ -199,7 +199,10 @@ fn friction_cmd(
     )?;
     let nu = fluid.viscosity / fluid.density * fluid.tau / (fluid.agrid * fluid.agrid);
     let gl = friction * fluid.tau / (fluid.density * fluid.agrid.powi(3));
-    println!("lattice nu = {nu:.4}, friction*tau/(density*agrid^3) = {gl:.4}, tau/dt = {}", fluid.tau / dt);
+    println!(
+        "lattice nu = {nu:.4}, friction*tau/(density*agrid^3) = {gl:.4}, tau/dt = {}",
+        fluid.tau / dt
+    );
     println!(
         "g = {:.3} (position average; {:.3} at the most mobile position, {:.3} at the least; \
          mobility spread {:.1} %)",
@@ -210,7 +213,10 @@ fn friction_cmd(
     );
     println!("Gamma_eff (infinite box) = {:.6e}", e.gamma_eff);
     if let Some(l) = box_l {
-        println!("Gamma_eff (periodic box L = {l}) = {:.6e}", e.gamma_eff_in_box(l));
+        println!(
+            "Gamma_eff (periodic box L = {l}) = {:.6e}",
+            e.gamma_eff_in_box(l)
+        );
     }
     Ok(())
 }
@@ -568,32 +574,27 @@ fn run_particles(cfg: &Config, out: &Path, threads: Option<usize>, quiet: bool) 
         print!("self-diffusion D from the MSD (second half): {d:.4e} ± {dse:.1e}");
         let cubic = params.shape[0] == params.shape[1] && params.shape[1] == params.shape[2];
         if cfg.analysis.measure_friction && pc.solvent == "lb" && cubic {
-            let eta = params.viscosity;
-            let probe = fluctlb::FluidParams {
-                shape: [16; 3],
-                kt: 0.0,
-                seed: 0,
-                ..params.clone()
-            };
             let cp = fluctlb::CouplingParams {
                 friction: pc.friction,
                 dt,
                 ..Default::default()
             };
-            let mob16 = analysis::drag_mobility(
-                &probe,
+            // Position-averaged over the lattice cell: what a diffusing particle samples.
+            let e = fluctlb::coupling::effective_friction(
+                &params,
                 &cp,
-                pc.mass.max(10.0 * pc.friction * dt),
-                0.02 * pc.friction,
+                fluctlb::coupling::FrictionScan::default(),
             )?;
-            let g = analysis::fitted_g(mob16, pc.friction, eta, params.agrid, 16.0 * params.agrid);
             let l = params.shape[0] as f64 * params.agrid;
-            let inv = 1.0 / pc.friction + 1.0 / (g * eta * params.agrid)
-                - analysis::HASIMOTO / (6.0 * std::f64::consts::PI * eta * l);
+            let inv = 1.0 / e.gamma_eff_in_box(l);
             println!(
-                "; predicted kT/Gamma_eff(L) = {:.4e} ({:+.1} %) with g = {g:.3} measured by dragging a particle in a 16^3 box",
+                "; predicted kT/Gamma_eff(L) = {:.4e} ({:+.1} %) with g = {:.3} (position average, \
+                 fluctlb friction; {:.2} to {:.2} over the cell)",
                 kt_in * inv,
-                100.0 * (d / (kt_in * inv) - 1.0)
+                100.0 * (d / (kt_in * inv) - 1.0),
+                e.g_mean,
+                e.g_min,
+                e.g_max
             );
         } else {
             println!();

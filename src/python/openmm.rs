@@ -30,9 +30,21 @@ pub struct PyHostCoupling {
     agrid: f64,
     fluid: Option<Py<PyFluid>>,
     params: CouplingParams,
-    /// Made when a Context attaches (it knows dt); kept across re-attachment with the same dt.
+    /// Made fresh, with a fresh fluid, when a Context attaches (it knows dt and the box).
     host: Option<HostCoupling>,
     attached: bool,
+    /// MD time step of the Context attached last.
+    dt: f64,
+    /// Engine step = OpenMM step + `step_offset` (`continue_at` renumbers OpenMM's steps).
+    step_offset: i64,
+    /// Accept OpenMM's default 2 nm box (otherwise taken as "no box set").
+    allow_default_box: bool,
+    /// Warnings of the fluid and coupling parameters (fluctlb.openmm passes them to
+    /// `warnings.warn`).
+    warnings: Vec<String>,
+    /// The JSON parameters of `fluctlb.openmm.LBForce` (what XmlSerializer writes).
+    #[pyo3(get, set)]
+    spec: Option<String>,
     /// Indices of the coupled particles in the System (None: all).
     particles: Option<Vec<usize>>,
     /// Friction of each coupled particle (None: the global one).
@@ -73,8 +85,15 @@ impl PyHostCoupling {
         })
     }
 
-    /// Validate against a new Context: time step, box, number of particles.
-    fn attach_impl(&mut self, py: Python<'_>, dt: f64, box_l: [f64; 3], n: usize) -> Result<()> {
+    /// Bind to a new Context (time step, box, particle masses): a fresh fluid and coupling
+    /// state (`load_state` then restores a saved one).
+    fn attach_impl(
+        &mut self,
+        py: Python<'_>,
+        dt: f64,
+        box_l: [f64; 3],
+        masses: &[f64],
+    ) -> Result<()> {
         if self.attached {
             return Err(Error::param(
                 "LBForce",
@@ -82,29 +101,17 @@ impl PyHostCoupling {
                 "one LBForce drives one Context at a time; delete the other Context first",
             ));
         }
-        let shape = crate::lattice::grid_shape(box_l, self.agrid)?;
-        let same = match &self.fluid {
-            Some(f) => fluid_lock(f)?.shape() == shape,
-            None => false,
-        };
-        if !same {
-            if self.host.as_ref().is_some_and(|h| h.last_step().is_some()) {
-                return Err(Error::param(
-                    "periodic box",
-                    format!("{box_l:?}"),
-                    "differs from the box the fluid has run in; make a new LBForce",
-                ));
-            }
-            let made = self
-                .factory
-                .call1(py, ((shape[0], shape[1], shape[2]),))
-                .and_then(|f| f.extract::<Py<PyFluid>>(py).map_err(PyErr::from))
-                .map_err(|e| Error::Internal(format!("building the fluid: {e}")))?;
-            self.fluid = Some(made);
-            self.host = None;
+        if box_l == [2.0; 3] && !self.allow_default_box {
+            return Err(Error::param(
+                "periodic box",
+                format!("{box_l:?} nm"),
+                "is OpenMM's default box (no periodic box set?): set the box the fluid fills \
+                 with System.setDefaultPeriodicBoxVectors (or the Topology's box before \
+                 createSystem), or pass allow_default_box=True for a 2 nm box on purpose",
+            ));
         }
-        let fluid = fluid_lock(self.fluid.as_ref().expect("just made"))?;
-        box_matches(&fluid, box_l)?;
+        let n = masses.len();
+        let shape = crate::lattice::grid_shape(box_l, self.agrid)?;
         if let Some(p) = &self.particles {
             if let Some(&bad) = p.iter().find(|&&i| i >= n) {
                 return Err(Error::param(
@@ -114,28 +121,84 @@ impl PyHostCoupling {
                 ));
             }
         }
-        let keep = self
-            .host
-            .as_ref()
-            .is_some_and(|h| h.coupling().params().dt == dt);
-        if !keep {
-            if self.host.as_ref().is_some_and(|h| h.last_step().is_some()) {
+        // Stability of the particle update, known now that masses are (the native MD's check).
+        let coupled: Vec<usize> = match &self.particles {
+            Some(p) => p.clone(),
+            None => (0..n).collect(),
+        };
+        for (j, &i) in coupled.iter().enumerate() {
+            let g = self.friction.as_ref().map_or(self.params.friction, |f| f[j]);
+            let m = masses[i];
+            if m <= 0.0 {
                 return Err(Error::param(
-                    "dt",
-                    dt,
-                    "the fluid has run with another time step; make a new LBForce",
+                    format!("mass of particle {i}"),
+                    m,
+                    "must be > 0 to couple it (a massless particle does not move: leave it \
+                     out with particles=)",
                 ));
             }
-            self.host = Some(HostCoupling::new(
+            let r = g * dt / m;
+            if r >= 2.0 {
+                return Err(Error::param(
+                    format!("mass of particle {i}"),
+                    format!("{m} amu"),
+                    format!(
+                        "friction*dt/mass = {g}*{dt}/{m} = {r:.3} must be below 2 (the particle \
+                         update is unstable): a heavier particle, a smaller friction or dt, or \
+                         leave it out with particles="
+                    ),
+                ));
+            }
+        }
+        let made = self
+            .factory
+            .call1(py, ((shape[0], shape[1], shape[2]),))
+            .and_then(|f| f.extract::<Py<PyFluid>>(py).map_err(PyErr::from))
+            .map_err(|e| Error::Internal(format!("building the fluid: {e}")))?;
+        let host = {
+            let fluid = fluid_lock(&made)?;
+            box_matches(&fluid, box_l)?;
+            HostCoupling::new(
                 &fluid,
                 CouplingParams {
                     dt,
                     ..self.params.clone()
                 },
-            )?);
-        }
+            )?
+        };
+        self.fluid = Some(made);
+        self.host = Some(host);
+        self.dt = dt;
+        self.step_offset = 0;
         self.attached = true;
         Ok(())
+    }
+
+    /// The engine step of OpenMM step `step`, refusing a jump with what to do.
+    fn engine_step(&self, step: u64) -> Result<u64> {
+        let es = step as i64 + self.step_offset;
+        let last = self.host.as_ref().and_then(|h| h.last_step());
+        match last {
+            Some(l) if es != l as i64 && es != l as i64 + 1 => {
+                let omm_last = l as i64 - self.step_offset;
+                Err(Error::param(
+                    "OpenMM step",
+                    step,
+                    format!(
+                        "the fluid is at step {omm_last} and can only repeat it or go on to \
+                         {}: the step count jumped (Simulation.currentStep, setStepCount, \
+                         loadCheckpoint or loadState?). After loading an earlier state, \
+                         load the fluid saved with it: force.load_state(path) \
+                         (LBCheckpointReporter writes both); for a fresh fluid: \
+                         force.reset(); to go on with this fluid from step {step} (a renumbered \
+                         run): force.continue_at({step})",
+                        omm_last + 1
+                    ),
+                ))
+            }
+            _ if es < 0 => Err(Error::Internal(format!("engine step {es} < 0"))),
+            _ => Ok(es as u64),
+        }
     }
 
     /// Forces on all System particles (zero for uncoupled ones) at OpenMM step `step`. With
@@ -153,6 +216,7 @@ impl PyHostCoupling {
                 Error::param("LBForce", "not in a Context", "no Context attached")
             })?)?;
         box_matches(&fluid, box_l)?;
+        let step = self.engine_step(step)?;
         let host = self
             .host
             .as_mut()
@@ -202,10 +266,11 @@ impl PyHostCoupling {
 impl PyHostCoupling {
     /// `probe`: a fluid with the parameters of the ones `factory((nx, ny, nz))` will build
     /// (any shape; it validates friction and kT now). `particles`: System indices to couple
-    /// (None: all); `particle_friction`: their Γ (None: `friction`).
+    /// (None: all); `particle_friction`: their Γ (None: `friction`); `allow_default_box`:
+    /// accept OpenMM's default 2 nm box, else refused as "no box set".
     #[new]
     #[pyo3(signature = (probe, factory, friction, kT=None, seed=Seed(0), noise="gaussian",
-                        particles=None, particle_friction=None))]
+                        particles=None, particle_friction=None, allow_default_box=false))]
     #[allow(non_snake_case, clippy::too_many_arguments)]
     fn new(
         probe: Bound<'_, PyFluid>,
@@ -216,12 +281,35 @@ impl PyHostCoupling {
         noise: &str,
         particles: Option<Vec<usize>>,
         particle_friction: Option<Vec<f64>>,
+        allow_default_box: bool,
     ) -> PyResult<Self> {
         let probe = &*probe.get().lock()?;
         let params = coupling_params(friction, probe.params().tau, kT, seed.0, noise)?;
         let check = HostCoupling::new(probe, params.clone()).map_err(to_pyerr)?;
+        let mut warnings = probe.warnings().to_vec();
+        if particle_friction.is_none() {
+            warnings.extend_from_slice(check.coupling().warnings());
+        }
         if let Some(g) = &particle_friction {
             check.coupling().check_frictions(g).map_err(to_pyerr)?;
+            // The per-friction warnings (Γτ/ρa³), once per distinct value.
+            let mut seen: Vec<f64> = Vec::new();
+            for &gi in g {
+                if seen.contains(&gi) {
+                    continue;
+                }
+                seen.push(gi);
+                let p = CouplingParams {
+                    friction: gi,
+                    ..params.clone()
+                };
+                let c = HostCoupling::new(probe, p).map_err(to_pyerr)?;
+                for w in c.coupling().warnings() {
+                    if !warnings.contains(w) {
+                        warnings.push(w.clone());
+                    }
+                }
+            }
             let expect = particles.as_ref().map(|p| p.len());
             if expect.is_some_and(|n| n != g.len()) {
                 return Err(to_pyerr(Error::param(
@@ -248,6 +336,11 @@ impl PyHostCoupling {
             params,
             host: None,
             attached: false,
+            dt: 0.0,
+            step_offset: 0,
+            allow_default_box,
+            warnings,
+            spec: None,
             particles,
             friction: particle_friction,
             xs: Vec::new(),
@@ -263,14 +356,66 @@ impl PyHostCoupling {
         self.fluid.as_ref().map(|f| f.clone_ref(py))
     }
 
-    /// Bind to a Context: MD time step `dt`, box lengths, number of System particles.
-    fn attach(&mut self, py: Python<'_>, dt: f64, box_l: [f64; 3], n: usize) -> PyResult<()> {
-        self.attach_impl(py, dt, box_l, n).map_err(to_pyerr)
+    /// Bind to a Context: MD time step `dt`, box lengths, the masses of all System particles.
+    fn attach(
+        &mut self,
+        py: Python<'_>,
+        dt: f64,
+        box_l: [f64; 3],
+        masses: Vec<f64>,
+    ) -> PyResult<()> {
+        self.attach_impl(py, dt, box_l, &masses).map_err(to_pyerr)
     }
 
-    /// The Context went away (its state stays for the next one).
+    /// The Context went away (the next one gets a fresh fluid).
     fn detach(&mut self) {
         self.attached = false;
+    }
+
+    /// Warnings about parameters that work but lose accuracy (fluid and coupling).
+    #[getter]
+    fn warnings(&self) -> Vec<String> {
+        self.warnings.clone()
+    }
+
+    /// A fresh fluid and coupling state for the current Context; the next force evaluation,
+    /// at any step, is its first.
+    fn reset(&mut self, py: Python<'_>) -> PyResult<()> {
+        let Some(old) = &self.fluid else {
+            return Err(to_pyerr(Error::param(
+                "LBForce",
+                "not in a Context",
+                "create a Context (or Simulation) with the System first",
+            )));
+        };
+        let shape = fluid_lock(old).map_err(to_pyerr)?.shape();
+        let made = self
+            .factory
+            .call1(py, ((shape[0], shape[1], shape[2]),))?
+            .extract::<Py<PyFluid>>(py)?;
+        let host = HostCoupling::new(
+            &*fluid_lock(&made).map_err(to_pyerr)?,
+            CouplingParams {
+                dt: self.dt,
+                ..self.params.clone()
+            },
+        )
+        .map_err(to_pyerr)?;
+        self.fluid = Some(made);
+        self.host = Some(host);
+        self.step_offset = 0;
+        Ok(())
+    }
+
+    /// Go on with this fluid, the next force evaluation being at OpenMM step `step` (after
+    /// `Simulation.currentStep = step` or `setStepCount`: a renumbered run).
+    fn continue_at(&mut self, step: u64) -> PyResult<()> {
+        let last = self.host().map_err(to_pyerr)?.last_step();
+        if let Some(l) = last {
+            // Engine step l + 1 (the next MD step) is OpenMM step `step`.
+            self.step_offset = l as i64 + 1 - step as i64;
+        }
+        Ok(())
     }
 
     /// Forces (N, 3) on all System particles at OpenMM step `step` (see `HostCoupling`).
@@ -325,8 +470,11 @@ impl PyHostCoupling {
 
     /// OpenMM step of the last force computation (None before the first).
     #[getter]
-    fn last_step(&self) -> Option<u64> {
-        self.host.as_ref().and_then(|h| h.last_step())
+    fn last_step(&self) -> Option<i64> {
+        self.host
+            .as_ref()
+            .and_then(|h| h.last_step())
+            .map(|l| l as i64 - self.step_offset)
     }
 
     /// MD steps closed so far.
@@ -344,7 +492,15 @@ impl PyHostCoupling {
             .expect("a host has a fluid")
             .get()
             .lock()?;
-        crate::io::state::save(&path, &fluid, Some(host)).map_err(to_pyerr)
+        if self.step_offset == 0 {
+            return crate::io::state::save(&path, &fluid, Some(host)).map_err(to_pyerr);
+        }
+        // Saved in OpenMM's numbering, that of the checkpoint beside it.
+        let mut h = host.clone();
+        let mut st = h.state();
+        st.last_step = st.last_step.map(|l| (l as i64 - self.step_offset).max(0) as u64);
+        h.set_state(st).map_err(|e| to_pyerr(Error::Internal(e)))?;
+        crate::io::state::save(&path, &fluid, Some(&h)).map_err(to_pyerr)
     }
 
     /// Restore a state written by `save_state` (pair with `Simulation.loadCheckpoint`).
@@ -364,7 +520,15 @@ impl PyHostCoupling {
                 "create the Context (Simulation) first, then load the state",
             ))
         })?;
-        crate::io::state::load(&path, &mut fluid, Some(host)).map_err(to_pyerr)
+        crate::io::state::load(&path, &mut fluid, Some(host)).map_err(to_pyerr)?;
+        self.step_offset = 0;
+        Ok(())
+    }
+
+    /// The object a compiled force of key `key` refers to (`LBForce.cast`).
+    #[staticmethod]
+    fn from_key(key: u64) -> PyResult<Py<PyHostCoupling>> {
+        lookup(key).map_err(to_pyerr)
     }
 }
 
@@ -463,7 +627,18 @@ extern "C" fn cb_acquire(key: u64) -> i32 {
     }
 }
 
+/// Whether Python can still be entered: not so once Py_FinalizeEx has begun, when OpenMM
+/// objects still alive are destroyed (their Python references are then left to the exit;
+/// Python::attach would panic).
+fn python_alive() -> bool {
+    // SAFETY: Py_IsInitialized may be called at any time.
+    unsafe { pyo3::ffi::Py_IsInitialized() != 0 }
+}
+
 extern "C" fn cb_release(key: u64) {
+    if !python_alive() {
+        return;
+    }
     let _ = catch_unwind(|| {
         let removed = {
             let mut reg = REGISTRY.lock().unwrap_or_else(|e| e.into_inner());
@@ -489,18 +664,61 @@ extern "C" fn cb_attach(
     dt: f64,
     box_l: *const f64,
     n: usize,
+    masses: *const f64,
     err: *mut c_char,
     err_len: usize,
 ) -> i32 {
     guarded(err, err_len, || {
         let obj = lookup(key)?;
-        // SAFETY: the C++ side passes 3 box lengths.
+        if n > 0 && masses.is_null() {
+            return Err(Error::Internal("null masses".into()));
+        }
+        // SAFETY: the C++ side passes 3 box lengths and n masses (non-null when n > 0).
         let b = unsafe { std::slice::from_raw_parts(box_l, 3) };
-        Python::attach(|py| host_mut(py, &obj)?.attach_impl(py, dt, [b[0], b[1], b[2]], n))
+        let m: &[f64] = if n == 0 {
+            &[]
+        } else {
+            unsafe { std::slice::from_raw_parts(masses, n) }
+        };
+        Python::attach(|py| host_mut(py, &obj)?.attach_impl(py, dt, [b[0], b[1], b[2]], m))
+    })
+}
+
+/// XmlSerializer's deserialize: a new engine object from the JSON `spec` of an LBForce
+/// (`fluctlb.openmm._host_from_spec`), registered; its key into `key`.
+extern "C" fn cb_create(
+    spec: *const c_char,
+    key: *mut u64,
+    err: *mut c_char,
+    err_len: usize,
+) -> i32 {
+    guarded(err, err_len, || {
+        if spec.is_null() || key.is_null() {
+            return Err(Error::Internal("null spec or key".into()));
+        }
+        // SAFETY: the C++ side passes a NUL-terminated string.
+        let spec = unsafe { std::ffi::CStr::from_ptr(spec) }
+            .to_string_lossy()
+            .into_owned();
+        let k = Python::attach(|py| -> Result<u64> {
+            let made = py
+                .import("fluctlb.openmm")
+                .and_then(|m| m.getattr("_host_from_spec"))
+                .and_then(|f| f.call1((spec,)))
+                .and_then(|h| h.extract::<Py<PyHostCoupling>>().map_err(PyErr::from))
+                .map_err(|e| Error::Internal(format!("rebuilding the LBForce: {e}")))?;
+            Ok(openmm_register(made))
+        })?;
+        // SAFETY: checked non-null; the caller's out parameter.
+        unsafe { *key = k };
+        Ok(())
     })
 }
 
 extern "C" fn cb_detach(key: u64) {
+    if !python_alive() {
+        return;
+    }
     let _ = catch_unwind(|| {
         if let Ok(obj) = lookup(key) {
             Python::attach(|py| {
@@ -551,15 +769,16 @@ extern "C" fn cb_compute(
     })
 }
 
-/// Addresses of the callbacks (acquire, release, attach, detach, compute) for the compiled
-/// OpenMM force, which receives them once through `fluctlb_openmm_init`.
+/// Addresses of the callbacks (acquire, release, attach, detach, compute, create) for the
+/// compiled OpenMM force, which receives them once through `fluctlb_openmm_init`.
 #[pyfunction]
-pub fn openmm_callbacks() -> (usize, usize, usize, usize, usize) {
+pub fn openmm_callbacks() -> (usize, usize, usize, usize, usize, usize) {
     (
         cb_acquire as *const () as usize,
         cb_release as *const () as usize,
         cb_attach as *const () as usize,
         cb_detach as *const () as usize,
         cb_compute as *const () as usize,
+        cb_create as *const () as usize,
     )
 }

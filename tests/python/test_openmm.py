@@ -3,14 +3,25 @@ trajectory as the native MD, momentum conservation with reporters, temperature, 
 checkpoints, and bad input."""
 
 import os
+import pickle
 import re
+import subprocess
+import sys
+import warnings
 
 import fluctlb
 import numpy as np
 import pytest
 
 openmm = pytest.importorskip("openmm")
-from fluctlb.openmm import KB, LBForce, library_path
+from fluctlb.openmm import (
+    KB,
+    LBCheckpointReporter,
+    LBForce,
+    LBForceWarning,
+    centipoise,
+    library_path,
+)
 from openmm import app, unit
 
 if not os.path.exists(library_path()):
@@ -326,3 +337,285 @@ def test_context_refusals():
     ctx2, integ = context(s)  # the first Context is gone: a new one may attach
     ctx2.setPositions(np.ones((5, 3)))
     integ.step(2)
+
+
+# --- issue 11, items 6-11 ---------------------------------------------------------------
+
+
+def test_refuses_cmmotion_andersen_and_two_lbforces():
+    """What silently breaks momentum conservation or doubles the fluid is refused (item 7)."""
+    s, _ = gas_system(5, 3.0)
+    s.addForce(openmm.CMMotionRemover())
+    msg = context_error(s)
+    assert "CMMotionRemover" in msg and "removeCMMotion=False" in msg
+    s, _ = gas_system(5, 3.0)
+    s.addForce(openmm.AndersenThermostat(300, 1.0))
+    assert "cannot be combined with an AndersenThermostat" in context_error(s)
+    s, _ = gas_system(5, 3.0)
+    s.addForce(LBForce(**LB))
+    assert "the System has 2 LBForces" in context_error(s)
+
+
+def test_step_size_change_refused():
+    """setStepSize mid-run would change tau/dt and the temperature (item 9)."""
+    s, _ = gas_system(5, 3.0)
+    ctx, integ = context(s)
+    ctx.setPositions(np.ones((5, 3)))
+    integ.step(3)
+    integ.setStepSize(0.001)
+    with pytest.raises(openmm.OpenMMException, match="step size changed from 0.002 to 0.001"):
+        integ.step(1)
+    integ.setStepSize(DT)  # back to the Context's: goes on
+    integ.step(2)
+
+
+def test_engine_warnings_reach_the_user():
+    """Γτ/ρa³ = 3000·0.01/75 = 0.4 > 0.3 and lattice ν = 6·0.01/(600·0.25) = 4e-4 < 0.01
+    are the engine's warnings; they come as LBForceWarning (item 11)."""
+    with pytest.warns(LBForceWarning) as rec:
+        LBForce(**{**LB, "friction": 3000.0, "viscosity": 6.0})
+    text = " ".join(str(w.message) for w in rec)
+    assert "friction*tau/(density*agrid^3) = 0.400" in text
+    assert "lattice kinematic viscosity 0.0004" in text
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        LBForce(**LB)  # the test parameters warn about nothing
+
+
+def test_default_box_refused():
+    """No periodic box set: OpenMM's 2 nm default would silently make a 4^3 fluid (item 11)."""
+    s = openmm.System()
+    for _ in range(3):
+        s.addParticle(MASS)
+    s.addForce(LBForce(**LB))
+    assert "OpenMM's default box (no periodic box set?)" in context_error(s)
+    s = openmm.System()
+    for _ in range(3):
+        s.addParticle(MASS)
+    f = LBForce(**LB, allow_default_box=True)
+    s.addForce(f)
+    ctx, _ = context(s)
+    assert f.fluid.shape == (4, 4, 4)
+
+
+def test_light_particle_refused_up_front():
+    """A 0.5 amu particle: Γ dt/m = 750·0.002/0.5 = 3 >= 2, refused at Context creation with
+    the native MD's criterion instead of "flow speed exceeds the speed of sound" later."""
+    s, _ = gas_system(3, 3.0)
+    s.setParticleMass(1, 0.5)
+    msg = context_error(s)
+    assert "mass of particle 1 = 0.5 amu" in msg
+    assert "friction*dt/mass = 750*0.002/0.5 = 3.000 must be below 2" in msg
+    s, _ = gas_system(3, 3.0, particles=[0, 2])  # the light one is not coupled: fine
+    s.setParticleMass(1, 0.5)
+    context(s)
+
+
+def test_si_units_converted():
+    """OpenMM's amu is g/mol: 1 mPa·s = 602.214 amu/(nm ps), 1 g/cm³ = 602.214 amu/nm³."""
+    na = 0.602214076  # N_A · 1e-24
+    f = LBForce(
+        **{
+            **LB,
+            "viscosity": 1e-3 * unit.pascal * unit.second,
+            "density": 1.0 * unit.gram / unit.centimeter**3,
+        }
+    )
+    assert f.spec["viscosity"] == pytest.approx(1000 * na, rel=1e-12)
+    assert f.spec["density"] == pytest.approx(1000 * na, rel=1e-12)
+    f = LBForce(**{**LB, "viscosity": 0.89 * centipoise})
+    assert f.spec["viscosity"] == pytest.approx(890 * na, rel=1e-12)
+    with pytest.raises(fluctlb.ParameterError, match="compatible with"):
+        LBForce(**{**LB, "viscosity": 1.0 * unit.pascal})
+
+
+def test_no_panic_text_at_exit():
+    """An LBForce alive at interpreter exit (here: never added to a System) is destroyed
+    after Python shut down; that printed a Rust panic (item 11)."""
+    code = (
+        "from fluctlb.openmm import LBForce\n"
+        "f = LBForce(agrid=0.5, tau=0.01, density=600, viscosity=600, temperature=300,"
+        " friction=750)\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "panicked" not in r.stderr and r.stderr.strip() == ""
+
+
+def bonded_pair(r0=0.4):
+    s = openmm.System()
+    for _ in range(2):
+        s.addParticle(MASS)
+    s.setDefaultPeriodicBoxVectors(
+        openmm.Vec3(3, 0, 0), openmm.Vec3(0, 3, 0), openmm.Vec3(0, 0, 3)
+    )
+    b = openmm.HarmonicBondForce()
+    b.addBond(0, 1, r0, 1000.0)
+    s.addForce(b)
+    f = LBForce(**LB, seed=2)
+    s.addForce(f)
+    return s, f
+
+
+def test_minimize_energy_ignores_the_coupling():
+    """minimizeEnergy with an LBForce: the coupling (friction + noise, no potential) is off
+    while it runs, so a bond ends at r0 = 0.400 nm (0.787 before: the noise of the first
+    evaluation was repeated as a constant force). The MD afterwards is normal (item 6)."""
+    s, f = bonded_pair()
+    sim = app.Simulation(
+        app.Topology(),
+        s,
+        openmm.VerletIntegrator(DT),
+        openmm.Platform.getPlatformByName("Reference"),
+    )
+    sim.context.setPositions([[1.0, 1.0, 1.0], [1.8, 1.0, 1.0]])
+    sim.minimizeEnergy(tolerance=1e-3)
+    x = sim.context.getState(getPositions=True).getPositions(asNumpy=True)
+    r = np.linalg.norm(np.diff(np.asarray(x.value_in_unit(unit.nanometer)), axis=0))
+    assert abs(r - 0.4) < 1e-4
+    assert f.host.last_step is None  # the engine was not called
+    assert sim.context.getParameter(LBForce.ENABLED) == 1.0
+    sim.step(10)
+    assert f.host.md_steps == 9
+
+
+def new_sim(system):
+    return app.Simulation(
+        app.Topology(),
+        system,
+        openmm.VerletIntegrator(DT),
+        openmm.Platform.getPlatformByName("Reference"),
+    )
+
+
+def test_new_context_gets_a_fresh_fluid():
+    """A new Simulation on the same System (the old one deleted) and reinitialize() start
+    at step 0 with a fresh fluid: the same trajectory as the first run (same seed). This
+    failed with "step = 0: must be 99 ..." (item 8)."""
+    n, box = 10, 3.0
+    s, f = gas_system(n, box, seed=6)
+    x0 = np.random.default_rng(3).uniform(0, box, (n, 3))
+
+    def run(sim):
+        sim.context.setPositions(x0)
+        sim.context.setVelocities(np.zeros((n, 3)))
+        sim.step(100)
+        return np.asarray(sim.context.getState(getPositions=True).getPositions(asNumpy=True))
+
+    sim = new_sim(s)
+    first = run(sim)
+    fluid1 = f.fluid
+    del sim
+    sim = new_sim(s)
+    assert f.fluid is not fluid1
+    assert np.abs(f.fluid.velocity).max() == 0.0  # fresh
+    assert np.array_equal(run(sim), first)
+    sim.context.reinitialize()
+    assert sim.context.getStepCount() == 0
+    assert np.array_equal(run(sim), first)
+
+
+def test_step_jump_says_what_to_do_and_continue_at():
+    """sim.currentStep = 0 in the same Context: refused with what to do; continue_at(0)
+    renumbers and the fluid goes on (item 8)."""
+    s, f = gas_system(5, 3.0)
+    sim = new_sim(s)
+    sim.context.setPositions(np.ones((5, 3)))
+    sim.step(20)
+    sim.currentStep = 0
+    with pytest.raises(openmm.OpenMMException) as e:
+        sim.step(1)
+    msg = str(e.value)
+    assert "the fluid is at step 19" in msg
+    assert "force.load_state(path)" in msg and "force.continue_at(0)" in msg
+    f.continue_at(0)
+    sim.step(5)
+    assert f.host.md_steps == 24 and f.host.last_step == 4
+    f.reset()
+    sim.currentStep = 100
+    sim.step(2)
+    assert f.host.md_steps == 1
+
+
+def test_checkpoint_reporter_restart(tmp_path):
+    """LBCheckpointReporter writes the fluid beside the OpenMM checkpoint; loading both (to
+    an earlier step in the same Simulation, or in a new one) continues bitwise (item 8)."""
+    n, box = 20, 3.0
+    s, f = gas_system(n, box, seed=8)
+    sim = new_sim(s)
+    sim.context.setPositions(np.random.default_rng(5).uniform(0, box, (n, 3)))
+    sim.context.setVelocitiesToTemperature(300, 1)
+    chk = tmp_path / "run.chk"
+    sim.reporters.append(LBCheckpointReporter(str(chk), 50, f))
+    sim.reporters.append(
+        app.StateDataReporter(str(tmp_path / "log.csv"), 25, step=True, potentialEnergy=True)
+    )
+    sim.step(100)
+    sim.reporters.clear()
+    assert os.path.exists(str(chk) + ".fluid")
+    sim.step(60)
+    want = np.asarray(sim.context.getState(getPositions=True).getPositions(asNumpy=True))
+    want_u = f.fluid.velocity.copy()
+    # back to step 100 in the same Simulation
+    f.load_checkpoint(sim, chk)
+    assert sim.currentStep == 100
+    sim.step(60)
+    got = np.asarray(sim.context.getState(getPositions=True).getPositions(asNumpy=True))
+    assert np.array_equal(got, want) and np.array_equal(f.fluid.velocity, want_u)
+    # a new Simulation from the files alone
+    s2, f2 = gas_system(n, box, seed=8)
+    sim2 = new_sim(s2)
+    f2.load_checkpoint(sim2, chk)
+    sim2.step(60)
+    got = np.asarray(sim2.context.getState(getPositions=True).getPositions(asNumpy=True))
+    assert np.array_equal(got, want)
+
+
+def test_serialisation_carries_parameters(tmp_path):
+    """XmlSerializer writes the parameters: deserialized, in this process or another (where
+    another LBForce exists already), a System has its own LBForce with the same parameters
+    and a fresh fluid; getForce(i) casts back; pickle works (item 10)."""
+    s, f = gas_system(5, 3.0, seed=11, particles=[0, 1, 3])
+    xml = openmm.XmlSerializer.serialize(s)
+    assert "key=" not in xml and "agrid" in xml
+    assert LBForce.cast(s.getForce(0)).fluid is f.fluid
+    assert LBForce.cast(s.getForce(0)).spec == f.spec
+    with pytest.raises(TypeError, match="is not a fluctlb.openmm.LBForce"):
+        LBForce.cast(openmm.HarmonicBondForce())
+    s2 = openmm.XmlSerializer.deserialize(xml)
+    f2 = LBForce.cast(s2.getForce(0))
+    assert f2.spec == f.spec and f2.host is not f.host
+    ctx1, i1 = context(s)
+    ctx2, i2 = context(s2)  # both at once: separate fluids
+    for c, i in ((ctx1, i1), (ctx2, i2)):
+        c.setPositions(np.ones((5, 3)))
+        i.step(3)
+    assert f.fluid is not f2.fluid
+    p = pickle.loads(pickle.dumps(f))
+    assert isinstance(p, LBForce) and p.spec == f.spec and p.fluid is None
+    path = tmp_path / "system.xml"
+    path.write_text(xml)
+    code = f"""
+import json, openmm
+from fluctlb.openmm import LBForce
+other = LBForce(agrid=1.0, tau=0.01, density=600, viscosity=600, temperature=350,
+                friction=750)
+s = openmm.XmlSerializer.deserialize(open({str(path)!r}).read())
+f = LBForce.cast(s.getForce(0))
+ctx = openmm.Context(s, openmm.VerletIntegrator(0.002),
+                     openmm.Platform.getPlatformByName("Reference"))
+ctx.setPositions([[1, 1, 1]] * 5)
+ctx.getIntegrator().step(3)
+print(json.dumps(f.spec), f.fluid.shape, f.host.md_steps)
+"""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    spec, rest = r.stdout.strip().split("} ")
+    assert json_loads(spec + "}") == f.spec
+    assert rest == "(6, 6, 6) 2"
+
+
+def json_loads(s):
+    import json
+
+    return json.loads(s)

@@ -127,7 +127,10 @@ impl PyHostCoupling {
             None => (0..n).collect(),
         };
         for (j, &i) in coupled.iter().enumerate() {
-            let g = self.friction.as_ref().map_or(self.params.friction, |f| f[j]);
+            let g = self
+                .friction
+                .as_ref()
+                .map_or(self.params.friction, |f| f[j]);
             let m = masses[i];
             if m <= 0.0 {
                 return Err(Error::param(
@@ -498,7 +501,9 @@ impl PyHostCoupling {
         // Saved in OpenMM's numbering, that of the checkpoint beside it.
         let mut h = host.clone();
         let mut st = h.state();
-        st.last_step = st.last_step.map(|l| (l as i64 - self.step_offset).max(0) as u64);
+        st.last_step = st
+            .last_step
+            .map(|l| (l as i64 - self.step_offset).max(0) as u64);
         h.set_state(st).map_err(|e| to_pyerr(Error::Internal(e)))?;
         crate::io::state::save(&path, &fluid, Some(&h)).map_err(to_pyerr)
     }

@@ -2,6 +2,7 @@
 trajectory as the native MD, momentum conservation with reporters, temperature, a polymer,
 checkpoints, and bad input."""
 
+import json
 import os
 import pickle
 import re
@@ -363,7 +364,9 @@ def test_step_size_change_refused():
     ctx.setPositions(np.ones((5, 3)))
     integ.step(3)
     integ.setStepSize(0.001)
-    with pytest.raises(openmm.OpenMMException, match="step size changed from 0.002 to 0.001"):
+    with pytest.raises(
+        openmm.OpenMMException, match="step size changed from 0.002 to 0.001"
+    ):
         integ.step(1)
     integ.setStepSize(DT)  # back to the Context's: goes on
     integ.step(2)
@@ -394,7 +397,7 @@ def test_default_box_refused():
         s.addParticle(MASS)
     f = LBForce(**LB, allow_default_box=True)
     s.addForce(f)
-    ctx, _ = context(s)
+    _ctx, _ = context(s)
     assert f.fluid.shape == (4, 4, 4)
 
 
@@ -437,7 +440,9 @@ def test_no_panic_text_at_exit():
         "f = LBForce(agrid=0.5, tau=0.01, density=600, viscosity=600, temperature=300,"
         " friction=750)\n"
     )
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, "-c", code], check=False, capture_output=True, text=True
+    )
     assert r.returncode == 0, r.stderr
     assert "panicked" not in r.stderr and r.stderr.strip() == ""
 
@@ -500,7 +505,9 @@ def test_new_context_gets_a_fresh_fluid():
         sim.context.setPositions(x0)
         sim.context.setVelocities(np.zeros((n, 3)))
         sim.step(100)
-        return np.asarray(sim.context.getState(getPositions=True).getPositions(asNumpy=True))
+        return np.asarray(
+            sim.context.getState(getPositions=True).getPositions(asNumpy=True)
+        )
 
     sim = new_sim(s)
     first = run(sim)
@@ -548,13 +555,17 @@ def test_checkpoint_reporter_restart(tmp_path):
     chk = tmp_path / "run.chk"
     sim.reporters.append(LBCheckpointReporter(str(chk), 50, f))
     sim.reporters.append(
-        app.StateDataReporter(str(tmp_path / "log.csv"), 25, step=True, potentialEnergy=True)
+        app.StateDataReporter(
+            str(tmp_path / "log.csv"), 25, step=True, potentialEnergy=True
+        )
     )
     sim.step(100)
     sim.reporters.clear()
     assert os.path.exists(str(chk) + ".fluid")
     sim.step(60)
-    want = np.asarray(sim.context.getState(getPositions=True).getPositions(asNumpy=True))
+    want = np.asarray(
+        sim.context.getState(getPositions=True).getPositions(asNumpy=True)
+    )
     want_u = f.fluid.velocity.copy()
     # back to step 100 in the same Simulation
     f.load_checkpoint(sim, chk)
@@ -567,7 +578,9 @@ def test_checkpoint_reporter_restart(tmp_path):
     sim2 = new_sim(s2)
     f2.load_checkpoint(sim2, chk)
     sim2.step(60)
-    got = np.asarray(sim2.context.getState(getPositions=True).getPositions(asNumpy=True))
+    got = np.asarray(
+        sim2.context.getState(getPositions=True).getPositions(asNumpy=True)
+    )
     assert np.array_equal(got, want)
 
 
@@ -608,14 +621,10 @@ ctx.setPositions([[1, 1, 1]] * 5)
 ctx.getIntegrator().step(3)
 print(json.dumps(f.spec), f.fluid.shape, f.host.md_steps)
 """
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, "-c", code], check=False, capture_output=True, text=True
+    )
     assert r.returncode == 0, r.stderr
     spec, rest = r.stdout.strip().split("} ")
-    assert json_loads(spec + "}") == f.spec
+    assert json.loads(spec + "}") == f.spec
     assert rest == "(6, 6, 6) 2"
-
-
-def json_loads(s):
-    import json
-
-    return json.loads(s)

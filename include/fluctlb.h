@@ -193,6 +193,50 @@ int32_t fluctlb_solvent_load_state(struct FluctlbSolvent *h, const uint8_t *data
 // Version of the engine ("0.1.0"), static.
 const char *fluctlb_version(void);
 
+// The most loaded node of `n` coupled particles at `x` (n×3, relative to the lower box
+// corner; `friction`: n per-particle Γ or NULL for the global one): `*load` = max over nodes
+// of Σ_i w_i Γ_i τ/(ρa³) (trilinear weights w_i; the explicit coupling is unstable above 2,
+// see `Coupling::node_load`), `node` (3 values) that node's index, `*particles` the particles
+// with weight on it. No side effect.
+//
+// # Safety
+// `h` live; `x` points to 3n values, `friction` is NULL or points to n; `load` and
+// `particles` writable, `node` 3 writable values.
+int32_t fluctlb_solvent_node_load(struct FluctlbSolvent *h,
+                                  size_t n,
+                                  const double *x,
+                                  const double *friction,
+                                  double *load,
+                                  uint64_t *node,
+                                  uint64_t *particles);
+
+// Fluid statistics: `thermal_kt`, the fluid temperature from the ghost modes (energy, MD
+// units): k_BT = c_s² Σ_k ⟨δm_k²⟩ / (ρ Σ_k b_k) over the nine ghost modes k = 10..18, whose
+// equilibrium variance is μρb_k (physics.md §8) and which a smooth flow does not excite, so a
+// mean or laminar flow does not count as heat (the kinetic ⟨ρu²⟩/3 of
+// [`fluctlb_solvent_observables`] does count it); `mass`, the total fluid mass Σρa³. Either
+// may be NULL.
+//
+// # Safety
+// `h` live; each non-null pointer writable.
+int32_t fluctlb_solvent_fluid_stats(struct FluctlbSolvent *h,
+                                    double *thermal_kt,
+                                    double *mass);
+
+// Worker threads the engine runs on (its own pool, or rayon's global one when `threads` was
+// 0) into `*out`.
+//
+// # Safety
+// `h` live; `out` writable.
+int32_t fluctlb_solvent_threads(struct FluctlbSolvent *h, uint32_t *out);
+
+// Run the engine on `threads` worker threads from now on (0: rayon's global pool, all
+// cores), e.g. when the host's thread count changes between runs. Nothing changes on error.
+//
+// # Safety
+// `h` is a live handle.
+int32_t fluctlb_solvent_set_threads(struct FluctlbSolvent *h, uint32_t threads);
+
 #ifdef __cplusplus
 }  // extern "C"
 #endif  // __cplusplus

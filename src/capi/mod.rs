@@ -626,3 +626,116 @@ pub unsafe extern "C" fn fluctlb_solvent_load_state(
 pub extern "C" fn fluctlb_version() -> *const c_char {
     concat!(env!("CARGO_PKG_VERSION"), "\0").as_ptr().cast()
 }
+
+/// The most loaded node of `n` coupled particles at `x` (n×3, relative to the lower box
+/// corner; `friction`: n per-particle Γ or NULL for the global one): `*load` = max over nodes
+/// of Σ_i w_i Γ_i τ/(ρa³) (trilinear weights w_i; the explicit coupling is unstable above 2,
+/// see `Coupling::node_load`), `node` (3 values) that node's index, `*particles` the particles
+/// with weight on it. No side effect.
+///
+/// # Safety
+/// `h` live; `x` points to 3n values, `friction` is NULL or points to n; `load` and
+/// `particles` writable, `node` 3 writable values.
+#[no_mangle]
+pub unsafe extern "C" fn fluctlb_solvent_node_load(
+    h: *mut FluctlbSolvent,
+    n: usize,
+    x: *const f64,
+    friction: *const f64,
+    load: *mut f64,
+    node: *mut u64,
+    particles: *mut u64,
+) -> i32 {
+    with_handle(h, |s| {
+        let xs = rows("x", x, n)?;
+        let friction = if friction.is_null() {
+            None
+        } else {
+            Some(slice("friction", friction, n)?)
+        };
+        let l = slice_mut("load", load, 1)?;
+        let nd = slice_mut("node", node, 3)?;
+        let np = slice_mut("particles", particles, 1)?;
+        let r = s.host.coupling().node_load(&s.fluid, xs, friction)?;
+        l[0] = r.max;
+        for k in 0..3 {
+            nd[k] = r.node[k] as u64;
+        }
+        np[0] = r.particles as u64;
+        Ok(())
+    })
+}
+
+/// Fluid statistics: `thermal_kt`, the fluid temperature from the ghost modes (energy, MD
+/// units): k_BT = c_s² Σ_k ⟨δm_k²⟩ / (ρ Σ_k b_k) over the nine ghost modes k = 10..18, whose
+/// equilibrium variance is μρb_k (physics.md §8) and which a smooth flow does not excite, so a
+/// mean or laminar flow does not count as heat (the kinetic ⟨ρu²⟩/3 of
+/// [`fluctlb_solvent_observables`] does count it); `mass`, the total fluid mass Σρa³. Either
+/// may be NULL.
+///
+/// # Safety
+/// `h` live; each non-null pointer writable.
+#[no_mangle]
+pub unsafe extern "C" fn fluctlb_solvent_fluid_stats(
+    h: *mut FluctlbSolvent,
+    thermal_kt: *mut f64,
+    mass: *mut f64,
+) -> i32 {
+    with_handle(h, |s| {
+        let total = s.fluid.total_mass();
+        if !thermal_kt.is_null() {
+            use crate::lattice::d3q19::{B, CS2};
+            let rho = total / s.fluid.fluid_nodes() as f64;
+            let mv = s.fluid.mode_variances();
+            let measured: f64 = mv.measured[10..].iter().sum();
+            let b: f64 = B[10..].iter().sum();
+            let kt = s
+                .fluid
+                .lattice()
+                .units
+                .energy_from_lattice(CS2 * measured / (rho * b));
+            // SAFETY: non-null, writable by contract.
+            unsafe { *thermal_kt = kt };
+        }
+        if !mass.is_null() {
+            // SAFETY: as above.
+            unsafe { *mass = total };
+        }
+        Ok(())
+    })
+}
+
+/// Worker threads the engine runs on (its own pool, or rayon's global one when `threads` was
+/// 0) into `*out`.
+///
+/// # Safety
+/// `h` live; `out` writable.
+#[no_mangle]
+pub unsafe extern "C" fn fluctlb_solvent_threads(h: *mut FluctlbSolvent, out: *mut u32) -> i32 {
+    with_handle(h, |s| {
+        let o = slice_mut("out", out, 1)?;
+        o[0] = s.install(|_| rayon::current_num_threads()) as u32;
+        Ok(())
+    })
+}
+
+/// Run the engine on `threads` worker threads from now on (0: rayon's global pool, all
+/// cores), e.g. when the host's thread count changes between runs. Nothing changes on error.
+///
+/// # Safety
+/// `h` is a live handle.
+#[no_mangle]
+pub unsafe extern "C" fn fluctlb_solvent_set_threads(h: *mut FluctlbSolvent, threads: u32) -> i32 {
+    with_handle(h, |s| {
+        s.pool = match threads {
+            0 => None,
+            t => Some(
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(t as usize)
+                    .build()
+                    .map_err(|e| Error::param("threads", t, e.to_string()))?,
+            ),
+        };
+        Ok(())
+    })
+}

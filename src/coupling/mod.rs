@@ -43,6 +43,17 @@ pub const FRICTION_REFUSE: f64 = 2.0;
 /// Γτ/(ρa³) above which a warning says that the particle temperature will be off.
 pub const FRICTION_WARN: f64 = 0.3;
 
+/// The most loaded node of [`Coupling::node_load`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct NodeLoad {
+    /// max over nodes of Σ_i w_ic Γ_i τ/(ρa³).
+    pub max: f64,
+    /// That node's global (x, y, z) index; its centre is at (index + ½)·agrid.
+    pub node: [usize; 3],
+    /// Particles with a non-zero weight on it.
+    pub particles: usize,
+}
+
 /// Parameters of the coupling, MD units.
 #[derive(Clone, Debug, PartialEq)]
 pub struct CouplingParams {
@@ -487,6 +498,65 @@ impl Coupling {
             check_friction(&format!("friction[{i}]"), g, self.tau, self.rho_node)?;
         }
         Ok(())
+    }
+
+    /// The largest per-node coupling load L_c = Σ_i w_ic Γ_i τ/(ρa³) of particles at
+    /// `positions` (MD units, as [`Coupling::forces`] takes them; `friction` per particle or
+    /// the coupling's Γ). With all particles fixed, the explicit coupling relaxes the node
+    /// velocities by the matrix (τ/ρa³) Σ_i Γ_i w_i w_iᵀ per LB step, which is unstable when an
+    /// eigenvalue exceeds 2; L_c is its row sum, so max L_c bounds the largest eigenvalue
+    /// (Gershgorin) and equals it for particles sharing one node. One particle on a node gives
+    /// Γτ/(ρa³), the per-particle limit [`FRICTION_REFUSE`].
+    pub fn node_load(
+        &self,
+        fluid: &Fluid,
+        positions: &[[f64; 3]],
+        friction: Option<&[f64]>,
+    ) -> Result<NodeLoad> {
+        if let Some(g) = friction {
+            if g.len() != positions.len() {
+                return Err(Error::param(
+                    "friction",
+                    format!("length {}", g.len()),
+                    format!("must equal the number of positions {}", positions.len()),
+                ));
+            }
+        }
+        for (i, r) in positions.iter().enumerate() {
+            if r.iter().any(|x| !x.is_finite()) {
+                return Err(Error::param(
+                    format!("positions[{i}]"),
+                    format!("{r:?}"),
+                    "must be finite",
+                ));
+            }
+        }
+        self.check_inside_walls(fluid, positions)?;
+        let block = fluid.block();
+        let a = self.agrid;
+        let mut load = vec![0.0; block.len()];
+        let mut count = vec![0u32; block.len()];
+        for (i, r) in positions.iter().enumerate() {
+            let g = friction.map_or(self.params.friction, |f| f[i]);
+            let st = stencil(block, fluid.walls(), [r[0] / a, r[1] / a, r[2] / a]);
+            for c in 0..8 {
+                if st.weights[c] > 0.0 {
+                    load[st.nodes[c]] += st.weights[c] * g * self.tau / self.rho_node;
+                    count[st.nodes[c]] += 1;
+                }
+            }
+        }
+        let (node, &max) = load
+            .iter()
+            .enumerate()
+            .max_by(|x, y| x.1.total_cmp(y.1))
+            .unwrap_or((0, &0.0));
+        let xyz = block.coords(node);
+        Ok(NodeLoad {
+            max,
+            node: std::array::from_fn(|k| xyz[k] + block.offset[k]),
+            particles: count.get(node).map_or(0, |&c| c as usize),
+        })
     }
 
     /// (MD steps done, MD steps since the last LB step): the state a checkpoint keeps.

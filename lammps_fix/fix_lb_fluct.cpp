@@ -20,9 +20,11 @@
 #include "group.h"
 #include "modify.h"
 #include "update.h"
+#include "utils.h"
 
 #include "fluctlb.h"
 
+#include <algorithm>
 #include <cerrno>
 #include <climits>
 #include <cmath>
@@ -34,6 +36,23 @@ using namespace LAMMPS_NS;
 using namespace FixConst;
 
 static const char *FACES[6] = {"xlo", "xhi", "ylo", "yhi", "zlo", "zhi"};
+
+// The engine's limits on Γτ/(ρa³) (src/coupling/mod.rs FRICTION_REFUSE, FRICTION_WARN), here
+// applied to the per-node load Σ w_i Γ_i τ/(ρa³) of the atoms around a node.
+static const double LOAD_REFUSE = 2.0;
+static const double LOAD_WARN = 0.3;
+
+// Energy unit of each unit style, for messages about kT.
+static const char *energy_unit(const char *style)
+{
+  static const char *names[][2] = {{"lj", "epsilon"},       {"real", "kcal/mol"},
+                                   {"metal", "eV"},         {"si", "J"},
+                                   {"cgs", "erg"},          {"electron", "Hartree"},
+                                   {"micro", "pg um^2/us^2"}, {"nano", "ag nm^2/ns^2"}};
+  for (auto &n : names)
+    if (std::strcmp(style, n[0]) == 0) return n[1];
+  return "energy units";
+}
 
 FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
 {
@@ -90,7 +109,10 @@ FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
         case 1: tau = number(kw, s); break;
         case 2: p.density = number(kw, s); break;
         case 3: p.viscosity = number(kw, s); break;
-        case 4: p.kt = number(kw, s); break;
+        case 4:
+          p.kt = number(kw, s);
+          kt_arg = s;
+          break;
         case 5: p.friction = number(kw, s); break;
         case 6: p.seed = (uint64_t) integer(kw, s); break;
       }
@@ -157,7 +179,8 @@ FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
       i += 3;
     } else if (std::strcmp(kw, "threads") == 0) {
       need(i, 1, kw);
-      p.threads = (uint32_t) integer(kw, arg[i + 1]);
+      threads_arg = (uint32_t) integer(kw, arg[i + 1]);
+      threads_given = true;
       i += 2;
     } else {
       error->all(FLERR, "Fix lb/fluct: unknown keyword '{}'", kw);
@@ -200,6 +223,9 @@ FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
   p.tau = tau;
   p.dt = update->dt;
   p.kt = p.kt / mvv2e;
+  // Threads: `threads N`, else LAMMPS's OpenMP threads per rank (OMP_NUM_THREADS, -pk omp N).
+  p.threads = threads_given ? threads_arg : (uint32_t) std::max(comm->nthreads, 1);
+  threads_now = p.threads;
   for (int a = 0; a < 3; a++) p.force_density[a] *= ftm2v;
 
   // Per-type friction: unset types take the global value; index 0 holds the global one, so the
@@ -228,15 +254,28 @@ FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
       solvent = nullptr;
       error->one(FLERR, "Fix lb/fluct: cannot open output file {}", output_file);
     }
-    std::fprintf(out, "step,fluid_kT,fluid_px,fluid_py,fluid_pz,total_px,total_py,total_pz\n");
+    std::fprintf(out, "step,fluid_kT,fluid_px,fluid_py,fluid_pz,total_px,total_py,total_pz,"
+                      "fluid_mass\n");
+  }
+  if (comm->me == 0) {
+    uint32_t nt = 0;
+    check(fluctlb_solvent_threads(solvent, &nt), "threads");
+    utils::logmesg(lmp, "Fix lb/fluct: the fluid runs on {} thread(s) ({})\n", nt,
+                   threads_given ? "threads keyword" : "LAMMPS's OpenMP threads per rank");
   }
 
   restart_global = 1;
   vector_flag = 1;
-  size_vector = 7;
+  size_vector = 8;
   global_freq = 1;
   extvector = 0;
   nevery = 1;
+  // The scalar: energy the coupling took from the atoms (fix langevin tally yes): ecouple and
+  // econserve, or with fix_modify energy yes part of pe (then not in ecouple, see init()).
+  scalar_flag = 1;
+  extscalar = 1;
+  ecouple_flag = 1;
+  energy_global_flag = 1;
 }
 
 // (Re)create the engine from params and walls_; all parameter checks happen in the engine.
@@ -244,15 +283,46 @@ void FixLbFluct::create()
 {
   fluctlb_solvent_free(solvent);
   solvent = nullptr;
-  check(fluctlb_solvent_new(&params, &solvent), "creating the fluid");
+  if (fluctlb_solvent_new(&params, &solvent) != FLUCTLB_OK) create_failed("creating the fluid");
   for (auto &w : walls_) check(fluctlb_solvent_add_wall(solvent, w.face, w.v), FACES[w.face]);
   // The engine's warnings, one per line: each gets its own "WARNING:" line.
   const char *warn = fluctlb_solvent_warnings(solvent);
   if (!warn || !*warn || comm->me != 0) return;
   std::istringstream lines(warn);
   std::string line;
-  while (std::getline(lines, line))
-    if (!line.empty()) error->warning(FLERR, "Fix lb/fluct: {}", line);
+  // The body-force warning cannot know about atoms: here forces on coupled atoms held in place
+  // (fix spring, fix setforce, a tethered porous medium) may balance it.
+  const std::string unbounded = "force_density with no wall or solid to balance it";
+  while (std::getline(lines, line)) {
+    if (line.empty()) continue;
+    if (line.compare(0, unbounded.size(), unbounded) == 0)
+      line = "force_density with no wall or solid to balance it accelerates the fluid without "
+             "bound unless forces on the coupled atoms balance it (atoms held in place, e.g. by "
+             "fix spring or fix setforce); otherwise the run stops when the flow reaches Mach 1";
+    error->warning(FLERR, "Fix lb/fluct: {}", line);
+  }
+}
+
+// The engine refused the parameters. It names kT in the consistent units it got (kT/mvv2e):
+// say the value as written, with the unit style's energy unit and what a temperature means.
+void FixLbFluct::create_failed(const char *what)
+{
+  std::string msg = fluctlb_last_error(nullptr);
+  const std::string key = "invalid parameter kT = ";
+  size_t colon = msg.find(": ", key.size());
+  if (msg.compare(0, key.size(), key) == 0 && colon != std::string::npos) {
+    std::string unit = energy_unit(update->unit_style);
+    double t = std::strtod(kt_arg.c_str(), nullptr);
+    msg = fmt::format("invalid parameter kT = {} (units {}: an energy in {}; the fluid got "
+                      "kT/mvv2e = {} in mass*length^2/time^2){}",
+                      kt_arg, update->unit_style, unit, msg.substr(key.size(), colon - key.size()),
+                      msg.substr(colon));
+    if (std::strcmp(update->unit_style, "lj") != 0 && t > 0)
+      msg += fmt::format(". kT is an energy, not a temperature: for T = {} K use kT = {:.6g} "
+                         "(T * {} {}/K)",
+                         kt_arg, t * force->boltz, force->boltz, unit);
+  }
+  error->all(FLERR, "Fix lb/fluct ({}): {}", what, msg);
 }
 
 // What the grid made at creation cannot follow: a triclinic, 2d or shrink-wrapped box (here and
@@ -308,6 +378,10 @@ void FixLbFluct::init()
                  "fluid) with a group holding every atom to couple",
                  id, f->id);
   check_box();
+  check_masses();
+  set_threads();
+  // The coupling's energy goes into pe (fix_modify energy yes) or into ecouple, never both.
+  ecouple_flag = thermo_energy ? 0 : 1;
   // The grid is made once from the box: refuse fixes that change it during the run ...
   for (auto &f : modify->get_fix_list())
     if (f->box_change & ~BOX_CHANGE_DOMAIN)
@@ -340,6 +414,79 @@ void FixLbFluct::init()
                params.dt, update->dt);
   params.dt = update->dt;
   create();
+}
+
+// friction*dt/m < 2 for every coupled atom, else its velocity update is unstable (the native
+// MD's check): per type with per-type masses, per atom with per-atom masses.
+void FixLbFluct::check_masses()
+{
+  double dt = update->dt;
+  int *mask = atom->mask, *type = atom->type;
+  std::vector<char> seen(atom->ntypes + 1, 0);
+  for (int i = 0; i < atom->nlocal; i++) {
+    if (!(mask[i] & groupbit)) continue;
+    int t = type[i];
+    double g = per_type ? type_friction[t] : params.friction;
+    double m = atom->rmass ? atom->rmass[i] : atom->mass[t];
+    if (!atom->rmass && seen[t]) continue;
+    seen[t] = 1;
+    double r = g * dt / m;
+    if (!(r < 2.0)) {
+      std::string who = atom->rmass ? fmt::format("atom {} (type {}, per-atom mass {})",
+                                                  (long long) atom->tag[i], t, m)
+                                     : fmt::format("atom type {} (mass {})", t, m);
+      error->one(FLERR,
+                 "Fix lb/fluct: {} has friction*dt/mass = {} * {} / {} = {:.4g}, must be below "
+                 "2: its velocity update is unstable (lost atoms or a supersonic flow a few "
+                 "steps later); use a larger mass, a smaller friction or a smaller timestep",
+                 who, g, dt, m, r);
+    }
+  }
+}
+
+// LAMMPS's thread count may change between runs (package omp N): follow it unless `threads N`.
+void FixLbFluct::set_threads()
+{
+  if (threads_given) return;
+  uint32_t want = (uint32_t) std::max(comm->nthreads, 1);
+  if (want == threads_now) return;
+  check(fluctlb_solvent_set_threads(solvent, want), "threads");
+  threads_now = want;
+  if (comm->me == 0)
+    utils::logmesg(lmp, "Fix lb/fluct: the fluid runs on {} thread(s) (LAMMPS's OpenMP threads "
+                        "per rank)\n", want);
+}
+
+// Many atoms sharing a node: each may pass Γτ/(ρa³) < 2 while the node's load
+// Σ_i w_i Γ_i τ/(ρa³) (which bounds the coupling's relaxation rate per LB step) exceeds it.
+void FixLbFluct::check_node_load()
+{
+  double load = 0.0;
+  uint64_t node[3] = {0, 0, 0}, count = 0;
+  check(fluctlb_solvent_node_load(solvent, ids.size(), xs.data(), per_type ? fr.data() : nullptr,
+                                  &load, node, &count),
+        "setup");
+  if (load <= LOAD_WARN) return;
+  double at[3];
+  for (int a = 0; a < 3; a++) at[a] = domain->boxlo[a] + (node[a] + 0.5) * params.agrid;
+  std::string where = fmt::format(
+      "{} coupled atoms share the fluid node ({} {} {}) at ({} {} {}): their load "
+      "sum_i w_i*friction_i*tau/(density*agrid^3) = {:.3g} (w_i: trilinear weights)",
+      count, node[0], node[1], node[2], at[0], at[1], at[2], load);
+  if (load > LOAD_REFUSE)
+    error->all(FLERR,
+               "Fix lb/fluct: {} > {}: the explicit coupling is unstable there (the run blows "
+               "up); use a smaller friction or tau, a smaller agrid, or fewer atoms per node",
+               where, LOAD_REFUSE);
+  // Measured (README): heavy atoms on one node blow up from 1.8 at Boltzmann number 0.09
+  // (density dips raise the load per node mass), from 1.95 at 0.017.
+  if (!load_warned && comm->me == 0)
+    error->warning(FLERR, "Fix lb/fluct: {} > {}: temperatures near that node will deviate "
+                          "from kT{}", where, LOAD_WARN,
+                   load > 1.5 ? ", and it is close to the stability limit 2, which thermal "
+                                "density fluctuations lower (may blow up)"
+                              : "");
+  load_warned = true;
 }
 
 // Local atoms of the group: positions relative to the box corner, velocities, ids (tag - 1, so
@@ -387,6 +534,7 @@ void FixLbFluct::setup_pre_force(int /*vflag*/)
 {
   gather();
   if (atom->tag_enable == 0) error->all(FLERR, "Fix lb/fluct needs atom IDs (atom_modify id yes)");
+  check_node_load();
   check(fluctlb_solvent_last_forces(solvent, ids.size(), ids.data(), fs.data()),
         "setup");
   add_forces();
@@ -403,9 +551,9 @@ void FixLbFluct::post_force(int /*vflag*/)
   add_forces();
 }
 
-// fluid kT, fluid momentum (3), fluid + all atoms momentum (3); energy and momentum in the
-// unit style's units.
-void FixLbFluct::observables(double *v7)
+// fluid thermal kT (ghost modes: a mean or laminar flow is not heat), fluid momentum (3), fluid
+// + all atoms momentum (3), fluid mass; in the unit style's units.
+void FixLbFluct::observables(double *v8)
 {
   double **v = atom->v;
   int nlocal = atom->nlocal;
@@ -416,10 +564,19 @@ void FixLbFluct::observables(double *v7)
     for (int a = 0; a < 3; a++) vs[3 * i + a] = v[i][a];
   }
   double kt = 0.0;
-  check(fluctlb_solvent_observables(solvent, v7 + 1, &kt, nullptr, nullptr), "observables");
-  check(fluctlb_solvent_total_momentum(solvent, nlocal, ms.data(), vs.data(), 1, v7 + 4),
+  check(fluctlb_solvent_observables(solvent, v8 + 1, nullptr, nullptr, nullptr), "observables");
+  check(fluctlb_solvent_total_momentum(solvent, nlocal, ms.data(), vs.data(), 1, v8 + 4),
         "momentum");
-  v7[0] = kt * mvv2e;
+  check(fluctlb_solvent_fluid_stats(solvent, &kt, v8 + 7), "observables");
+  v8[0] = kt * mvv2e;
+}
+
+// Energy the coupling took from the atoms, as fix langevin's tally: the work Σ F·v dt with the
+// full-step v (exact for the half-step kinetic energy of velocity Verlet), less half the last
+// step's, so that ke + this is constant.
+double FixLbFluct::compute_scalar()
+{
+  return -(energy - 0.5 * energy_onestep * update->dt);
 }
 
 double FixLbFluct::compute_vector(int n)
@@ -435,12 +592,24 @@ double FixLbFluct::compute_vector(int n)
 void FixLbFluct::end_of_step()
 {
   vector_step = -1;
+  double **v = atom->v;
+  int *mask = atom->mask;
+  size_t k = 0;
+  energy_onestep = 0.0;
+  for (int i = 0; i < atom->nlocal && 3 * k < fs.size(); i++) {
+    if (!(mask[i] & groupbit)) continue;
+    for (int a = 0; a < 3; a++) energy_onestep += fs[3 * k + a] * v[i][a];
+    k++;
+  }
+  energy_onestep *= mvv2e;
+  energy += energy_onestep * update->dt;
   check(fluctlb_solvent_end_step(solvent), "end_of_step");
   if (!out || update->ntimestep % output_every != 0) return;
-  double v7[7];
-  observables(v7);
-  std::fprintf(out, "%lld,%.17g,%.17g,%.17g,%.17g,%.17g,%.17g,%.17g\n",
-               (long long) update->ntimestep, v7[0], v7[1], v7[2], v7[3], v7[4], v7[5], v7[6]);
+  double v8[8];
+  observables(v8);
+  std::fprintf(out, "%lld,%.17g,%.17g,%.17g,%.17g,%.17g,%.17g,%.17g,%.17g\n",
+               (long long) update->ntimestep, v8[0], v8[1], v8[2], v8[3], v8[4], v8[5], v8[6],
+               v8[7]);
   std::fflush(out);
 }
 

@@ -24,6 +24,7 @@ class FixLbFluct : public Fix {
   void setup_pre_force(int) override;
   void post_force(int) override;
   void end_of_step() override;
+  double compute_scalar() override;
   double compute_vector(int) override;
   void write_restart(FILE *) override;
   void restart(char *) override;
@@ -48,15 +49,26 @@ class FixLbFluct : public Fix {
   std::vector<double> type_friction;    // per atom type (index 1..ntypes), 0: the global one
   std::vector<double> fr;               // friction of the gathered atoms
   bool per_type = false;
-  double vector[7] = {0, 0, 0, 0, 0, 0, 0};
+  double vector[8] = {0, 0, 0, 0, 0, 0, 0, 0};
   bigint vector_step = -1;    // timestep at which vector was computed
+  std::string kt_arg;         // kT as the user wrote it (for messages)
+  uint32_t threads_arg = 0;   // `threads N` (0: not given, follow LAMMPS's thread count)
+  bool threads_given = false;
+  uint32_t threads_now = 0;    // what the engine was last told
+  bool load_warned = false;
+  double energy = 0.0;         // work of the coupling forces on the atoms so far (energy units)
+  double energy_onestep = 0.0;    // that of the last step, per dt
 
   void create();
   void check_box();
   void check(int status, const char *what);
   void gather();
   void add_forces();
-  void observables(double *v7);
+  void observables(double *v8);
+  void check_masses();
+  void check_node_load();
+  void set_threads();
+  [[noreturn]] void create_failed(const char *what);
 };
 
 }    // namespace LAMMPS_NS

@@ -423,7 +423,12 @@ def test_warnings_one_line_each(tmp_path):
     )
     assert r.returncode == 0, r.stdout + r.stderr
     lines = (r.stdout + r.stderr).splitlines()
-    ours = [i for i, t in enumerate(lines) if "Fix lb/fluct" in t]
+    # (The one info line, the fluid's thread count, is not a warning.)
+    ours = [
+        i
+        for i, t in enumerate(lines)
+        if "Fix lb/fluct" in t and "Fix lb/fluct: the fluid runs on" not in t
+    ]
     assert all(lines[i].startswith("WARNING: Fix lb/fluct: ") for i in ours), lines
     # The engine's lines have no continuation lines without the prefix.
     text = "\n".join(lines)
@@ -465,10 +470,10 @@ def test_walls_and_output(tmp_path):
         "fix w all wall/reflect zlo EDGE zhi EDGE\ntimestep 0.01\n"
         f"fix lb all lb/fluct {BASE} wall zlo wall zhi output 10 {out}\nrun 100"
     )
-    last = [lmp.extract_fix("lb", 0, 1, i) for i in range(7)]
+    last = [lmp.extract_fix("lb", 0, 1, i) for i in range(8)]
     lmp.close()
     rows = np.loadtxt(out, delimiter=",", skiprows=1)
-    assert rows.shape == (10, 8) and rows[-1, 0] == 100
+    assert rows.shape == (10, 9) and rows[-1, 0] == 100
     assert np.allclose(rows[-1, 1:], last, rtol=1e-15, atol=0)
 
 
@@ -731,3 +736,217 @@ def test_units_real_temperature_and_momentum():
     assert abs(mean - 300) < 4 * se
     assert abs(mean / 300 - 1) < 0.02
     lmp.close()
+
+
+def run_lmp(tmp_path, text, env=None, args=()):
+    """`lmp -in` on `text`; returns (returncode, stdout + stderr)."""
+    script = tmp_path / "in.test"
+    script.write_text(text)
+    r = subprocess.run(
+        [str(VENV_BIN / "lmp"), "-in", str(script), "-log", "none", *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+        env=env,
+    )
+    return r.returncode, r.stdout + r.stderr
+
+
+def test_mass_stability_refused_at_init():
+    """friction*dt/mass >= 2 is refused at init() per atom type, naming type, mass, friction,
+    dt and the ratio (it used to end as lost atoms or a supersonic flow steps later)."""
+    lmp = new_lammps()
+    lmp.commands_string(
+        "units lj\nregion b block 0 6 0 6 0 6\ncreate_box 2 b\nmass 1 1.0\nmass 2 0.02\n"
+        "create_atoms 1 random 5 1 NULL\ncreate_atoms 2 random 5 2 NULL\ntimestep 0.01\n"
+        f"fix nve all nve\nfix lb all lb/fluct {BASE}"
+    )
+    with pytest.raises(
+        Exception,
+        match=_re(
+            "atom type 2 (mass 0.02) has friction*dt/mass = 5 * 0.01 / 0.02 = 2.5, must be "
+            "below 2"
+        ),
+    ):
+        lmp.command("run 10")
+    lmp.close()
+    # Per-type friction counts: type 1 (friction 5, mass 0.5) passes, type 2 (190) not.
+    lmp = new_lammps()
+    lmp.commands_string(
+        "units lj\nregion b block 0 6 0 6 0 6\ncreate_box 2 b\nmass * 0.5\n"
+        "create_atoms 1 random 5 1 NULL\ncreate_atoms 2 random 5 2 NULL\ntimestep 0.01\n"
+        "fix nve all nve\nfix lb all lb/fluct agrid 1.0 tau 0.01 density 1.0 viscosity 2.0 "
+        "kT 1.0 friction 5.0 seed 1 friction_type 2 190"
+    )
+    with pytest.raises(
+        Exception,
+        match=_re(
+            "atom type 2 (mass 0.5) has friction*dt/mass = 190 * 0.01 / 0.5 = 3.8"
+        ),
+    ):
+        lmp.command("run 10")
+    lmp.close()
+
+
+def cluster(n, spread, friction, tmp=None):
+    """`n` atoms of mass 100 within `spread` of the node centre (3.5, 3.5, 3.5)."""
+    lmp = new_lammps()
+    lmp.commands_string(
+        "units lj\natom_style atomic\nregion b block 0 8 0 8 0 8\ncreate_box 1 b\n"
+        "mass 1 100.0\ntimestep 0.01\n"
+    )
+    rng = np.random.default_rng(1)
+    x = 3.5 + rng.uniform(-spread, spread, (n, 3))
+    lmp.create_atoms(n, list(range(1, n + 1)), [1] * n, x.ravel().tolist())
+    lmp.commands_string(
+        "fix nve all nve\nfix lb all lb/fluct agrid 1.0 tau 0.01 density 1.0 viscosity 1.0 "
+        f"kT 1.0 friction {friction} seed 1"
+    )
+    return lmp
+
+
+def test_node_load_refused_and_warned(tmp_path):
+    """27 atoms on one node each pass Γτ/(ρa³) = 0.1 < 2, but the node's load
+    Σ w Γτ/(ρa³) ≈ 2.7 > 2: refused at setup with the number and the node (it used to blow up:
+    measured, heavy atoms on one node are unstable from a load of 1.8–1.95, README). A load
+    between 0.3 and 2 runs with one WARNING."""
+    lmp = cluster(27, 0.02, 10.0)
+    with pytest.raises(Exception) as e:
+        lmp.command("run 10")
+    msg = str(e.value)
+    m = re.search(
+        r"(\d+) coupled atoms share the fluid node \(3 3 3\) at \(3.5 3.5 3.5\)", msg
+    )
+    assert m and int(m.group(1)) == 27, msg
+    load = float(re.search(r"= ([0-9.]+) \(w_i: trilinear weights\) > 2", msg).group(1))
+    assert 2.5 < load <= 2.7, msg
+    lmp.close()
+    # Eight atoms: load ≈ 0.8, a warning.
+    atoms = "\n".join(
+        f"create_atoms 1 single {3.5 + 0.01 * i} 3.5 3.5" for i in range(8)
+    )
+    rc, out = run_lmp(
+        tmp_path,
+        "units lj\nregion b block 0 8 0 8 0 8\ncreate_box 1 b\nmass 1 100.0\n"
+        f"{atoms}\ntimestep 0.01\nfix nve all nve\n"
+        "fix lb all lb/fluct agrid 1.0 tau 0.01 density 1.0 viscosity 1.0 kT 1.0 "
+        "friction 10.0 seed 1\nrun 20\nrun 20\n",
+    )
+    assert rc == 0, out
+    warn = [t for t in out.splitlines() if "share the fluid node" in t]
+    assert len(warn) == 1 and warn[0].startswith("WARNING: Fix lb/fluct: 8 coupled"), (
+        out
+    )
+    assert "> 0.3: temperatures near that node will deviate from kT" in warn[0]
+
+
+def test_thermal_kt_ignores_laminar_flow_and_fluid_mass():
+    """f_ID[1] is the fluid's thermal kT from the ghost modes (engine fluid_stats): a Couette
+    flow at kT = 0 (wall at 0.5) reads < 1e-6, where the kinetic ⟨ρu²⟩/3 it used to report
+    counts the flow (here 0.026; the issue's 0.076). f_ID[8] is the fluid mass ρV = 360.
+    The thermal reading at kT = 1 is checked in test_momentum_and_temperature."""
+    lmp = new_lammps()
+    lmp.commands_string(
+        "units lj\nboundary p p f\nregion b block 0 6 0 6 0 10\ncreate_box 1 b\nmass 1 1.0\n"
+        "create_atoms 1 random 10 1 NULL\ntimestep 0.01\nfix nve all nve\n"
+        "fix w all wall/reflect zlo EDGE zhi EDGE\n"
+        "fix lb all lb/fluct agrid 1.0 tau 0.01 density 1.0 viscosity 1.0 kT 0.0 "
+        "friction 1.0 seed 1 wall zlo wall zhi velocity 0.5 0 0\nrun 3000"
+    )
+    px = lmp.extract_fix("lb", 0, 1, 1)
+    assert px > 50  # the flow is there: mean u = px / 360 ≈ 0.24
+    assert abs(lmp.extract_fix("lb", 0, 1, 0)) < 1e-6
+    assert lmp.extract_fix("lb", 0, 1, 7) == pytest.approx(360.0, rel=1e-12)
+    lmp.close()
+
+
+@pytest.mark.parametrize("energy_yes", [False, True])
+def test_energy_tally(energy_yes):
+    """The fix's scalar is the energy the coupling took from the atoms (fix langevin tally
+    yes): in `ecouple` (econserve = etotal + ecouple conserved) or, with fix_modify energy yes,
+    in pe (etotal conserved). kT = 0, moving atoms in a fluid at rest lose nearly all their
+    kinetic energy; the tally is exact for the half-step kinetic energy, so the conserved sum
+    changes only by the last half-kick term (< 1e-3 of ke(0) here)."""
+    lmp = new_lammps()
+    lmp.commands_string(
+        "units lj\nregion b block 0 6 0 6 0 6\ncreate_box 1 b\nmass 1 1.0\n"
+        "create_atoms 1 random 30 1 NULL\nvelocity all create 1.0 3\ntimestep 0.01\n"
+        "pair_style zero 1.0\npair_coeff * *\nfix nve all nve\n"
+        "fix lb all lb/fluct agrid 1.0 tau 0.01 density 1.0 viscosity 1.0 kT 0.0 "
+        "friction 2.0 seed 1\n"
+        + ("fix_modify lb energy yes\n" if energy_yes else "")
+        + "thermo_style custom step ke pe etotal ecouple econserve f_lb\n"
+        + "thermo_modify norm no\nrun 0"
+    )
+    ke0 = lmp.get_thermo("ke")
+    conserved = "etotal" if energy_yes else "econserve"
+    c0 = lmp.get_thermo(conserved)
+    lmp.command("run 500")
+    ke, tally = lmp.get_thermo("ke"), lmp.extract_fix("lb", 0, 0)
+    assert ke < 0.1 * ke0
+    assert tally == pytest.approx(ke0 - ke, rel=1e-3)
+    assert abs(lmp.get_thermo(conserved) - c0) < 1e-3 * ke0
+    assert lmp.get_thermo("ecouple") == (0.0 if energy_yes else pytest.approx(tally))
+    lmp.close()
+
+
+def test_kt_as_temperature_message():
+    """`kT 300` in units real (a temperature where an energy belongs) is refused with the
+    value as written and the unit style, not the converted internal number."""
+    lmp = new_lammps()
+    lmp.commands_string(
+        "units real\nregion b block 0 16 0 16 0 16\ncreate_box 1 b\nmass 1 100.0\n"
+        "timestep 2.0"
+    )
+    with pytest.raises(Exception) as e:
+        lmp.command(
+            "fix lb all lb/fluct agrid 2.0 tau 10.0 density 0.6022 viscosity 0.06022 kT 300 "
+            "friction 0.048 seed 2"
+        )
+    msg = str(e.value)
+    assert "invalid parameter kT = 300 (units real: an energy in kcal/mol" in msg, msg
+    assert "for T = 300 K use kT = 0.596" in msg, msg
+    assert "Boltzmann number" in msg, msg
+    lmp.close()
+
+
+@pytest.mark.parametrize(
+    "env, args, fix_extra, want",
+    [
+        ({"OMP_NUM_THREADS": "1"}, [], "", "1 thread(s) (LAMMPS's OpenMP"),
+        ({"OMP_NUM_THREADS": "2"}, [], "", "2 thread(s) (LAMMPS's OpenMP"),
+        ({"OMP_NUM_THREADS": "1"}, ["-pk", "omp", "2"], "", "2 thread(s) (LAMMPS's"),
+        ({"OMP_NUM_THREADS": "2"}, [], " threads 1", "1 thread(s) (threads keyword)"),
+    ],
+    ids=["omp1", "omp2", "pk_omp2", "keyword"],
+)
+def test_threads_follow_lammps(tmp_path, env, args, fix_extra, want):
+    """The fluid runs on LAMMPS's OpenMP threads per rank (OMP_NUM_THREADS, -pk omp N) unless
+    `threads N` is given (it used to take every core whatever LAMMPS said); the fix says how
+    many the engine runs on."""
+    rc, out = run_lmp(
+        tmp_path,
+        "units lj\nregion b block 0 6 0 6 0 6\ncreate_box 1 b\nmass 1 1.0\n"
+        "create_atoms 1 random 10 1 NULL\ntimestep 0.01\nfix nve all nve\n"
+        f"fix lb all lb/fluct {BASE}{fix_extra}\nrun 10\n",
+        env={**os.environ, **env},
+        args=args,
+    )
+    assert rc == 0, out
+    assert f"Fix lb/fluct: the fluid runs on {want}" in out, out
+
+
+def test_force_density_warning_names_atom_balance(tmp_path):
+    """A body force with no wall warns, and says that forces on coupled atoms may balance it
+    (a tethered porous medium), as a single WARNING line."""
+    rc, out = run_lmp(
+        tmp_path,
+        "units lj\nregion b block 0 6 0 6 0 6\ncreate_box 1 b\nmass 1 1.0\n"
+        "create_atoms 1 random 10 1 NULL\ntimestep 0.01\nfix nve all nve\n"
+        f"fix lb all lb/fluct {BASE} force_density 1e-4 0 0\nrun 10\n",
+    )
+    assert rc == 0, out
+    (line,) = [t for t in out.splitlines() if "force_density with no wall" in t]
+    assert line.startswith("WARNING: Fix lb/fluct: ")
+    assert "unless forces on the coupled atoms balance it" in line

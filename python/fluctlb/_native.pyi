@@ -39,7 +39,9 @@ class Fluid:
     @property
     def pressure_tensor_raw(self) -> npt.NDArray[np.float64]: ...  # Σ n_i c_i c_i
     @property
-    def populations(self) -> npt.NDArray[np.float64]: ...  # (nx, ny, nz, 19), read-only copy
+    def populations(
+        self,
+    ) -> npt.NDArray[np.float64]: ...  # (nx, ny, nz, 19), read-only copy
     @populations.setter
     def populations(self, value: npt.NDArray[np.float64]) -> None: ...
     @property

@@ -6,10 +6,9 @@ stencil wrapped across the walls (u/U = 0.59 at x = 9.9, 0.41 at x = 0.1); now u
 the fluid's own compressibility error ~3e-7 (tolerance 2e-6, see tests/walls.rs).
 """
 
+import fluctlb
 import numpy as np
 import pytest
-
-import fluctlb
 
 
 def couette(u_wall=0.01):

@@ -14,6 +14,7 @@
 
 #include "atom.h"
 #include "comm.h"
+#include "compute.h"
 #include "domain.h"
 #include "error.h"
 #include "force.h"
@@ -264,9 +265,14 @@ FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
                    threads_given ? "threads keyword" : "LAMMPS's OpenMP threads per rank");
   }
 
+  // f_ID[9]: the coupled atoms' temperature as LAMMPS's own `compute temp` on the fix's group
+  // counts it (dof 3N − 3, less what fix rigid / shake constrain), as fix langevin and fix nvt do.
+  id_temp = std::string(id) + "_lb_temp";
+  modify->add_compute(fmt::format("{} {} temp", id_temp, group->names[igroup]));
+
   restart_global = 1;
   vector_flag = 1;
-  size_vector = 8;
+  size_vector = 9;
   global_freq = 1;
   extvector = 0;
   nevery = 1;
@@ -350,6 +356,7 @@ void FixLbFluct::check_box()
 
 FixLbFluct::~FixLbFluct()
 {
+  if (!id_temp.empty() && modify->get_compute_by_id(id_temp)) modify->delete_compute(id_temp);
   fluctlb_solvent_free(solvent);
   if (out) std::fclose(out);
 }
@@ -367,6 +374,9 @@ void FixLbFluct::check(int status, const char *what)
 
 void FixLbFluct::init()
 {
+  temperature = modify->get_compute_by_id(id_temp);
+  if (!temperature)
+    error->all(FLERR, "Fix lb/fluct: its temperature compute {} was deleted", id_temp);
   if (std::strcmp(update->integrate_style, "verlet") != 0)
     error->all(FLERR, "Fix lb/fluct needs run_style verlet (got {})", update->integrate_style);
   // One fluid per simulation: a second fix lb/fluct would be a second solvent in the same box
@@ -581,6 +591,12 @@ double FixLbFluct::compute_scalar()
 
 double FixLbFluct::compute_vector(int n)
 {
+  if (n == 8) {
+    if (!temperature) return 0.0;
+    // Computes outside thermo must be told the step (LAMMPS's rule for invoked computes).
+    if (temperature->invoked_scalar != update->ntimestep) return temperature->compute_scalar();
+    return temperature->scalar;
+  }
   if (vector_step != update->ntimestep) {
     observables(vector);
     vector_step = update->ntimestep;

@@ -50,6 +50,8 @@ class FixLbFluct : public Fix {
   std::vector<double> fr;               // friction of the gathered atoms
   bool per_type = false;
   double vector[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+  std::string id_temp;                 // internal `compute temp` of the fix's group (f_ID[9])
+  class Compute *temperature = nullptr;
   bigint vector_step = -1;    // timestep at which vector was computed
   std::string kt_arg;         // kT as the user wrote it (for messages)
   uint32_t threads_arg = 0;   // `threads N` (0: not given, follow LAMMPS's thread count)

@@ -950,3 +950,28 @@ def test_force_density_warning_names_atom_balance(tmp_path):
     (line,) = [t for t in out.splitlines() if "force_density with no wall" in t]
     assert line.startswith("WARNING: Fix lb/fluct: ")
     assert "unless forces on the coupled atoms balance it" in line
+
+
+def test_group_temperature_counts_dof_like_compute_temp():
+    """f_ID[9] is the coupled group's temperature with LAMMPS's own dof counting (an internal
+    `compute temp` on the fix's group): 3N - 3, less the 4*3 - 6 = 6 that fix rigid removes
+    from a 4-atom body. It must equal a user's `compute temp` on the same group to round-off,
+    and differ from the naive Σmv²/(3N k_B) (here by the factor (3N - 3 - 6)/(3N))."""
+    lmp = new_lammps()
+    lmp.commands_string(
+        "units lj\natom_style atomic\natom_modify map array\n"
+        "region b block 0 6 0 6 0 6\ncreate_box 1 b\nmass 1 1.0\n"
+        "create_atoms 1 single 2.0 2.0 2.0\ncreate_atoms 1 single 2.8 2.0 2.0\n"
+        "create_atoms 1 single 2.0 2.8 2.0\ncreate_atoms 1 single 2.0 2.0 2.8\n"
+        "group body id 1:4\ncreate_atoms 1 random 10 4 NULL\ngroup free id 5:14\n"
+        "pair_style zero 1.0\npair_coeff * *\nvelocity all create 1.0 5\ntimestep 0.01\n"
+        f"fix nve free nve\nfix body body rigid single\nfix lb all lb/fluct {BASE}\n"
+        "compute t all temp\nthermo_style custom step c_t f_lb[9]\nrun 20"
+    )
+    t_fix = lmp.extract_fix("lb", 0, 1, 8)
+    t_user = lmp.extract_compute("t", 0, 0)
+    assert t_fix == pytest.approx(t_user, rel=1e-12)
+    v = by_tag(lmp, "v")
+    naive = (v**2).sum() / (3 * 14)
+    assert t_fix == pytest.approx(naive * 42 / (42 - 3 - 6), rel=1e-9)
+    lmp.close()

@@ -292,16 +292,19 @@ impl FluctlbParams {
                 noise,
             },
         )?;
-        let pool = match self.threads {
-            0 => None,
-            t => Some(
-                rayon::ThreadPoolBuilder::new()
-                    .num_threads(t as usize)
-                    .build()
-                    .map_err(|e| Error::param("threads", t, e.to_string()))?,
-            ),
-        };
-        Ok((fluid, host, pool))
+        Ok((fluid, host, thread_pool(self.threads)?))
+    }
+}
+
+/// A private pool of `threads` threads (0: rayon's global pool, all cores).
+fn thread_pool(threads: u32) -> Result<Option<rayon::ThreadPool>> {
+    match threads {
+        0 => Ok(None),
+        t => rayon::ThreadPoolBuilder::new()
+            .num_threads(t as usize)
+            .build()
+            .map(Some)
+            .map_err(|e| Error::param("threads", t, e.to_string())),
     }
 }
 
@@ -826,15 +829,7 @@ pub unsafe extern "C" fn fluctlb_solvent_threads(h: *mut FluctlbSolvent, out: *m
 #[no_mangle]
 pub unsafe extern "C" fn fluctlb_solvent_set_threads(h: *mut FluctlbSolvent, threads: u32) -> i32 {
     with_handle(h, |s| {
-        s.pool = match threads {
-            0 => None,
-            t => Some(
-                rayon::ThreadPoolBuilder::new()
-                    .num_threads(t as usize)
-                    .build()
-                    .map_err(|e| Error::param("threads", t, e.to_string()))?,
-            ),
-        };
+        s.pool = thread_pool(threads)?;
         Ok(())
     })
 }

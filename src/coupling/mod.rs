@@ -419,16 +419,7 @@ impl Coupling {
         fluid: &mut Fluid,
         positions: &[[f64; 3]],
     ) -> Result<Vec<[f64; 3]>> {
-        for (i, r) in positions.iter().enumerate() {
-            if r.iter().any(|x| !x.is_finite()) {
-                return Err(Error::param(
-                    format!("positions[{i}]"),
-                    format!("{r:?}"),
-                    "must be finite",
-                ));
-            }
-        }
-        self.check_inside_walls(fluid, positions)?;
+        self.check_positions(fluid, positions)?;
         let block = fluid.block().clone();
         let a = self.agrid;
         let stencils: Vec<Stencil> = positions
@@ -440,6 +431,21 @@ impl Coupling {
             .iter()
             .map(|st| interpolate(st, u_nodes).map(|u| u * self.u_from_lattice))
             .collect())
+    }
+
+    /// Positions finite and between the walls.
+    fn check_positions(&self, fluid: &Fluid, positions: &[[f64; 3]]) -> Result<()> {
+        if let Some(i) = positions
+            .iter()
+            .position(|r| r.iter().any(|x| !x.is_finite()))
+        {
+            return Err(Error::param(
+                format!("positions[{i}]"),
+                format!("{:?}", positions[i]),
+                "must be finite",
+            ));
+        }
+        self.check_inside_walls(fluid, positions)
     }
 
     /// On an axis with walls, particles must lie between them (0 ≤ r ≤ L).
@@ -524,16 +530,7 @@ impl Coupling {
                 ));
             }
         }
-        for (i, r) in positions.iter().enumerate() {
-            if r.iter().any(|x| !x.is_finite()) {
-                return Err(Error::param(
-                    format!("positions[{i}]"),
-                    format!("{r:?}"),
-                    "must be finite",
-                ));
-            }
-        }
-        self.check_inside_walls(fluid, positions)?;
+        self.check_positions(fluid, positions)?;
         let block = fluid.block();
         let a = self.agrid;
         let mut load = vec![0.0; block.len()];

@@ -406,23 +406,16 @@ def test_warnings_one_line_each(tmp_path):
     """Every warning of the fix is a LAMMPS "WARNING:" line: a wall on one face (the other is a
     wall at rest too) and the engine's warnings, one line each (here three: lattice viscosity
     0.005 < 0.01, Boltzmann number 0.17 > 0.1, friction*tau/(density*agrid^3) = 0.5 > 0.3)."""
-    script = tmp_path / "in.warn"
-    script.write_text(
+    rc, out = run_lmp(
+        tmp_path,
         "units lj\nboundary p p f\nregion b block 0 6 0 6 0 6\ncreate_box 1 b\nmass 1 1.0\n"
         "create_atoms 1 random 10 1 NULL\ntimestep 0.01\nfix nve all nve\n"
         "fix w all wall/reflect zlo EDGE zhi EDGE\n"
         "fix lb all lb/fluct agrid 1.0 tau 0.1 density 1.0 viscosity 0.05 kT 1.0 "
-        "friction 5.0 seed 1 wall zlo\nrun 20\n"
+        "friction 5.0 seed 1 wall zlo\nrun 20\n",
     )
-    r = subprocess.run(
-        [str(VENV_BIN / "lmp"), "-in", str(script), "-log", "none"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
-    )
-    assert r.returncode == 0, r.stdout + r.stderr
-    lines = (r.stdout + r.stderr).splitlines()
+    assert rc == 0, out
+    lines = out.splitlines()
     # (The one info line, the fluid's thread count, is not a warning.)
     ours = [
         i
@@ -439,7 +432,7 @@ def test_warnings_one_line_each(tmp_path):
         "WARNING: Fix lb/fluct: wall zlo without wall zhi: the fluid's zhi face is a wall "
         "at rest too" in text
     )
-    assert "Loop time" in r.stdout
+    assert "Loop time" in out
 
 
 def test_timestep_after_fix_and_change_during_run():
@@ -507,21 +500,14 @@ def test_two_ranks_refused(tmp_path):
 
 def test_lmp_finds_plugin_without_plugin_load(tmp_path):
     """`lmp -in` (the wheel's wrapper) loads the plugin from the lammps.plugins entry point."""
-    script = tmp_path / "in.one"
-    script.write_text(
+    rc, out = run_lmp(
+        tmp_path,
         "units lj\nregion b block 0 6 0 6 0 6\ncreate_box 1 b\nmass 1 1.0\n"
         "create_atoms 1 random 10 1 NULL\ntimestep 0.01\nfix nve all nve\n"
-        f"fix lb all lb/fluct {BASE}\nrun 20\n"
+        f"fix lb all lb/fluct {BASE}\nrun 20\n",
     )
-    r = subprocess.run(
-        [str(VENV_BIN / "lmp"), "-in", str(script), "-log", "none"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
-    )
-    assert r.returncode == 0, r.stdout + r.stderr
-    assert "Loop time" in r.stdout
+    assert rc == 0, out
+    assert "Loop time" in out
 
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "lammps"

@@ -12,7 +12,7 @@ VENV  := .venv
 PY    := $(VENV)/bin/python
 
 .PHONY: all build run run-fluid test test-rust test-long python plugin openmm-force header header-check \
-	bench-lammps bench-openmm test-python lint smoke bench clean
+	bench-lammps bench-openmm raspberry-temperature test-python lint smoke bench clean
 
 all: build
 
@@ -99,6 +99,10 @@ bench: build
 # Steps/s of LAMMPS alone, LAMMPS + fix lb/fluct and the engine alone (10^3, 10^4 atoms, 32^3).
 bench-lammps: plugin
 	$(PY) examples/lammps/bench_fix.py
+
+# Temperature of a rigid raspberry colloid vs the per-node coupling load (~15 min; not in make test).
+raspberry-temperature: plugin
+	$(PY) examples/lammps/raspberry_temperature.py
 
 # Steps/s of OpenMM alone and with fluctlb.openmm.LBForce, and of the fluid alone (CPU platform).
 bench-openmm: openmm-force

@@ -12,14 +12,16 @@ M<V^2>/3 = kT (1 - M/(M + M_f)) (equipartition under a fixed total momentum); th
 kT_trans divided by that factor, so both columns should read 1.
 
 Control parameter: the per-node load sum_i w_i(node) Gamma_i tau/(rho a^3) (w_i the trilinear
-weights of bead i, nodes at (j + 1/2) a, as the engine's stencil), its maximum and its mean
-over the nodes touched, at the start and averaged over 64 random placements of the body.
+weights of bead i, nodes at (j + 1/2) a, as the engine's stencil): its maximum and its mean over
+the nodes touched at the start, and the gain lambda (largest eigenvalue of the node-node
+coupling matrix, see node_load) averaged over 64 random placements of the body.
 
-Every run has the same bead Gamma dt/m = 0.25 (m = 4 Gamma dt), so the particle side of the
-discretisation is the same everywhere and only the fluid side (the load) changes.
+Every run has the same bead Gamma dt/m (0.25 unless --gamma-dt-over-m; m = Gamma dt / that), so
+the particle side of the discretisation is the same everywhere and only the load changes.
+Results and discussion: README.md ("Dense raspberries") and docs/physics.md.
 
-    .venv/bin/python examples/lammps/raspberry_temperature.py          # the scan, ~15 min
-    .venv/bin/python examples/lammps/raspberry_temperature.py --quick  # smoke run, ~30 s
+    .venv/bin/python examples/lammps/raspberry_temperature.py          # the scan, ~12 min on 2 cores
+    .venv/bin/python examples/lammps/raspberry_temperature.py --quick  # smoke run, ~10 s
 """
 
 import argparse
@@ -40,7 +42,7 @@ ETA = 10.0  # lattice viscosity eta tau/(rho a^2) = 0.1
 GAMMA_DT_OVER_M = 0.25
 
 # (surface beads per a^2, Gamma tau/(rho a^3)): density scan at 0.145, friction scan at 4.8,
-# and two cross points with about the same load from a different mix.
+# and cross points with about the same load from a different mix.
 FULL = [
     (0.5, 0.145),
     (1.0, 0.145),
@@ -51,6 +53,8 @@ FULL = [
     (4.8, 0.4),
     (2.0, 0.4),
     (1.0, 0.4),
+    (0.5, 0.4),
+    (1.0, 0.05),
 ]
 QUICK = [(0.5, 0.145), (4.8, 0.145)]
 
@@ -198,7 +202,7 @@ def run_case(density, load, steps, equil, every, seed, threads, gdm=GAMMA_DT_OVE
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--quick", action="store_true", help="smoke run (~30 s)")
+    p.add_argument("--quick", action="store_true", help="smoke run (~10 s)")
     p.add_argument("--steps", type=int, help="production MD steps per case")
     p.add_argument("--threads", type=int, default=1, help="engine threads")
     p.add_argument("--seed", type=int, default=7)

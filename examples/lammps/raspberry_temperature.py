@@ -127,7 +127,9 @@ def block_mean(series, blocks=20):
     return m.mean(), m.std(ddof=1) / np.sqrt(blocks)
 
 
-def run_case(density, load, steps, equil, every, seed, threads, gdm=GAMMA_DT_OVER_M):
+def run_case(
+    density, load, steps, equil, every, seed, threads, gdm=GAMMA_DT_OVER_M, eta=ETA
+):
     import fluctlb.lammps as fl
 
     n = round(density * 4 * np.pi * RADIUS**2)
@@ -139,7 +141,7 @@ def run_case(density, load, steps, equil, every, seed, threads, gdm=GAMMA_DT_OVE
     avg_max, avg_mean, avg_lam = placement_average(n, load, np.random.default_rng(seed))
 
     lbfix = (
-        f"fix lb colloid lb/fluct agrid 1.0 tau {TAU} density {RHO} viscosity {ETA} kT 1.0 "
+        f"fix lb colloid lb/fluct agrid 1.0 tau {TAU} density {RHO} viscosity {eta} kT 1.0 "
         f"friction {gamma} seed {seed} threads {threads}"
     )
     tmp = tempfile.TemporaryDirectory()
@@ -212,6 +214,9 @@ def main():
         help="DENSITY:LOAD,... (beads/a^2 : Gamma tau/rho a^3) instead of the scan",
     )
     p.add_argument("--gamma-dt-over-m", type=float, default=GAMMA_DT_OVER_M, dest="gdm")
+    p.add_argument(
+        "--viscosity", type=float, default=ETA, help="dynamic viscosity (LJ units)"
+    )
     args = p.parse_args()
     quick = args.quick or os.environ.get("QUICK") == "1"
     cases = QUICK if quick else FULL
@@ -221,7 +226,7 @@ def main():
     equil = 500 if quick else 5000
     rows = []
     print(
-        f"box {BOX}^3, R = {RADIUS} a, tau = dt = {DT}, eta tau/(rho a^2) = {ETA * TAU}, "
+        f"box {BOX}^3, R = {RADIUS} a, tau = dt = {DT}, eta tau/(rho a^2) = {args.viscosity * TAU}, "
         f"Gamma dt/m = {args.gdm}, {steps} steps per case"
     )
     hdr = (

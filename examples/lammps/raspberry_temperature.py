@@ -20,7 +20,7 @@ Every run has the same bead Gamma dt/m (0.25 unless --gamma-dt-over-m; m = Gamma
 the particle side of the discretisation is the same everywhere and only the load changes.
 Results and discussion: README.md ("Dense raspberries") and docs/physics.md.
 
-    .venv/bin/python examples/lammps/raspberry_temperature.py          # the scan, ~12 min on 2 cores
+    .venv/bin/python examples/lammps/raspberry_temperature.py          # the scan, ~14 min on 2 cores
     .venv/bin/python examples/lammps/raspberry_temperature.py --quick  # smoke run, ~10 s
 """
 
@@ -238,7 +238,15 @@ def main():
         t0 = time.time()
         try:
             r = run_case(
-                density, load, steps, equil, 10, args.seed, args.threads, args.gdm
+                density,
+                load,
+                steps,
+                equil,
+                10,
+                args.seed,
+                args.threads,
+                gdm=args.gdm,
+                eta=args.viscosity,
             )
         except Exception as e:  # noqa: BLE001 (an unstable case is a result too)
             print(f"{density:9.2f} {'':4} {load:7.3f} failed: {e}", flush=True)

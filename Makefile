@@ -2,6 +2,8 @@
 #   make run    build (release), set up .venv, run the flagship example (tracers + VACF plot)
 #   make test   build, then every test and the lint checks
 #   make bench  MLUPS table against the measured copy-bandwidth bound
+#   make bench-peers  fluctlb bench against lbmpy 2.0's generated kernels, interleaved in one run
+#               (own environment target/peers-venv; QUICK=1: 32^3, 1 thread, 0.5 s; not in make test)
 #   make lint   rustfmt, clippy and rustdoc (warnings are errors), ruff, C header drift
 #   make plugin the LAMMPS plugin (fix lb/fluct), installed into .venv
 #   make openmm-force  the compiled part of fluctlb.openmm.LBForce, installed into .venv
@@ -12,7 +14,7 @@ VENV  := .venv
 PY    := $(VENV)/bin/python
 
 .PHONY: all build run run-fluid test test-rust test-long python plugin openmm-force header header-check \
-	bench-lammps bench-openmm test-python lint smoke bench clean
+	bench-lammps bench-openmm bench-peers test-python lint smoke bench clean
 
 all: build
 
@@ -95,6 +97,16 @@ lint: $(VENV)/.installed header-check
 
 bench: build
 	$(BIN) bench --size 32 --size 64 --size 128 --threads 1 --threads 2
+
+# fluctlb bench and lbmpy 2.0 / pystencils 2.0 D3Q19 kernels (SRT, MRT, fluctuating MRT; f64 and
+# f32) at 64^3 and 128^3 on 1 and 2 threads, best of three interleaved rounds, with the ratio.
+PEERS_VENV := target/peers-venv
+$(PEERS_VENV)/.installed: examples/bench/requirements-peers.txt
+	python3 -m venv $(PEERS_VENV)
+	$(PEERS_VENV)/bin/pip install --quiet --disable-pip-version-check -r $<
+	touch $@
+bench-peers: build $(PEERS_VENV)/.installed
+	$(PEERS_VENV)/bin/python examples/bench/peers.py --fluctlb $(BIN) $(if $(filter 1,$(QUICK)),--quick)
 
 # Steps/s of LAMMPS alone, LAMMPS + fix lb/fluct and the engine alone (10^3, 10^4 atoms, 32^3).
 bench-lammps: plugin

@@ -223,7 +223,10 @@ def best_segment(grids, fn, kw, seconds):
 
 
 def check_thermal(fn, dtype, stencil, weights, n=16, equil=300, samples=200, every=5):
-    """<u_a^2> rho / kT per component on a periodic n^3 box; SE from 10 blocks in time."""
+    """rho <u_a^2> / kT (equipartition: 1) per component on a periodic n^3 box.
+
+    SE from 10 blocks in time (the samples are correlated); verdict |mean - 1| < 3 SE.
+    """
     g = Grids(n, dtype, weights)
     kw = kernel_kw("fluct")
     g.step(fn, equil, kw, periodic=True)
@@ -272,9 +275,8 @@ def main():
     dtypes = ["float64", "float32"]
     funcs, stencil = build_kernels(dtypes, args.cache)
     weights = np.array([float(w) for w in get_weights(stencil)])
-    thermal = all(
-        check_thermal(funcs[("fluct", d)], d, stencil, weights) for d in dtypes
-    )
+    checks = [check_thermal(funcs[("fluct", d)], d, stencil, weights) for d in dtypes]
+    thermal = all(checks)
     gomp = ctypes.CDLL("libgomp.so.1")  # the OpenMP runtime the kernels run on
 
     head = (

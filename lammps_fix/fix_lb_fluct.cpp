@@ -42,6 +42,9 @@ static const char *FACES[6] = {"xlo", "xhi", "ylo", "yhi", "zlo", "zhi"};
 // applied to the per-node load Σ w_i Γ_i τ/(ρa³) of the atoms around a node.
 static const double LOAD_REFUSE = 2.0;
 static const double LOAD_WARN = 0.3;
+// Several atoms on one node (a rigid raspberry): measured -2 to -3 % in kT from a load of 0.15
+// (README, "Dense raspberries"; examples/lammps/raspberry_temperature.py).
+static const double LOAD_WARN_SHARED = 0.15;
 
 // Energy unit of each unit style, for messages about kT.
 static const char *energy_unit(const char *style)
@@ -476,7 +479,8 @@ void FixLbFluct::check_node_load()
   check(fluctlb_solvent_node_load(solvent, ids.size(), xs.data(), per_type ? fr.data() : nullptr,
                                   &load, node, &count),
         "setup");
-  if (load <= LOAD_WARN) return;
+  const double warn_at = count > 1 ? LOAD_WARN_SHARED : LOAD_WARN;
+  if (load <= warn_at) return;
   double at[3];
   for (int a = 0; a < 3; a++) at[a] = domain->boxlo[a] + (node[a] + 0.5) * params.agrid;
   std::string where = fmt::format(
@@ -492,7 +496,11 @@ void FixLbFluct::check_node_load()
   // (density dips raise the load per node mass), from 1.95 at 0.017.
   if (!load_warned && comm->me == 0)
     error->warning(FLERR, "Fix lb/fluct: {} > {}: temperatures near that node will deviate "
-                          "from kT{}", where, LOAD_WARN,
+                          "from kT{}{}", where, warn_at,
+                   count > 1 ? " (a body coupled this densely, e.g. a raspberry colloid, runs "
+                               "cold: measured -2 to -3 % at a load of 0.15, -7 % at 1.2; "
+                               "README, \"Dense raspberries\")"
+                             : "",
                    load > 1.5 ? ", and it is close to the stability limit 2, which thermal "
                                 "density fluctuations lower (may blow up)"
                               : "");

@@ -796,7 +796,7 @@ def test_node_load_refused_and_warned(tmp_path):
     """27 atoms on one node each pass Γτ/(ρa³) = 0.1 < 2, but the node's load
     Σ w Γτ/(ρa³) ≈ 2.7 > 2: refused at setup with the number and the node (it used to blow up:
     measured, heavy atoms on one node are unstable from a load of 1.8–1.95, README). A load
-    between 0.3 and 2 runs with one WARNING."""
+    between 0.15 (several atoms on the node) or 0.3 (one) and 2 runs with one WARNING."""
     lmp = cluster(27, 0.02, 10.0)
     with pytest.raises(Exception) as e:
         lmp.command("run 10")
@@ -824,7 +824,20 @@ def test_node_load_refused_and_warned(tmp_path):
     assert len(warn) == 1 and warn[0].startswith("WARNING: Fix lb/fluct: 8 coupled"), (
         out
     )
-    assert "> 0.3: temperatures near that node will deviate from kT" in warn[0]
+    assert "> 0.15: temperatures near that node will deviate from kT" in warn[0]
+    assert "runs cold" in warn[0]
+    # Two atoms sharing a node at a load of 0.2: below the one-particle warning (0.3) but in
+    # the regime where densely coupled bodies run cold (README, "Dense raspberries"): warned.
+    rc, out = run_lmp(
+        tmp_path,
+        "units lj\nregion b block 0 8 0 8 0 8\ncreate_box 1 b\nmass 1 100.0\n"
+        "create_atoms 1 single 3.5 3.5 3.5\ncreate_atoms 1 single 3.5 3.5 3.5\n"
+        "timestep 0.01\nfix nve all nve\n"
+        "fix lb all lb/fluct agrid 1.0 tau 0.01 density 1.0 viscosity 1.0 kT 1.0 "
+        "friction 10.0 seed 1\nrun 20\n",
+    )
+    assert rc == 0, out
+    assert "WARNING: Fix lb/fluct: 2 coupled atoms share" in out and "runs cold" in out, out
 
 
 def test_thermal_kt_ignores_laminar_flow_and_fluid_mass():

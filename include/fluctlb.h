@@ -250,6 +250,17 @@ int32_t fluctlb_solvent_threads(struct FluctlbSolvent *h, uint32_t *out);
 // `h` is a live handle.
 int32_t fluctlb_solvent_set_threads(struct FluctlbSolvent *h, uint32_t threads);
 
+// The effective friction of a point particle for this solvent's fluid and coupling
+// parameters (`fluctlb::coupling::effective_friction`, README "Effective friction"; takes
+// ~1–5 s): `out[0]` g averaged over positions in the lattice cell, `out[1]`/`out[2]` its
+// smallest/largest value over the sampled positions, `out[3]` Γ_eff in an infinite box,
+// `out[4]` Γ_eff in a periodic cube of edge `box_l` (MD length; NaN if `box_l` ≤ 0). No side
+// effect on the solvent.
+//
+// # Safety
+// `h` live; `out` points to 5 writable values.
+int32_t fluctlb_solvent_effective_friction(struct FluctlbSolvent *h, double box_l, double *out);
+
 #ifdef __cplusplus
 }  // extern "C"
 #endif  // __cplusplus

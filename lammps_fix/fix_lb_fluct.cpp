@@ -186,6 +186,13 @@ FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
       threads_arg = (uint32_t) integer(kw, arg[i + 1]);
       threads_given = true;
       i += 2;
+    } else if (std::strcmp(kw, "effective_friction") == 0) {
+      need(i, 1, kw);
+      if (std::strcmp(arg[i + 1], "yes") == 0) want_friction = true;
+      else if (std::strcmp(arg[i + 1], "no") == 0) want_friction = false;
+      else error->all(FLERR, "Fix lb/fluct: effective_friction must be yes or no, got '{}'",
+                      arg[i + 1]);
+      i += 2;
     } else {
       error->all(FLERR, "Fix lb/fluct: unknown keyword '{}'", kw);
     }
@@ -261,6 +268,22 @@ FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
     std::fprintf(out, "step,fluid_kT,fluid_px,fluid_py,fluid_pz,total_px,total_py,total_pz,"
                       "fluid_mass\n");
   }
+  if (want_friction) {
+    // g and Γ_eff of a point atom for these parameters (engine measurement, ~1–5 s), in the
+    // vector as f_ID[10] (Γ_eff in this box, Hasimoto's correction for a cube of the mean
+    // edge) and f_ID[11] (g).
+    double o[5];
+    double edge = std::cbrt(domain->prd[0] * domain->prd[1] * domain->prd[2]);
+    check(fluctlb_solvent_effective_friction(solvent, edge, o), "effective_friction");
+    friction_g = o[0];
+    friction_box = o[4];
+    if (comm->me == 0)
+      utils::logmesg(lmp, "Fix lb/fluct: effective friction of a point atom: g = {:.4g} "
+                          "({:.4g} to {:.4g} over the lattice cell), Gamma_eff = {:.6g} in an "
+                          "infinite box, {:.6g} in this box (f_ID[10]; 1/Gamma_eff = "
+                          "1/friction + 1/(g viscosity agrid) - 2.837/(6 pi viscosity L))\n",
+                     o[0], o[1], o[2], o[3], o[4]);
+  }
   if (comm->me == 0) {
     uint32_t nt = 0;
     check(fluctlb_solvent_threads(solvent, &nt), "threads");
@@ -275,7 +298,7 @@ FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
 
   restart_global = 1;
   vector_flag = 1;
-  size_vector = 9;
+  size_vector = 11;
   global_freq = 1;
   extvector = 0;
   nevery = 1;
@@ -599,6 +622,8 @@ double FixLbFluct::compute_scalar()
 
 double FixLbFluct::compute_vector(int n)
 {
+  if (n == 9) return friction_box;
+  if (n == 10) return friction_g;
   if (n == 8) {
     if (!temperature) return 0.0;
     // Computes outside thermo must be told the step (LAMMPS's rule for invoked computes).

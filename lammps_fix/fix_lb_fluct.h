@@ -52,6 +52,8 @@ class FixLbFluct : public Fix {
   double vector[8] = {0, 0, 0, 0, 0, 0, 0, 0};
   std::string id_temp;                 // internal `compute temp` of the fix's group (f_ID[9])
   class Compute *temperature = nullptr;
+  bool want_friction = false;          // `effective_friction yes`
+  double friction_g = 0.0, friction_box = 0.0;    // f_ID[11], f_ID[10] (0 unless asked)
   bigint vector_step = -1;    // timestep at which vector was computed
   std::string kt_arg;         // kT as the user wrote it (for messages)
   uint32_t threads_arg = 0;   // `threads N` (0: not given, follow LAMMPS's thread count)

@@ -833,3 +833,38 @@ pub unsafe extern "C" fn fluctlb_solvent_set_threads(h: *mut FluctlbSolvent, thr
         Ok(())
     })
 }
+
+/// The effective friction of a point particle for this solvent's fluid and coupling
+/// parameters (`fluctlb::coupling::effective_friction`, README "Effective friction"; takes
+/// ~1–5 s): `out[0]` g averaged over positions in the lattice cell, `out[1]`/`out[2]` its
+/// smallest/largest value over the sampled positions, `out[3]` Γ_eff in an infinite box,
+/// `out[4]` Γ_eff in a periodic cube of edge `box_l` (MD length; NaN if `box_l` ≤ 0). No side
+/// effect on the solvent.
+///
+/// # Safety
+/// `h` live; `out` points to 5 writable values.
+#[no_mangle]
+pub unsafe extern "C" fn fluctlb_solvent_effective_friction(
+    h: *mut FluctlbSolvent,
+    box_l: f64,
+    out: *mut f64,
+) -> i32 {
+    with_handle(h, |s| {
+        let o = slice_mut("out", out, 5)?;
+        let e = crate::coupling::effective_friction(
+            s.fluid.params(),
+            s.host.coupling().params(),
+            crate::coupling::FrictionScan::default(),
+        )?;
+        o[0] = e.g_mean;
+        o[1] = e.g_min;
+        o[2] = e.g_max;
+        o[3] = e.gamma_eff;
+        o[4] = if box_l > 0.0 {
+            e.gamma_eff_in_box(box_l)
+        } else {
+            f64::NAN
+        };
+        Ok(())
+    })
+}

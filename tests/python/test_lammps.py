@@ -837,7 +837,9 @@ def test_node_load_refused_and_warned(tmp_path):
         "friction 10.0 seed 1\nrun 20\n",
     )
     assert rc == 0, out
-    assert "WARNING: Fix lb/fluct: 2 coupled atoms share" in out and "runs cold" in out, out
+    assert (
+        "WARNING: Fix lb/fluct: 2 coupled atoms share" in out and "runs cold" in out
+    ), out
 
 
 def test_thermal_kt_ignores_laminar_flow_and_fluid_mass():
@@ -974,3 +976,24 @@ def test_group_temperature_counts_dof_like_compute_temp():
     naive = (v**2).sum() / (3 * 14)
     assert t_fix == pytest.approx(naive * 42 / (42 - 3 - 6), rel=1e-9)
     lmp.close()
+
+
+def test_effective_friction_keyword():
+    """`effective_friction yes` runs the engine's measurement (README, "Effective friction")
+    for the fix's parameters: f_ID[11] is g and f_ID[10] Γ_eff in this box, the same numbers
+    as fluctlb.effective_friction (one computation, so to round-off); g at lattice ν = 2·0.01
+    = 0.02 lies above the ν = 0.04 value 17.2 (g falls with ν)."""
+    lmp = new_lammps()
+    lmp.commands_string(
+        "units lj\nregion b block 0 6 0 6 0 6\ncreate_box 1 b\nmass 1 1.0\n"
+        "create_atoms 1 random 5 1 NULL\ntimestep 0.01\nfix nve all nve\n"
+        f"fix lb all lb/fluct {BASE} effective_friction yes\nrun 0"
+    )
+    g, gamma_box = lmp.extract_fix("lb", 0, 1, 10), lmp.extract_fix("lb", 0, 1, 9)
+    lmp.close()
+    want = fluctlb.effective_friction(
+        5.0, agrid=1.0, tau=0.01, density=1.0, viscosity=2.0, dt=0.01, box_l=6.0
+    )
+    assert g == pytest.approx(want["g"], rel=1e-12)
+    assert gamma_box == pytest.approx(want["gamma_eff_box"], rel=1e-12)
+    assert g > 17.2

@@ -656,6 +656,31 @@ mod tests {
         }
     }
 
+    /// The AVX-512 Philox and Box–Muller give the scalar numbers bit for bit (where the CPU
+    /// has AVX-512; the portable path is checked above).
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn avx512_lanes_match_scalar() {
+        if !crate::fluid::simd::KernelVariant::Avx512.available() {
+            return;
+        }
+        for kind in [NoiseKind::Gaussian, NoiseKind::Uniform] {
+            for index0 in [0u64, 977, (1u64 << 32) - 3] {
+                let mut out = vec![0.0; 16 * 8];
+                // SAFETY: AVX-512F/DQ checked above.
+                unsafe {
+                    sixteen_x8_on::<true>(kind, (99, Stream::Fluid, 12), index0, 16, &mut out, 8)
+                };
+                for l in 0..8 {
+                    let r = sixteen(kind, 99, Stream::Fluid, 12, index0 + l as u64);
+                    for k in 0..16 {
+                        assert_eq!(out[k * 8 + l].to_bits(), r[k].to_bits(), "{kind:?} {k} {l}");
+                    }
+                }
+            }
+        }
+    }
+
     fn first(seed: u64, stream: Stream, step: u64, index: u64) -> f64 {
         uniform_unit(block(seed, stream, step, index, 0)[0])
     }

@@ -1,7 +1,9 @@
 //! Arithmetic over a small fixed batch of nodes ("lanes"), so that one generic collision serves
 //! the scalar slow paths (`f64`) and the kernel (`Lanes`, eight nodes at once). Every operation
-//! on `Lanes` is a plain loop over eight values, which LLVM turns into one vector instruction;
-//! the loop vectoriser alone does not vectorise a 19-population collision.
+//! on `Lanes` is a plain loop over eight values, which LLVM turns into vector instructions of
+//! the width the kernel variant enables ([`KernelVariant`]: one zmm register with AVX-512, two
+//! ymm with AVX2, four xmm on the baseline); the loop vectoriser alone does not vectorise a
+//! 19-population collision.
 
 use std::ops::{Add, Mul, Neg, Sub};
 

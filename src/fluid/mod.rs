@@ -27,7 +27,7 @@ use crate::rng::{self, Stream};
 use boundaries::{Face, LinkTable, Source, Walls};
 use collision::{collide, Relaxation, NOISY};
 pub use params::{FluidParams, GhostModes, LatticeParams};
-use simd::{KernelVariant, Lanes, LANES};
+use simd::{KernelVariant, LaneVec, Lanes, LANES};
 
 /// A fluctuating lattice Boltzmann fluid on one block of a periodic lattice.
 pub struct Fluid {
@@ -1171,7 +1171,7 @@ fn row_portable<const THERMAL: bool>(
     diag: &mut [f64],
 ) -> StepStats {
     // SAFETY: no optional instructions.
-    unsafe { row_body::<THERMAL, false>(fl, yz, io, out, diag) }
+    unsafe { row_body::<THERMAL, false, Lanes>(fl, yz, io, out, diag) }
 }
 
 /// # Safety
@@ -1186,7 +1186,7 @@ unsafe fn row_avx2<const THERMAL: bool>(
     diag: &mut [f64],
 ) -> StepStats {
     // SAFETY: no AVX-512.
-    unsafe { row_body::<THERMAL, false>(fl, yz, io, out, diag) }
+    unsafe { row_body::<THERMAL, false, Lanes>(fl, yz, io, out, diag) }
 }
 
 /// # Safety
@@ -1201,13 +1201,13 @@ unsafe fn row_avx512<const THERMAL: bool>(
     diag: &mut [f64],
 ) -> StepStats {
     // SAFETY: forwarded from the caller.
-    unsafe { row_body::<THERMAL, true>(fl, yz, io, out, diag) }
+    unsafe { row_body::<THERMAL, true, simd::Lanes512>(fl, yz, io, out, diag) }
 }
 
 /// # Safety
 /// With `AVX512`, the CPU must support AVX-512F/DQ.
 #[inline(always)]
-unsafe fn row_body<const THERMAL: bool, const AVX512: bool>(
+unsafe fn row_body<const THERMAL: bool, const AVX512: bool, L: LaneVec>(
     fl: &Fluid,
     [y, z]: [usize; 2],
     io: &mut RowIo,
@@ -1218,7 +1218,7 @@ unsafe fn row_body<const THERMAL: bool, const AVX512: bool>(
         // SAFETY: forwarded from the caller.
         unsafe { fl.fill_noise::<AVX512>(y, z, io.noise) };
     }
-    collide_row::<THERMAL>(fl, io, out, diag)
+    collide_row::<THERMAL, L>(fl, io, out, diag)
 }
 
 /// Collide one row into `out` (19 rows of nx, direction-major); returns its extremes (solid
@@ -1227,7 +1227,7 @@ unsafe fn row_body<const THERMAL: bool, const AVX512: bool>(
 /// Nodes are collided LANES at a time with the generic collision on [`Lanes`], which compiles
 /// to vector instructions; ρ and u² go to row buffers and are reduced afterwards.
 #[inline(always)]
-fn collide_row<const THERMAL: bool>(
+fn collide_row<const THERMAL: bool, L: LaneVec>(
     fl: &Fluid,
     io: &RowIo,
     out: &mut [f64],
@@ -1240,10 +1240,10 @@ fn collide_row<const THERMAL: bool>(
     // Full batches of LANES nodes, then the remainder one node at a time.
     let full = nx - nx % LANES;
     for x in (0..full).step_by(LANES) {
-        let n: [Lanes; Q] = per_direction!(|i: usize| Lanes::load(io.rows[i], x + io.off[i]));
-        let f: [Lanes; 3] = [0, 1, 2].map(|a| Lanes::load(io.force[a], x) + Lanes::splat(body[a]));
+        let n: [L; Q] = per_direction!(|i: usize| L::load(io.rows[i], x + io.off[i]));
+        let f: [L; 3] = [0, 1, 2].map(|a| L::load(io.force[a], x) + L::splat(body[a]));
         let (post, rho, u2) = if THERMAL {
-            let r: [Lanes; NOISY] = per_noisy_mode!(|k: usize| Lanes::load(io.noise, k * nx + x));
+            let r: [L; NOISY] = per_noisy_mode!(|k: usize| L::load(io.noise, k * nx + x));
             collide(&n, f, &rel, Some(&r))
         } else {
             collide(&n, f, &rel, None)

@@ -195,6 +195,106 @@ impl KernelVariant {
     }
 }
 
+/// Loads and stores of a batch of [`LANES`] nodes.
+pub trait LaneVec: Real {
+    fn load(s: &[f64], at: usize) -> Self;
+    fn store(self, s: &mut [f64], at: usize);
+}
+
+impl LaneVec for Lanes {
+    #[inline(always)]
+    fn load(s: &[f64], at: usize) -> Self {
+        Lanes::load(s, at)
+    }
+    #[inline(always)]
+    fn store(self, s: &mut [f64], at: usize) {
+        Lanes::store(self, s, at)
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[derive(Clone, Copy, Debug)]
+#[repr(transparent)]
+pub struct Lanes512(std::arch::x86_64::__m512d);
+
+#[cfg(target_arch = "x86_64")]
+mod imp512 {
+    use super::{LaneVec, Lanes512 as Lanes, Real, LANES};
+    use std::arch::x86_64::*;
+    use std::ops::{Add, Mul, Neg, Sub};
+
+    impl Add for Lanes {
+        type Output = Lanes;
+        #[inline(always)]
+        fn add(self, o: Lanes) -> Lanes {
+            // SAFETY (all intrinsics in this module): `Lanes512` is only used inside the
+            // AVX-512 kernel variant, entered after the CPU was checked.
+            Lanes(unsafe { _mm512_add_pd(self.0, o.0) })
+        }
+    }
+    impl Sub for Lanes {
+        type Output = Lanes;
+        #[inline(always)]
+        fn sub(self, o: Lanes) -> Lanes {
+            Lanes(unsafe { _mm512_sub_pd(self.0, o.0) })
+        }
+    }
+    impl Mul for Lanes {
+        type Output = Lanes;
+        #[inline(always)]
+        fn mul(self, o: Lanes) -> Lanes {
+            Lanes(unsafe { _mm512_mul_pd(self.0, o.0) })
+        }
+    }
+    impl Mul<f64> for Lanes {
+        type Output = Lanes;
+        #[inline(always)]
+        fn mul(self, o: f64) -> Lanes {
+            Lanes(unsafe { _mm512_mul_pd(self.0, _mm512_set1_pd(o)) })
+        }
+    }
+    impl Neg for Lanes {
+        type Output = Lanes;
+        #[inline(always)]
+        fn neg(self) -> Lanes {
+            let sign = unsafe { _mm512_set1_epi64(i64::MIN) };
+            Lanes(unsafe {
+                _mm512_castsi512_pd(_mm512_xor_si512(_mm512_castpd_si512(self.0), sign))
+            })
+        }
+    }
+    impl Real for Lanes {
+        #[inline(always)]
+        fn splat(v: f64) -> Lanes {
+            Lanes(unsafe { _mm512_set1_pd(v) })
+        }
+        #[inline(always)]
+        fn sqrt(self) -> Lanes {
+            Lanes(unsafe { _mm512_sqrt_pd(self.0) })
+        }
+        #[inline(always)]
+        fn recip(self) -> Lanes {
+            Lanes(unsafe { _mm512_div_pd(_mm512_set1_pd(1.0), self.0) })
+        }
+    }
+    impl LaneVec for Lanes {
+        /// Load eight consecutive values starting at `at`.
+        #[inline(always)]
+        fn load(s: &[f64], at: usize) -> Lanes {
+            let s = &s[at..at + LANES];
+            // SAFETY: `s` holds exactly LANES values; unaligned load.
+            Lanes(unsafe { _mm512_loadu_pd(s.as_ptr()) })
+        }
+        /// Store eight consecutive values starting at `at`.
+        #[inline(always)]
+        fn store(self, s: &mut [f64], at: usize) {
+            let s = &mut s[at..at + LANES];
+            // SAFETY: `s` holds exactly LANES values; unaligned store.
+            unsafe { _mm512_storeu_pd(s.as_mut_ptr(), self.0) }
+        }
+    }
+}
+
 impl Real for Lanes {
     #[inline(always)]
     fn splat(v: f64) -> Self {

@@ -635,6 +635,17 @@ def test_friction_per_type():
     lmp.close()
 
 
+# Four atoms as one rigid body (ids 1-4, group body) and ten free ones (group free).
+RIGID_BODY = (
+    "units lj\natom_style atomic\natom_modify map array\n"
+    "region b block 0 6 0 6 0 6\ncreate_box 1 b\nmass 1 1.0\n"
+    "create_atoms 1 single 2.0 2.0 2.0\ncreate_atoms 1 single 2.8 2.0 2.0\n"
+    "create_atoms 1 single 2.0 2.8 2.0\ncreate_atoms 1 single 2.0 2.0 2.8\n"
+    "group body id 1:4\ncreate_atoms 1 random 10 4 NULL\ngroup free id 5:14\n"
+    "pair_style zero 1.0\npair_coeff * *\nvelocity all create 1.0 5\ntimestep 0.01\n"
+)
+
+
 @pytest.mark.parametrize("rigid_first", [True, False])
 def test_fix_rigid_in_either_order(rigid_first):
     """A rigid body (fix rigid) coupled through the fix: the run, including the half kick
@@ -644,15 +655,7 @@ def test_fix_rigid_in_either_order(rigid_first):
 
     def run(first):
         lmp = new_lammps()
-        lmp.commands_string(
-            "units lj\natom_style atomic\natom_modify map array\n"
-            "region b block 0 6 0 6 0 6\ncreate_box 1 b\nmass 1 1.0\n"
-            "create_atoms 1 single 2.0 2.0 2.0\ncreate_atoms 1 single 2.8 2.0 2.0\n"
-            "create_atoms 1 single 2.0 2.8 2.0\ncreate_atoms 1 single 2.0 2.0 2.8\n"
-            "group body id 1:4\ncreate_atoms 1 random 10 4 NULL\ngroup free id 5:14\n"
-            "pair_style zero 1.0\npair_coeff * *\nvelocity all create 1.0 5\ntimestep 0.01\n"
-            "fix nve free nve\n"
-        )
+        lmp.commands_string(RIGID_BODY + "fix nve free nve\n")
         rigid = "fix body body rigid single"
         lb = f"fix lb all lb/fluct {BASE}"
         for c in [rigid, lb] if first else [lb, rigid]:
@@ -960,13 +963,8 @@ def test_group_temperature_counts_dof_like_compute_temp():
     and differ from the naive Σmv²/(3N k_B) (here by the factor (3N - 3 - 6)/(3N))."""
     lmp = new_lammps()
     lmp.commands_string(
-        "units lj\natom_style atomic\natom_modify map array\n"
-        "region b block 0 6 0 6 0 6\ncreate_box 1 b\nmass 1 1.0\n"
-        "create_atoms 1 single 2.0 2.0 2.0\ncreate_atoms 1 single 2.8 2.0 2.0\n"
-        "create_atoms 1 single 2.0 2.8 2.0\ncreate_atoms 1 single 2.0 2.0 2.8\n"
-        "group body id 1:4\ncreate_atoms 1 random 10 4 NULL\ngroup free id 5:14\n"
-        "pair_style zero 1.0\npair_coeff * *\nvelocity all create 1.0 5\ntimestep 0.01\n"
-        f"fix nve free nve\nfix body body rigid single\nfix lb all lb/fluct {BASE}\n"
+        RIGID_BODY
+        + f"fix nve free nve\nfix body body rigid single\nfix lb all lb/fluct {BASE}\n"
         "compute t all temp\nthermo_style custom step c_t f_lb[9]\nrun 20"
     )
     t_fix = lmp.extract_fix("lb", 0, 1, 8)

@@ -714,24 +714,76 @@ impl Fluid {
         std::array::from_fn(|a| (j[a] + 0.5 * (body[a] + last(a))) * inv)
     }
 
-    /// The dynamic state, for [`crate::io::state`].
+    /// The dynamic state, for [`crate::io::state`], node-major in global node order
+    /// x + nx (y + ny z): 19 post-collision populations per node, 3 force components per node.
     pub(crate) fn state(&self) -> crate::io::state::FluidState {
+        let [nx, ny, nz] = self.block.shape;
+        let nodes = nx * ny * nz;
+        let mut populations = vec![0.0; Q * nodes];
+        for (row, chunk) in self.f.chunks_exact(Q * nx).enumerate() {
+            for i in 0..Q {
+                for x in 0..nx {
+                    populations[(row * nx + x) * Q + i] = chunk[i * nx + x];
+                }
+            }
+        }
+        let fields = |ff: &Option<Vec<f64>>| {
+            ff.as_ref().map(|ff| {
+                let mut out = vec![0.0; 3 * nodes];
+                for z in 0..nz {
+                    for a in 0..3 {
+                        for y in 0..ny {
+                            for x in 0..nx {
+                                out[((z * ny + y) * nx + x) * 3 + a] =
+                                    ff[((z * 3 + a) * ny + y) * nx + x];
+                            }
+                        }
+                    }
+                }
+                out
+            })
+        };
         crate::io::state::FluidState {
             shape: self.block.shape,
             steps: self.steps_done,
-            populations: self.f.clone(),
-            force_field: self.force_field.clone(),
-            last_force_field: self.last_force_field.clone(),
+            boundary_momentum: self.boundary_momentum,
+            populations,
+            force_field: fields(&self.force_field),
+            last_force_field: fields(&self.last_force_field),
         }
     }
 
     /// Restore a state taken by [`Fluid::state`] from a fluid of the same shape.
     pub(crate) fn set_state(&mut self, s: crate::io::state::FluidState) {
         debug_assert_eq!(s.shape, self.block.shape);
-        self.f = s.populations;
-        self.force_field = s.force_field;
-        self.last_force_field = s.last_force_field;
+        let [nx, ny, nz] = self.block.shape;
+        for (row, chunk) in self.f.chunks_exact_mut(Q * nx).enumerate() {
+            for i in 0..Q {
+                for x in 0..nx {
+                    chunk[i * nx + x] = s.populations[(row * nx + x) * Q + i];
+                }
+            }
+        }
+        let fields = |ff: Option<Vec<f64>>| {
+            ff.map(|ff| {
+                let mut out = vec![0.0; ff.len()];
+                for z in 0..nz {
+                    for a in 0..3 {
+                        for y in 0..ny {
+                            for x in 0..nx {
+                                out[((z * 3 + a) * ny + y) * nx + x] =
+                                    ff[((z * ny + y) * nx + x) * 3 + a];
+                            }
+                        }
+                    }
+                }
+                out
+            })
+        };
+        self.force_field = fields(s.force_field);
+        self.last_force_field = fields(s.last_force_field);
         self.steps_done = s.steps;
+        self.boundary_momentum = s.boundary_momentum;
         self.velocity_epoch += 1;
     }
 

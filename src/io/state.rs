@@ -1,21 +1,31 @@
 //! Save and restore the dynamic state of a run: the fluid's populations and force fields, its
-//! step count, and the host coupling's step bookkeeping and last forces, so that a restored
-//! run continues bitwise (checkpoints of OpenMM and LAMMPS runs). The configuration (parameters,
-//! walls) is not stored: the run is rebuilt with the same parameters, then the state loaded;
-//! the shape and the MD/LB step ratio are checked.
+//! step count and wall momentum, and the host coupling's step bookkeeping and last forces, so
+//! that a restored run continues bitwise (checkpoints of OpenMM and LAMMPS runs). The run is
+//! rebuilt with the same parameters, then the state loaded; the file carries the fluid's
+//! parameters and walls, and a state is refused, changing nothing, where any of them differs.
 //!
-//! Format (little-endian): b"FLUCTLBS", u32 version, u64 nx ny nz, u64 steps, f64 × 19·nodes
-//! populations, two optional f64 × 3·nodes force fields (u8 flag), then an optional host part.
+//! Format version 2 (little-endian): b"FLUCTLBS", u32 version, u64 total length in bytes, the
+//! parameters (u64 nx ny nz; f64 agrid, tau, density, viscosity, bulk viscosity, kT; u64 seed;
+//! f64 × 3 force density; u8 ghost modes, u8 noise; per face u8 flag + f64 × 3 velocity; u64
+//! solid-node count and FNV-1a hash of the mask), u64 steps, f64 × 3 boundary momentum, the
+//! populations (u64 count + f64 × 19·nodes), two optional force fields (u8 flag, u64 count +
+//! f64 × 3·nodes), an optional host part, and a FNV-1a 64 checksum of everything before it.
+//! Populations are post-collision, node-major in global node order x + nx (y + ny z)
+//! (19 per node); force fields node-major too (3 per node). Files are written atomically.
 
 use std::fs::File;
-use std::io::{BufReader, BufWriter, Read, Write};
-use std::path::Path;
+use std::io::Write;
+use std::path::{Path, PathBuf};
 
 use crate::coupling::HostCoupling;
 use crate::error::{Error, Result};
-use crate::fluid::Fluid;
+use crate::fluid::{Fluid, GhostModes};
+use crate::rng::NoiseKind;
 
 const MAGIC: &[u8; 8] = b"FLUCTLBS";
+const VERSION: u32 = 2;
+/// Magic, version and total length.
+const PREFIX: usize = 8 + 4 + 8;
 
 /// The I/O error of `path`, for `map_err`.
 fn io_error(path: &Path) -> impl Fn(std::io::Error) -> Error + '_ {
@@ -24,12 +34,13 @@ fn io_error(path: &Path) -> impl Fn(std::io::Error) -> Error + '_ {
         source,
     }
 }
-const VERSION: u32 = 1;
 
-/// The dynamic state of a fluid, as moved in and out by [`save`] and [`load`].
+/// The dynamic state of a fluid, as moved in and out by [`save`] and [`load`]; arrays in
+/// global node order (see the module docs).
 pub(crate) struct FluidState {
     pub shape: [usize; 3],
     pub steps: u64,
+    pub boundary_momentum: [f64; 3],
     pub populations: Vec<f64>,
     pub force_field: Option<Vec<f64>>,
     pub last_force_field: Option<Vec<f64>>,
@@ -46,30 +57,164 @@ pub(crate) struct HostState {
     pub forces: Vec<[f64; 3]>,
 }
 
-struct W<'a, T: Write> {
-    w: T,
-    path: &'a Path,
+/// FNV-1a, 64 bit.
+fn fnv1a(bytes: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for &b in bytes {
+        h ^= u64::from(b);
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    h
 }
 
-impl<T: Write> W<'_, T> {
-    fn bytes(&mut self, b: &[u8]) -> Result<()> {
-        self.w.write_all(b).map_err(io_error(self.path))
-    }
-    fn u64(&mut self, v: u64) -> Result<()> {
-        self.bytes(&v.to_le_bytes())
-    }
-    fn f64s(&mut self, v: &[f64]) -> Result<()> {
-        self.u64(v.len() as u64)?;
-        let mut buf = Vec::with_capacity(8 * v.len());
-        for x in v {
-            buf.extend_from_slice(&x.to_le_bytes());
+/// The parameters a state belongs to, as stored in the file.
+#[derive(PartialEq)]
+struct Header {
+    shape: [u64; 3],
+    agrid: f64,
+    tau: f64,
+    density: f64,
+    viscosity: f64,
+    bulk_viscosity: f64,
+    kt: f64,
+    seed: u64,
+    force_density: [f64; 3],
+    ghost_modes: u8,
+    noise: u8,
+    faces: [Option<[f64; 3]>; 6],
+    solid_count: u64,
+    solid_hash: u64,
+}
+
+impl Header {
+    fn of(fluid: &Fluid) -> Header {
+        let p = fluid.params();
+        let solid = &fluid.walls().solid;
+        let mask: Vec<u8> = solid.iter().map(|&s| s as u8).collect();
+        Header {
+            shape: fluid.shape().map(|n| n as u64),
+            agrid: p.agrid,
+            tau: p.tau,
+            density: p.density,
+            viscosity: p.viscosity,
+            bulk_viscosity: p.bulk_viscosity.unwrap_or(p.viscosity),
+            kt: p.kt,
+            seed: p.seed,
+            force_density: p.force_density,
+            ghost_modes: match p.ghost_modes {
+                GhostModes::Zero => 0,
+                GhostModes::Trt => 1,
+            },
+            noise: match p.noise {
+                NoiseKind::Gaussian => 0,
+                NoiseKind::Uniform => 1,
+            },
+            faces: fluid.walls().faces,
+            solid_count: solid.iter().filter(|&&s| s).count() as u64,
+            // An empty mask and an all-fluid mask are the same geometry.
+            solid_hash: if solid.iter().any(|&s| s) {
+                fnv1a(&mask)
+            } else {
+                0
+            },
         }
-        self.bytes(&buf)
     }
-    fn opt_f64s(&mut self, v: Option<&[f64]>) -> Result<()> {
+
+    /// The first difference between a checkpoint's header (`self`) and the fluid's, as
+    /// "checkpoint has X, this fluid has Y".
+    fn difference(&self, fluid: &Header) -> Option<String> {
+        let f = |a: f64, b: f64, name: &str| {
+            (a.to_bits() != b.to_bits()).then(|| format!("{name} = {a}, this fluid {name} = {b}"))
+        };
+        let face = |v: Option<[f64; 3]>| match v {
+            None => "no wall".to_string(),
+            Some(u) => format!("a wall moving at {u:?}"),
+        };
+        let names = ["zero", "trt"];
+        let noises = ["gaussian", "uniform"];
+        let name = |t: &[&str], i: u8| t.get(i as usize).copied().unwrap_or("?").to_string();
+        let what = if self.shape != fluid.shape {
+            Some(format!(
+                "shape {:?}, the fluid has {:?}",
+                self.shape, fluid.shape
+            ))
+        } else if let Some(d) = f(self.agrid, fluid.agrid, "agrid")
+            .or_else(|| f(self.tau, fluid.tau, "tau"))
+            .or_else(|| f(self.density, fluid.density, "density"))
+            .or_else(|| f(self.viscosity, fluid.viscosity, "viscosity"))
+            .or_else(|| f(self.bulk_viscosity, fluid.bulk_viscosity, "bulk_viscosity"))
+            .or_else(|| f(self.kt, fluid.kt, "kT"))
+        {
+            Some(d)
+        } else if self.seed != fluid.seed {
+            Some(format!(
+                "seed = {}, this fluid seed = {}",
+                self.seed, fluid.seed
+            ))
+        } else if let Some(d) = (0..3).find_map(|a| {
+            let n = format!("force_density[{}]", ["x", "y", "z"][a]);
+            f(self.force_density[a], fluid.force_density[a], &n)
+        }) {
+            Some(d)
+        } else if self.ghost_modes != fluid.ghost_modes {
+            Some(format!(
+                "ghost_modes = {}, this fluid ghost_modes = {}",
+                name(&names, self.ghost_modes),
+                name(&names, fluid.ghost_modes)
+            ))
+        } else if self.noise != fluid.noise {
+            Some(format!(
+                "noise = {}, this fluid noise = {}",
+                name(&noises, self.noise),
+                name(&noises, fluid.noise)
+            ))
+        } else if let Some(i) = (0..6).find(|&i| {
+            self.faces[i].map(|u| u.map(f64::to_bits))
+                != fluid.faces[i].map(|u| u.map(f64::to_bits))
+        }) {
+            let n = crate::fluid::boundaries::Face::ALL[i].name();
+            Some(format!(
+                "{} at face {n}, this fluid has {}",
+                face(self.faces[i]),
+                face(fluid.faces[i])
+            ))
+        } else if (self.solid_count, self.solid_hash) != (fluid.solid_count, fluid.solid_hash) {
+            Some(format!(
+                "a solid mask of {} nodes (hash {:016x}), this fluid has {} (hash {:016x})",
+                self.solid_count, self.solid_hash, fluid.solid_count, fluid.solid_hash
+            ))
+        } else {
+            None
+        };
+        what.map(|w| format!("checkpoint has {w}"))
+    }
+}
+
+/// Little-endian writer into memory.
+#[derive(Default)]
+struct W(Vec<u8>);
+
+impl W {
+    fn bytes(&mut self, b: &[u8]) {
+        self.0.extend_from_slice(b);
+    }
+    fn u64(&mut self, v: u64) {
+        self.bytes(&v.to_le_bytes());
+    }
+    fn f64(&mut self, v: f64) {
+        self.bytes(&v.to_le_bytes());
+    }
+    fn f64s(&mut self, v: &[f64]) {
+        self.u64(v.len() as u64);
+        self.0.reserve(8 * v.len());
+        for x in v {
+            self.f64(*x);
+        }
+    }
+    fn opt_f64s(&mut self, v: Option<&[f64]>) {
         match v {
             Some(v) => {
-                self.bytes(&[1])?;
+                self.bytes(&[1]);
                 self.f64s(v)
             }
             None => self.bytes(&[0]),
@@ -77,176 +222,348 @@ impl<T: Write> W<'_, T> {
     }
 }
 
-struct R<'a, T: Read> {
-    r: T,
+/// Little-endian reader of a verified byte slice (structure errors are real inconsistencies).
+struct R<'a> {
+    b: &'a [u8],
+    pos: usize,
     path: &'a Path,
-    /// Bytes read so far and the size of the file, for the "truncated" message.
-    pos: u64,
-    total: u64,
 }
 
-impl<T: Read> R<'_, T> {
-    /// Refuse a read of `n` more bytes that the file does not hold (before allocating them).
-    fn need(&self, n: u64) -> Result<()> {
-        let end = self.pos.saturating_add(n);
-        if end > self.total {
-            return Err(Error::Io {
-                path: self.path.display().to_string(),
-                source: std::io::Error::new(
-                    std::io::ErrorKind::UnexpectedEof,
-                    format!(
-                        "truncated: expected at least {end} bytes, the file has {}",
-                        self.total
-                    ),
-                ),
-            });
+impl R<'_> {
+    fn take(&mut self, n: usize) -> Result<&[u8]> {
+        if n > self.b.len() - self.pos {
+            return Err(bad(
+                self.path,
+                format!("a record runs past the end at byte {}", self.pos),
+            ));
         }
-        Ok(())
+        let s = &self.b[self.pos..self.pos + n];
+        self.pos += n;
+        Ok(s)
     }
-    fn fill(&mut self, b: &mut [u8]) -> Result<()> {
-        self.need(b.len() as u64)?;
-        self.r.read_exact(b).map_err(io_error(self.path))?;
-        self.pos += b.len() as u64;
-        Ok(())
-    }
-    fn bytes<const N: usize>(&mut self) -> Result<[u8; N]> {
-        let mut b = [0u8; N];
-        self.fill(&mut b)?;
-        Ok(b)
+    fn u8(&mut self) -> Result<u8> {
+        Ok(self.take(1)?[0])
     }
     fn u64(&mut self) -> Result<u64> {
-        Ok(u64::from_le_bytes(self.bytes()?))
+        Ok(u64::from_le_bytes(
+            self.take(8)?.try_into().expect("8 bytes"),
+        ))
     }
-    fn flag(&mut self) -> Result<bool> {
-        Ok(self.bytes::<1>()?[0] != 0)
+    fn f64(&mut self) -> Result<f64> {
+        Ok(f64::from_bits(self.u64()?))
     }
     fn f64s(&mut self, expect: usize) -> Result<Vec<f64>> {
-        let n = self.u64()? as usize;
-        if n != expect {
-            return Err(self.bad(format!(
-                "an array of {n} values where {expect} were expected"
-            )));
+        let n = self.u64()?;
+        if n != expect as u64 {
+            return Err(bad(
+                self.path,
+                format!("an array of {n} values where {expect} were expected"),
+            ));
         }
-        self.need(8 * n as u64)?;
-        let mut buf = vec![0u8; 8 * n];
-        self.fill(&mut buf)?;
-        Ok(buf
+        Ok(self
+            .take(8 * expect)?
             .chunks_exact(8)
             .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")))
             .collect())
     }
     fn opt_f64s(&mut self, expect: usize) -> Result<Option<Vec<f64>>> {
-        if self.flag()? {
-            Ok(Some(self.f64s(expect)?))
-        } else {
-            Ok(None)
+        match self.u8()? {
+            0 => Ok(None),
+            _ => Ok(Some(self.f64s(expect)?)),
         }
-    }
-    fn bad(&self, what: String) -> Error {
-        Error::param(
-            "state file",
-            self.path.display(),
-            format!("not a state of this run: {what}"),
-        )
     }
 }
 
-/// Write the state of `fluid` (and of `host`, if given) to `path`.
+fn bad(path: &Path, what: String) -> Error {
+    Error::param(
+        "state file",
+        path.display(),
+        format!("not a state of this run: {what}"),
+    )
+}
+
+fn truncated(path: &Path, what: String) -> Error {
+    Error::Io {
+        path: path.display().to_string(),
+        source: std::io::Error::new(
+            std::io::ErrorKind::UnexpectedEof,
+            format!("truncated: {what}"),
+        ),
+    }
+}
+
+/// The path of the temporary file a save of `path` writes first (same directory).
+fn temp_path(path: &Path) -> PathBuf {
+    let mut name = path.file_name().unwrap_or_default().to_os_string();
+    name.push(format!(".tmp-{}", std::process::id()));
+    path.with_file_name(name)
+}
+
+/// Write `bytes` to `path` atomically: a temporary file in the same directory, fsync, rename
+/// over `path`, fsync of the directory. `stop_after` (tests only) simulates a kill after that
+/// many bytes: the temporary file is left half written and `path` untouched.
+fn write_atomic(path: &Path, bytes: &[u8], stop_after: Option<usize>) -> Result<()> {
+    let tmp = temp_path(path);
+    let write = || -> std::io::Result<()> {
+        let mut file = File::create(&tmp)?;
+        if let Some(n) = stop_after {
+            file.write_all(&bytes[..n.min(bytes.len())])?;
+            return Err(std::io::Error::other("save interrupted (test hook)"));
+        }
+        file.write_all(bytes)?;
+        file.sync_all()?;
+        drop(file);
+        std::fs::rename(&tmp, path)
+    };
+    if let Err(e) = write() {
+        if stop_after.is_none() {
+            let _ = std::fs::remove_file(&tmp);
+        }
+        return Err(io_error(path)(e));
+    }
+    // The rename is durable once the directory is; best effort (not every platform can).
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    if let Ok(d) = File::open(dir) {
+        let _ = d.sync_all();
+    }
+    Ok(())
+}
+
+/// Write the state of `fluid` (and of `host`, if given) to `path`, atomically: a kill or an
+/// error during the save leaves a previous file at `path` as it was.
 pub fn save(path: &Path, fluid: &Fluid, host: Option<&HostCoupling>) -> Result<()> {
-    let file = File::create(path).map_err(io_error(path))?;
-    save_to(BufWriter::new(file), path, fluid, host)
+    write_atomic(path, &to_bytes(fluid, host)?, None)
+}
+
+/// A save killed after `bytes` bytes of the temporary file, for tests of [`save`].
+#[doc(hidden)]
+pub fn save_interrupted(
+    path: &Path,
+    fluid: &Fluid,
+    host: Option<&HostCoupling>,
+    bytes: usize,
+) -> Result<()> {
+    write_atomic(path, &to_bytes(fluid, host)?, Some(bytes))
 }
 
 /// The state as bytes (for a host's own restart file: LAMMPS `write_restart`).
 pub fn to_bytes(fluid: &Fluid, host: Option<&HostCoupling>) -> Result<Vec<u8>> {
-    let mut buf = Vec::new();
-    save_to(&mut buf, Path::new("<memory>"), fluid, host)?;
-    Ok(buf)
+    let mut w = W::default();
+    let s = fluid.state();
+    let h = Header::of(fluid);
+    w.bytes(MAGIC);
+    w.bytes(&VERSION.to_le_bytes());
+    w.u64(0); // total length, patched below
+    for n in h.shape {
+        w.u64(n);
+    }
+    for v in [
+        h.agrid,
+        h.tau,
+        h.density,
+        h.viscosity,
+        h.bulk_viscosity,
+        h.kt,
+    ] {
+        w.f64(v);
+    }
+    w.u64(h.seed);
+    for v in h.force_density {
+        w.f64(v);
+    }
+    w.bytes(&[h.ghost_modes, h.noise]);
+    for face in h.faces {
+        w.bytes(&[face.is_some() as u8]);
+        for v in face.unwrap_or([0.0; 3]) {
+            w.f64(v);
+        }
+    }
+    w.u64(h.solid_count);
+    w.u64(h.solid_hash);
+    w.u64(s.steps);
+    for v in s.boundary_momentum {
+        w.f64(v);
+    }
+    w.f64s(&s.populations);
+    w.opt_f64s(s.force_field.as_deref());
+    w.opt_f64s(s.last_force_field.as_deref());
+    match host {
+        None => w.bytes(&[0]),
+        Some(h) => {
+            let hs = h.state();
+            w.bytes(&[1]);
+            for v in [hs.k, hs.md_step, hs.substep] {
+                w.u64(v);
+            }
+            w.bytes(&[hs.last_step.is_some() as u8, hs.closed as u8]);
+            w.u64(hs.last_step.unwrap_or(0));
+            w.u64(hs.ids.len() as u64);
+            for id in &hs.ids {
+                w.u64(*id);
+            }
+            let flat: Vec<f64> = hs.forces.iter().flatten().copied().collect();
+            w.f64s(&flat);
+        }
+    }
+    let total = (w.0.len() + 8) as u64;
+    w.0[12..20].copy_from_slice(&total.to_le_bytes());
+    let sum = fnv1a(&w.0);
+    w.u64(sum);
+    Ok(w.0)
 }
 
 /// Restore a state from bytes of [`to_bytes`]; as [`load`].
 pub fn from_bytes(bytes: &[u8], fluid: &mut Fluid, host: Option<&mut HostCoupling>) -> Result<()> {
-    let total = bytes.len() as u64;
-    load_from(bytes, total, Path::new("<restart data>"), fluid, host)
-}
-
-fn save_to(w: impl Write, path: &Path, fluid: &Fluid, host: Option<&HostCoupling>) -> Result<()> {
-    let mut w = W { w, path };
-    let s = fluid.state();
-    w.bytes(MAGIC)?;
-    w.bytes(&VERSION.to_le_bytes())?;
-    for n in s.shape {
-        w.u64(n as u64)?;
-    }
-    w.u64(s.steps)?;
-    w.f64s(&s.populations)?;
-    w.opt_f64s(s.force_field.as_deref())?;
-    w.opt_f64s(s.last_force_field.as_deref())?;
-    match host {
-        None => w.bytes(&[0])?,
-        Some(h) => {
-            let hs = h.state();
-            w.bytes(&[1])?;
-            for v in [hs.k, hs.md_step, hs.substep] {
-                w.u64(v)?;
-            }
-            w.bytes(&[hs.last_step.is_some() as u8, hs.closed as u8])?;
-            w.u64(hs.last_step.unwrap_or(0))?;
-            w.u64(hs.ids.len() as u64)?;
-            for id in &hs.ids {
-                w.u64(*id)?;
-            }
-            let flat: Vec<f64> = hs.forces.iter().flatten().copied().collect();
-            w.f64s(&flat)?;
-        }
-    }
-    w.w.flush().map_err(io_error(path))
+    load_from(bytes, Path::new("<restart data>"), fluid, host)
 }
 
 /// Restore a state written by [`save`] into `fluid` (and `host`), which must have been built
-/// with the same shape (and the same τ/Δt). Nothing is changed if the file does not fit.
+/// with the same parameters, walls and solid mask (and the same τ/Δt). Refused, with nothing
+/// changed, if the file is truncated, corrupted, followed by other bytes, of another format
+/// version, or does not fit.
 pub fn load(path: &Path, fluid: &mut Fluid, host: Option<&mut HostCoupling>) -> Result<()> {
-    let file = File::open(path).map_err(io_error(path))?;
-    let total = file.metadata().map_err(io_error(path))?.len();
-    load_from(BufReader::new(file), total, path, fluid, host)
+    let bytes = std::fs::read(path).map_err(io_error(path))?;
+    load_from(&bytes, path, fluid, host)
+}
+
+/// Check the envelope (magic, version, length, checksum) of `b`.
+fn verify(b: &[u8], path: &Path) -> Result<()> {
+    if b.len() < 12 {
+        return Err(truncated(
+            path,
+            format!("expected at least {PREFIX} bytes, the file has {}", b.len()),
+        ));
+    }
+    if &b[..8] != MAGIC {
+        return Err(bad(path, "no fluctlb state header".into()));
+    }
+    let version = u32::from_le_bytes(b[8..12].try_into().expect("4 bytes"));
+    if version != VERSION {
+        let hint = if version < VERSION {
+            " (version 1 states carry no parameters and no checksum and are not read; restart \
+             from the run's configuration and save it again with this version)"
+        } else {
+            " (written by a newer fluctlb)"
+        };
+        return Err(bad(
+            path,
+            format!("format version {version}, this fluctlb reads version {VERSION}{hint}"),
+        ));
+    }
+    if b.len() < PREFIX {
+        return Err(truncated(
+            path,
+            format!("expected at least {PREFIX} bytes, the file has {}", b.len()),
+        ));
+    }
+    let total = u64::from_le_bytes(b[12..20].try_into().expect("8 bytes"));
+    let n = b.len() as u64;
+    let corrupted = |at: usize| {
+        let stored = u64::from_le_bytes(b[at..at + 8].try_into().expect("8 bytes"));
+        let sum = fnv1a(&b[..at]);
+        (stored != sum).then(|| {
+            bad(
+                path,
+                format!(
+                    "corrupted: checksum {stored:016x} in the file, {sum:016x} of its contents"
+                ),
+            )
+        })
+    };
+    if total < (PREFIX + 8) as u64 {
+        return Err(bad(path, format!("corrupted: a length of {total} bytes")));
+    }
+    if n < total {
+        return Err(truncated(
+            path,
+            format!("expected {total} bytes, the file has {n}"),
+        ));
+    }
+    if let Some(e) = corrupted(total as usize - 8) {
+        return Err(e);
+    }
+    if n > total {
+        return Err(bad(
+            path,
+            format!(
+                "{} trailing bytes after the checksum (at byte {total})",
+                n - total
+            ),
+        ));
+    }
+    Ok(())
 }
 
 fn load_from(
-    r: impl Read,
-    total: u64,
+    b: &[u8],
     path: &Path,
     fluid: &mut Fluid,
     host: Option<&mut HostCoupling>,
 ) -> Result<()> {
+    verify(b, path)?;
     let mut r = R {
-        r,
+        b: &b[..b.len() - 8],
+        pos: PREFIX,
         path,
-        pos: 0,
-        total,
     };
-    if &r.bytes::<8>()? != MAGIC || u32::from_le_bytes(r.bytes()?) != VERSION {
-        return Err(r.bad("no fluctlb state header (version 1)".into()));
+    let shape = [r.u64()?, r.u64()?, r.u64()?];
+    let [agrid, tau, density, viscosity, bulk_viscosity, kt] =
+        [r.f64()?, r.f64()?, r.f64()?, r.f64()?, r.f64()?, r.f64()?];
+    let seed = r.u64()?;
+    let force_density = [r.f64()?, r.f64()?, r.f64()?];
+    let (ghost_modes, noise) = (r.u8()?, r.u8()?);
+    let mut faces = [None; 6];
+    for face in &mut faces {
+        let on = r.u8()? != 0;
+        let v = [r.f64()?, r.f64()?, r.f64()?];
+        *face = on.then_some(v);
     }
-    let shape = [r.u64()? as usize, r.u64()? as usize, r.u64()? as usize];
-    if shape != fluid.shape() {
-        return Err(r.bad(format!(
-            "shape {shape:?}, the fluid has {:?}",
-            fluid.shape()
-        )));
+    let header = Header {
+        shape,
+        agrid,
+        tau,
+        density,
+        viscosity,
+        bulk_viscosity,
+        kt,
+        seed,
+        force_density,
+        ghost_modes,
+        noise,
+        faces,
+        solid_count: r.u64()?,
+        solid_hash: r.u64()?,
+    };
+    if let Some(d) = header.difference(&Header::of(fluid)) {
+        return Err(bad(path, d));
     }
-    let nodes = shape.iter().product::<usize>();
+    let nodes = fluid.shape().iter().product::<usize>();
     let steps = r.u64()?;
+    let boundary_momentum = [r.f64()?, r.f64()?, r.f64()?];
     let populations = r.f64s(19 * nodes)?;
     let force_field = r.opt_f64s(3 * nodes)?;
     let last_force_field = r.opt_f64s(3 * nodes)?;
-    let host_state = if r.flag()? {
+    let host_state = if r.u8()? != 0 {
         let (k, md_step, substep) = (r.u64()?, r.u64()?, r.u64()?);
-        let [has_last, closed] = r.bytes::<2>()?;
+        let (has_last, closed) = (r.u8()?, r.u8()?);
         let last = r.u64()?;
-        let n = r.u64()? as usize;
-        r.need((n as u64).saturating_mul(8 * 4))?; // ids and 3 forces each
+        let n = r.u64()?;
+        if n > (r.b.len() - r.pos) as u64 / 8 {
+            return Err(bad(path, format!("{n} particles in a shorter record")));
+        }
         let ids = (0..n).map(|_| r.u64()).collect::<Result<Vec<_>>>()?;
-        let flat = r.f64s(3 * n)?;
+        let flat = r.f64s(3 * n as usize)?;
+        if k == 0 || substep >= k || substep > md_step {
+            return Err(bad(
+                path,
+                format!(
+                    "inconsistent counters: MD step {md_step}, substep {substep} of tau/dt = {k}"
+                ),
+            ));
+        }
         Some(HostState {
             k,
             md_step,
@@ -259,14 +576,22 @@ fn load_from(
     } else {
         None
     };
+    if r.pos != r.b.len() {
+        return Err(bad(
+            path,
+            format!("{} unread bytes before the checksum", r.b.len() - r.pos),
+        ));
+    }
+    // Everything is read and checked; now apply.
     match (host, host_state) {
-        (Some(h), Some(hs)) => h.set_state(hs).map_err(|e| r.bad(e))?,
-        (Some(_), None) => return Err(r.bad("it holds no coupling state".into())),
+        (Some(h), Some(hs)) => h.set_state(hs).map_err(|e| bad(path, e))?,
+        (Some(_), None) => return Err(bad(path, "it holds no coupling state".into())),
         (None, _) => {}
     }
     fluid.set_state(FluidState {
-        shape,
+        shape: fluid.shape(),
         steps,
+        boundary_momentum,
         populations,
         force_field,
         last_force_field,

@@ -1,5 +1,7 @@
 //! Checkpoints (src/io/state.rs): a run saved and restored into a freshly built fluid and host
-//! coupling continues bitwise; a state of another shape or τ/Δt is refused, changing nothing.
+//! coupling continues bitwise; a state of another shape, τ/Δt or parameter, a truncated,
+//! corrupted, over-long or version-1 file is refused, changing nothing; a killed save leaves
+//! the previous checkpoint intact.
 
 use fluctlb::coupling::HostCoupling;
 use fluctlb::io::state;
@@ -103,7 +105,7 @@ fn truncated_states_say_so_with_the_sizes() {
     drive(&mut f1, &mut h1, 0, 3);
     let bytes = state::to_bytes(&f1, Some(&h1)).unwrap();
     let full = bytes.len();
-    // Cut inside the populations (header 44 B, then 8 + 19·64·8 B) and inside the host part.
+    // Cut after the length field (20 B), inside the populations and inside the host part.
     for cut in [20, 1000, full - 5] {
         let path = dir.join(format!("cut{cut}.state"));
         std::fs::write(&path, &bytes[..cut]).unwrap();
@@ -112,8 +114,7 @@ fn truncated_states_say_so_with_the_sizes() {
             .unwrap_err()
             .to_string();
         assert!(
-            e.contains("truncated: expected at least")
-                && e.contains(&format!("the file has {cut}")),
+            e.contains("truncated: expected") && e.contains(&format!("the file has {cut}")),
             "{e}"
         );
         assert!(!e.contains("fill whole buffer"), "{e}");
@@ -123,5 +124,269 @@ fn truncated_states_say_so_with_the_sizes() {
         assert!(e.contains("truncated"), "{e}");
         assert_eq!(f2.steps_done(), 0, "nothing changed");
     }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+fn fluid(p: FluidParams) -> Fluid {
+    Fluid::new(p).unwrap()
+}
+
+fn base() -> FluidParams {
+    FluidParams {
+        shape: [4, 3, 5],
+        tau: 0.02,
+        viscosity: 2.0,
+        kt: 1.0,
+        seed: 4,
+        ..Default::default()
+    }
+}
+
+/// FNV-1a 64 (the checksum of the format), to forge files whose only fault is the one tested.
+fn fnv1a(bytes: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for &b in bytes {
+        h ^= u64::from(b);
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    h
+}
+
+fn reseal(b: &mut [u8]) {
+    let n = b.len() - 8;
+    let sum = fnv1a(&b[..n]);
+    b[n..].copy_from_slice(&sum.to_le_bytes());
+}
+
+#[test]
+fn corrupted_trailing_and_old_states_are_refused() {
+    let mut f1 = fluid(base());
+    f1.run(3).unwrap();
+    let bytes = state::to_bytes(&f1, None).unwrap();
+    let check = |b: &[u8], want: &str| {
+        let mut f2 = fluid(base());
+        let before = f2.velocity_field();
+        let e = state::from_bytes(b, &mut f2, None).unwrap_err().to_string();
+        assert!(e.contains(want), "{e}");
+        assert_eq!(f2.steps_done(), 0, "nothing changed");
+        assert_eq!(f2.velocity_field(), before, "nothing changed");
+    };
+    // One flipped byte anywhere after the version: in the parameters, the populations, the
+    // checksum itself.
+    for at in [40, 400, bytes.len() / 2, bytes.len() - 1] {
+        let mut b = bytes.clone();
+        b[at] ^= 0x10;
+        check(&b, "corrupted: checksum");
+    }
+    let mut b = bytes.clone();
+    b.extend_from_slice(b"junk");
+    check(&b, "4 trailing bytes after the checksum");
+    // A version-1 file (magic, u32 1, shape, ...) names its version.
+    let mut b = bytes.clone();
+    b[8..12].copy_from_slice(&1u32.to_le_bytes());
+    check(&b, "format version 1, this fluctlb reads version 2");
+    check(&b, "save it again");
+    check(b"FLUCTLBX\x02\0\0\0", "no fluctlb state header");
+    // The good bytes load.
+    let mut f2 = fluid(base());
+    state::from_bytes(&bytes, &mut f2, None).unwrap();
+    assert_eq!(f2.steps_done(), 3);
+    assert_eq!(f2.velocity_field(), f1.velocity_field());
+}
+
+#[test]
+fn states_of_other_parameters_are_refused_naming_them() {
+    let mut f1 = fluid(base());
+    f1.add_wall(fluctlb::fluid::boundaries::Face::ZLo, [0.0; 3])
+        .unwrap();
+    let mut mask = vec![false; 60];
+    mask[7] = true;
+    f1.set_solid(mask.clone()).unwrap();
+    f1.run(2).unwrap();
+    let bytes = state::to_bytes(&f1, None).unwrap();
+    let cases: Vec<(FluidParams, &str)> = vec![
+        (
+            FluidParams { kt: 2.0, ..base() },
+            "checkpoint has kT = 1, this fluid kT = 2",
+        ),
+        (
+            FluidParams {
+                viscosity: 1.5,
+                ..base()
+            },
+            "checkpoint has viscosity = 2, this fluid viscosity = 1.5",
+        ),
+        (
+            FluidParams {
+                bulk_viscosity: Some(3.0),
+                ..base()
+            },
+            "bulk_viscosity = 2, this fluid bulk_viscosity = 3",
+        ),
+        (
+            FluidParams { seed: 5, ..base() },
+            "checkpoint has seed = 4, this fluid seed = 5",
+        ),
+        (
+            FluidParams {
+                density: 1.25,
+                ..base()
+            },
+            "density = 1, this fluid density = 1.25",
+        ),
+        (
+            FluidParams {
+                force_density: [0.0, 1e-3, 0.0],
+                ..base()
+            },
+            "force_density[y] = 0, this fluid force_density[y] = 0.001",
+        ),
+        (
+            FluidParams {
+                shape: [4, 3, 6],
+                ..base()
+            },
+            "checkpoint has shape [4, 3, 5], the fluid has [4, 3, 6]",
+        ),
+        (
+            FluidParams {
+                noise: fluctlb::rng::NoiseKind::Uniform,
+                ..base()
+            },
+            "noise = gaussian, this fluid noise = uniform",
+        ),
+    ];
+    for (p, want) in cases {
+        let shape = p.shape;
+        let mut f2 = Fluid::new(p).unwrap();
+        if shape == [4, 3, 5] {
+            f2.add_wall(fluctlb::fluid::boundaries::Face::ZLo, [0.0; 3])
+                .unwrap();
+            f2.set_solid(mask.clone()).unwrap();
+        }
+        let e = state::from_bytes(&bytes, &mut f2, None)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains(want), "{e}");
+        assert_eq!(f2.steps_done(), 0);
+    }
+    // Walls and the solid mask are part of the state's identity too.
+    let mut f2 = fluid(base());
+    f2.set_solid(mask.clone()).unwrap();
+    let e = state::from_bytes(&bytes, &mut f2, None)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains(
+            "checkpoint has a wall moving at [0.0, 0.0, 0.0] at face zlo, this fluid has no wall"
+        ),
+        "{e}"
+    );
+    let mut f2 = fluid(base());
+    f2.add_wall(fluctlb::fluid::boundaries::Face::ZLo, [0.0; 3])
+        .unwrap();
+    mask[8] = true;
+    f2.set_solid(mask.clone()).unwrap();
+    let e = state::from_bytes(&bytes, &mut f2, None)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("checkpoint has a solid mask of 1 nodes") && e.contains("this fluid has 2"),
+        "{e}"
+    );
+    // The same geometry loads and continues bitwise.
+    let mut f2 = fluid(base());
+    f2.add_wall(fluctlb::fluid::boundaries::Face::ZLo, [0.0; 3])
+        .unwrap();
+    mask[8] = false;
+    f2.set_solid(mask).unwrap();
+    state::from_bytes(&bytes, &mut f2, None).unwrap();
+    f1.run(3).unwrap();
+    f2.run(3).unwrap();
+    assert_eq!(f2.velocity_field(), f1.velocity_field());
+    assert_eq!(f2.boundary_momentum(), f1.boundary_momentum());
+}
+
+#[test]
+fn inconsistent_counters_are_refused() {
+    let (mut f1, mut h1) = build([4, 4, 4], 0.01);
+    drive(&mut f1, &mut h1, 0, 3);
+    let mut b = state::to_bytes(&f1, Some(&h1)).unwrap();
+    // From the end: checksum 8, forces 8 + 12·24, ids 12·8, count 8, last step 8, flags 2,
+    // substep 8, MD step 8, k 8.
+    let n = b.len();
+    let at_substep = n - 8 - (8 + 288) - 96 - 8 - 8 - 2 - 8;
+    let k = u64::from_le_bytes(b[at_substep - 16..at_substep - 8].try_into().unwrap());
+    assert_eq!(k, 2, "tau/dt");
+    b[at_substep..at_substep + 8].copy_from_slice(&k.to_le_bytes());
+    reseal(&mut b);
+    let (mut f2, mut h2) = build([4, 4, 4], 0.01);
+    let e = state::from_bytes(&b, &mut f2, Some(&mut h2))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("inconsistent counters: MD step 2, substep 2 of tau/dt = 2"),
+        "{e}"
+    );
+    assert_eq!(h2.last_step(), None);
+    assert_eq!(f2.steps_done(), 0);
+}
+
+#[test]
+fn a_killed_or_failed_save_leaves_the_previous_checkpoint() {
+    let dir = std::env::temp_dir().join(format!("fluctlb-atomic-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("run.state");
+    let (mut f1, mut h1) = build([4, 4, 4], 0.01);
+    drive(&mut f1, &mut h1, 0, 3);
+    state::save(&path, &f1, Some(&h1)).unwrap();
+    let good = std::fs::read(&path).unwrap();
+    let names = || {
+        let mut v: Vec<String> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        v.sort();
+        v
+    };
+    assert_eq!(names(), ["run.state"], "no temporary file left");
+    drive(&mut f1, &mut h1, 3, 4);
+    // Killed halfway through writing: the old file is intact and loads.
+    let half = good.len() / 2;
+    let e = state::save_interrupted(&path, &f1, Some(&h1), half).unwrap_err();
+    assert!(e.to_string().contains("interrupted"), "{e}");
+    assert_eq!(std::fs::read(&path).unwrap(), good);
+    let tmp = format!("run.state.tmp-{}", std::process::id());
+    assert_eq!(
+        std::fs::metadata(dir.join(&tmp)).unwrap().len(),
+        half as u64
+    );
+    let (mut f2, mut h2) = build([4, 4, 4], 0.01);
+    state::load(&path, &mut f2, Some(&mut h2)).unwrap();
+    assert_eq!(h2.last_step(), Some(2));
+    // The half-written temporary file itself is refused as truncated.
+    let e = state::load(&dir.join(&tmp), &mut f2, Some(&mut h2))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("truncated"), "{e}");
+    // The next save replaces it and the old file in one rename.
+    state::save(&path, &f1, Some(&h1)).unwrap();
+    assert_eq!(names(), ["run.state"]);
+    let (mut f3, mut h3) = build([4, 4, 4], 0.01);
+    state::load(&path, &mut f3, Some(&mut h3)).unwrap();
+    assert_eq!(h3.last_step(), Some(6));
+    // A save that fails (the target is a directory; the directory does not exist) reports it
+    // and leaves what was there.
+    let sub = dir.join("sub");
+    std::fs::create_dir(&sub).unwrap();
+    std::fs::write(sub.join("keep"), b"x").unwrap();
+    let e = state::save(&sub, &f1, Some(&h1)).unwrap_err().to_string();
+    assert!(e.contains("I/O error"), "{e}");
+    assert_eq!(std::fs::read(sub.join("keep")).unwrap(), b"x");
+    assert_eq!(names(), ["run.state", "sub"], "no temporary file left");
+    let e = state::save(&dir.join("none/run.state"), &f1, None)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("I/O error"), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();
 }

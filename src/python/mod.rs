@@ -458,6 +458,31 @@ impl PyFluid {
     fn warnings(&self) -> PyResult<Vec<String>> {
         Ok(self.lock()?.warnings().to_vec())
     }
+
+    /// Write a checkpoint of the fluid to `path`, atomically (src/io/state.rs).
+    fn save(&self, py: Python<'_>, path: std::path::PathBuf) -> PyResult<()> {
+        let guard = self.lock()?;
+        let fluid = &*guard;
+        py.detach(|| crate::io::state::save(&path, fluid, None))
+            .map_err(to_pyerr)
+    }
+
+    /// Restore a checkpoint of [`save`] into this fluid, built with the same parameters,
+    /// walls and solid mask; refused, changing nothing, if it does not fit or is damaged.
+    fn load(&self, py: Python<'_>, path: std::path::PathBuf) -> PyResult<()> {
+        if let Some(by) = *self.coupled.lock().unwrap_or_else(|e| e.into_inner()) {
+            return Err(param_err(
+                "fluid",
+                format!("coupled to {by}"),
+                "load a checkpoint into a fluid before coupling it (the coupling's step \
+                 bookkeeping is not part of a fluid checkpoint)",
+            ));
+        }
+        let mut guard = self.lock()?;
+        let fluid = &mut *guard;
+        py.detach(|| crate::io::state::load(&path, fluid, None))
+            .map_err(to_pyerr)
+    }
 }
 
 /// Make a fresh array read-only (writes raise instead of changing a copy that is then lost).

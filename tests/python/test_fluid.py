@@ -205,3 +205,30 @@ def test_pressure_tensor_is_the_viscous_stress():
     p, raw = f.pressure_tensor[..., 0, 2], f.pressure_tensor_raw[..., 0, 2]
     assert np.allclose(p, -nu * uw / h, rtol=1e-4, atol=0)
     assert np.allclose(raw, p * (nu + 1 / 6) / nu, rtol=1e-4, atol=0)
+
+
+def test_save_load_round_trip_and_refusals(tmp_path):
+    """Fluid.save / Fluid.load: bitwise continuation; another kT or a damaged file is refused
+    with the parameter or the fault named, changing nothing."""
+    path = tmp_path / "fluid.state"
+    f = fluctlb.Fluid((4, 3, 5), kT=1e-4, seed=3)
+    f.step(3)
+    f.save(path)
+    g = fluctlb.Fluid((4, 3, 5), kT=1e-4, seed=3)
+    g.load(str(path))
+    assert g.steps_done == 3
+    f.step(2)
+    g.step(2)
+    assert np.array_equal(f.populations, g.populations)
+    h = fluctlb.Fluid((4, 3, 5), kT=2e-4, seed=3)
+    with pytest.raises(fluctlb.ParameterError, match="checkpoint has kT = 0.0001"):
+        h.load(path)
+    data = bytearray(path.read_bytes())
+    data[500] ^= 1
+    path.write_bytes(bytes(data))
+    with pytest.raises(fluctlb.ParameterError, match="corrupted: checksum"):
+        h.load(path)
+    path.write_bytes(bytes(data[:100]))
+    with pytest.raises(fluctlb.FluctlbIOError, match="truncated"):
+        h.load(path)
+    assert h.steps_done == 0

@@ -706,7 +706,10 @@ pub unsafe extern "C" fn fluctlb_solvent_save_state(
 }
 
 /// Restore a state of [`fluctlb_solvent_save_state`] (`len` bytes at `data`); refused, with
-/// nothing changed, if it does not fit this solvent (shape, τ/Δt). Also makes a handle usable
+/// nothing changed and a message naming what differs, if it is truncated, corrupted (checksum),
+/// followed by trailing bytes, of another format version, or made with other fluid parameters
+/// (shape, agrid, tau, density, viscosities, kT, seed, force density, ghost modes, noise, walls,
+/// solid mask) or another τ/Δt (`src/io/state.rs`). Also makes a handle usable
 /// again after a caught panic (see [`FluctlbSolvent`]).
 ///
 /// # Safety

@@ -789,16 +789,7 @@ pub unsafe extern "C" fn fluctlb_solvent_fluid_stats(
     with_handle(h, |s| {
         let total = s.fluid.total_mass();
         if !thermal_kt.is_null() {
-            use crate::lattice::d3q19::{B, CS2};
-            let rho = total / s.fluid.fluid_nodes() as f64;
-            let mv = s.fluid.mode_variances();
-            let measured: f64 = mv.measured[10..].iter().sum();
-            let b: f64 = B[10..].iter().sum();
-            let kt = s
-                .fluid
-                .lattice()
-                .units
-                .energy_from_lattice(CS2 * measured / (rho * b));
+            let kt = s.fluid.thermal_kt();
             // SAFETY: non-null, writable by contract.
             unsafe { *thermal_kt = kt };
         }

@@ -196,6 +196,19 @@ impl Fluid {
             .energy_from_lattice(s / (3.0 * self.fluid_nodes() as f64))
     }
 
+    /// Thermal k_BT (MD units) from the nine ghost modes 10..18: c_s² Σ_k ⟨δm_k²⟩/(ρ Σ_k b_k),
+    /// whose equilibrium variance is μρb_k (DSL07) and which a smooth flow does not excite, so
+    /// a mean or laminar flow is not counted as heat (unlike [`Fluid::kinetic_temperature`]).
+    pub fn thermal_kt(&self) -> f64 {
+        let rho = self.total_mass() / self.fluid_nodes() as f64;
+        let mv = self.mode_variances();
+        let measured: f64 = mv.measured[10..].iter().sum();
+        let b: f64 = B[10..].iter().sum();
+        self.lp
+            .units
+            .energy_from_lattice(CS2 * measured / (rho * b))
+    }
+
     /// Mean squared non-equilibrium part of every mode over fluid nodes, with the prediction
     /// ⟨δm_k²⟩ = μ ρ b_k (physics.md §8), lattice units.
     pub fn mode_variances(&self) -> ModeVariances {

@@ -8,6 +8,7 @@ use std::time::Instant;
 
 use rayon::prelude::*;
 
+use crate::fluid::simd::KernelVariant;
 use crate::fluid::{Fluid, FluidParams};
 use crate::lattice::d3q19::Q;
 use crate::rng::NoiseKind;
@@ -32,6 +33,16 @@ impl Kernel {
             Kernel::Fluctuating(k) => format!("fluct-{}", k.name()),
         }
     }
+}
+
+/// The kernel variant [`mlups`] runs: the one every new fluid gets (the best this CPU supports,
+/// or the one `FLUCTLB_KERNEL` forces), and the variants this CPU could run.
+pub fn kernel_variant() -> Result<(KernelVariant, Vec<KernelVariant>)> {
+    let avail = KernelVariant::ALL
+        .into_iter()
+        .filter(|k| k.available())
+        .collect();
+    Ok((KernelVariant::from_env()?, avail))
 }
 
 /// Million lattice-node updates per second of a cubic `size`³ fluid on `threads` threads:

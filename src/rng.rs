@@ -278,48 +278,52 @@ pub fn philox4x32_10_lanes<const L: usize>(ctr: [[u64; L]; 4], key: [u32; 2]) ->
     [c0, c1, c2, c3]
 }
 
-/// [`philox4x32_10_lanes`] for eight counters, with AVX-512 integer intrinsics where the build
-/// targets AVX-512 (LLVM would otherwise use 256-bit vectors). High halves of the 64-bit lanes
-/// are left dirty between rounds (`vpmuludq` reads only the low halves) and masked at the end.
+/// [`philox4x32_10_lanes`] for eight counters (portable; LLVM vectorises the lanes with the
+/// width of the enclosing kernel variant).
 #[inline(always)]
 pub fn philox4x32_10_x8(ctr: [[u64; 8]; 4], key: [u32; 2]) -> [[u64; 8]; 4] {
-    #[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
-    {
-        use std::arch::x86_64::*;
-        // SAFETY: the cfg guarantees AVX-512F; loads and stores use arrays of exactly 8 u64.
-        unsafe {
-            let ld = |a: &[u64; 8]| _mm512_loadu_si512(a.as_ptr() as *const __m512i);
-            let (mut c0, mut c1, mut c2, mut c3) =
-                (ld(&ctr[0]), ld(&ctr[1]), ld(&ctr[2]), ld(&ctr[3]));
-            let m0 = _mm512_set1_epi64(M0 as i64);
-            let m1 = _mm512_set1_epi64(M1 as i64);
-            let (mut k0, mut k1) = (key[0], key[1]);
-            for r in 0..10 {
-                if r > 0 {
-                    k0 = k0.wrapping_add(W0);
-                    k1 = k1.wrapping_add(W1);
-                }
-                let p0 = _mm512_mul_epu32(m0, c0);
-                let p1 = _mm512_mul_epu32(m1, c2);
-                let kk0 = _mm512_set1_epi64(k0 as i64);
-                let kk1 = _mm512_set1_epi64(k1 as i64);
-                // 0x96 = three-way XOR.
-                c0 = _mm512_ternarylogic_epi64::<0x96>(_mm512_srli_epi64::<32>(p1), c1, kk0);
-                c2 = _mm512_ternarylogic_epi64::<0x96>(_mm512_srli_epi64::<32>(p0), c3, kk1);
-                c1 = p1;
-                c3 = p0;
+    philox4x32_10_lanes(ctr, key)
+}
+
+/// [`philox4x32_10_x8`] with AVX-512 integer intrinsics (bitwise the same words). High halves
+/// of the 64-bit lanes are left dirty between rounds (`vpmuludq` reads only the low halves)
+/// and masked at the end.
+///
+/// # Safety
+/// The CPU must support AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn philox4x32_10_x8_avx512(ctr: [[u64; 8]; 4], key: [u32; 2]) -> [[u64; 8]; 4] {
+    use std::arch::x86_64::*;
+    // SAFETY: loads and stores use arrays of exactly 8 u64.
+    unsafe {
+        let ld = |a: &[u64; 8]| _mm512_loadu_si512(a.as_ptr() as *const __m512i);
+        let (mut c0, mut c1, mut c2, mut c3) = (ld(&ctr[0]), ld(&ctr[1]), ld(&ctr[2]), ld(&ctr[3]));
+        let m0 = _mm512_set1_epi64(M0 as i64);
+        let m1 = _mm512_set1_epi64(M1 as i64);
+        let (mut k0, mut k1) = (key[0], key[1]);
+        for r in 0..10 {
+            if r > 0 {
+                k0 = k0.wrapping_add(W0);
+                k1 = k1.wrapping_add(W1);
             }
-            let mask = _mm512_set1_epi64(0xFFFF_FFFF);
-            let mut out = [[0u64; 8]; 4];
-            for (o, v) in out.iter_mut().zip([c0, c1, c2, c3]) {
-                _mm512_storeu_si512(o.as_mut_ptr() as *mut __m512i, _mm512_and_si512(v, mask));
-            }
-            out
+            let p0 = _mm512_mul_epu32(m0, c0);
+            let p1 = _mm512_mul_epu32(m1, c2);
+            let kk0 = _mm512_set1_epi64(k0 as i64);
+            let kk1 = _mm512_set1_epi64(k1 as i64);
+            // 0x96 = three-way XOR.
+            c0 = _mm512_ternarylogic_epi64::<0x96>(_mm512_srli_epi64::<32>(p1), c1, kk0);
+            c2 = _mm512_ternarylogic_epi64::<0x96>(_mm512_srli_epi64::<32>(p0), c3, kk1);
+            c1 = p1;
+            c3 = p0;
         }
-    }
-    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx512f")))]
-    {
-        philox4x32_10_lanes(ctr, key)
+        let mask = _mm512_set1_epi64(0xFFFF_FFFF);
+        let mut out = [[0u64; 8]; 4];
+        for (o, v) in out.iter_mut().zip([c0, c1, c2, c3]) {
+            _mm512_storeu_si512(o.as_mut_ptr() as *mut __m512i, _mm512_and_si512(v, mask));
+        }
+        out
     }
 }
 
@@ -328,6 +332,24 @@ pub fn philox4x32_10_x8(ctr: [[u64; 8]; 4], key: [u32; 2]) -> [[u64; 8]; 4] {
 /// [`sixteen`] per index.
 #[inline(always)]
 pub fn sixteen_x8(
+    kind: NoiseKind,
+    key: (u64, Stream, u64),
+    index0: u64,
+    count: usize,
+    out: &mut [f64],
+    stride: usize,
+) {
+    // SAFETY: the portable instantiation uses no optional instructions.
+    unsafe { sixteen_x8_on::<false>(kind, key, index0, count, out, stride) }
+}
+
+/// [`sixteen_x8`], with AVX-512 intrinsics for Philox and Box–Muller if `AVX512` (bitwise the
+/// same numbers). Inline it into a `#[target_feature]` kernel so the intrinsics inline too.
+///
+/// # Safety
+/// With `AVX512`, the CPU must support AVX-512F and AVX-512DQ.
+#[inline(always)]
+pub(crate) unsafe fn sixteen_x8_on<const AVX512: bool>(
     kind: NoiseKind,
     (seed, stream, step): (u64, Stream, u64),
     index0: u64,
@@ -345,6 +367,14 @@ pub fn sixteen_x8(
             idx.map(|i| i & 0xFFFF_FFFF),
             idx.map(|i| (i >> 32) | ((sub as u64) << 8) | ((stream as u64) << 16)),
         ];
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the caller guarantees AVX-512F when AVX512 is set.
+        let w = if AVX512 {
+            unsafe { philox4x32_10_x8_avx512(ctr, key) }
+        } else {
+            philox4x32_10_x8(ctr, key)
+        };
+        #[cfg(not(target_arch = "x86_64"))]
         let w = philox4x32_10_x8(ctr, key);
         let base = 4 * sub as usize;
         match kind {
@@ -361,6 +391,14 @@ pub fn sixteen_x8(
             }
             NoiseKind::Gaussian => {
                 for p in 0..2 {
+                    #[cfg(target_arch = "x86_64")]
+                    // SAFETY: the caller guarantees AVX-512F/DQ when AVX512 is set.
+                    let (g0, g1) = if AVX512 {
+                        unsafe { gaussian_x8_avx512(&w[2 * p], &w[2 * p + 1]) }
+                    } else {
+                        gaussian_x8(&w[2 * p], &w[2 * p + 1])
+                    };
+                    #[cfg(not(target_arch = "x86_64"))]
                     let (g0, g1) = gaussian_x8(&w[2 * p], &w[2 * p + 1]);
                     let k = base + 2 * p;
                     for (kk, g) in [(k, g0), (k + 1, g1)] {
@@ -374,16 +412,26 @@ pub fn sixteen_x8(
     }
 }
 
-/// [`gaussian_pair`] on eight pairs of words (< 2³² in u64 lanes), bitwise equal to the scalar
-/// function: AVX-512 intrinsics performing the same IEEE operations in the same order.
+/// [`gaussian_pair`] on eight pairs of words (< 2³² in u64 lanes), lane by lane.
 #[inline(always)]
 fn gaussian_x8(a: &[u64; 8], b: &[u64; 8]) -> ([f64; 8], [f64; 8]) {
-    #[cfg(all(
-        target_arch = "x86_64",
-        target_feature = "avx512f",
-        target_feature = "avx512dq"
-    ))]
-    // SAFETY: the cfg guarantees AVX-512F/DQ; loads and stores use arrays of exactly 8 lanes.
+    let (mut g0, mut g1) = ([0.0; 8], [0.0; 8]);
+    for l in 0..8 {
+        (g0[l], g1[l]) = gaussian_pair(a[l] as u32, b[l] as u32);
+    }
+    (g0, g1)
+}
+
+/// [`gaussian_x8`] with AVX-512 intrinsics performing the same IEEE operations in the same
+/// order (bitwise equal).
+///
+/// # Safety
+/// The CPU must support AVX-512F and AVX-512DQ.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512dq")]
+#[inline]
+unsafe fn gaussian_x8_avx512(a: &[u64; 8], b: &[u64; 8]) -> ([f64; 8], [f64; 8]) {
+    // SAFETY: loads and stores use arrays of exactly 8 lanes.
     unsafe {
         use std::arch::x86_64::*;
         let set = _mm512_set1_pd;
@@ -442,18 +490,6 @@ fn gaussian_x8(a: &[u64; 8], b: &[u64; 8]) -> ([f64; 8], [f64; 8]) {
         let (mut g0, mut g1) = ([0.0; 8], [0.0; 8]);
         _mm512_storeu_pd(g0.as_mut_ptr(), _mm512_mul_pd(r, cos_v));
         _mm512_storeu_pd(g1.as_mut_ptr(), _mm512_mul_pd(r, sin_v));
-        (g0, g1)
-    }
-    #[cfg(not(all(
-        target_arch = "x86_64",
-        target_feature = "avx512f",
-        target_feature = "avx512dq"
-    )))]
-    {
-        let (mut g0, mut g1) = ([0.0; 8], [0.0; 8]);
-        for l in 0..8 {
-            (g0[l], g1[l]) = gaussian_pair(a[l] as u32, b[l] as u32);
-        }
         (g0, g1)
     }
 }
@@ -615,6 +651,31 @@ mod tests {
                 let r = sixteen(kind, 99, Stream::Fluid, 12, (1u64 << 32) - 3 + l as u64);
                 for k in 0..15 {
                     assert_eq!(out[k * 8 + l].to_bits(), r[k].to_bits(), "{kind:?} {k} {l}");
+                }
+            }
+        }
+    }
+
+    /// The AVX-512 Philox and Box–Muller give the scalar numbers bit for bit (where the CPU
+    /// has AVX-512; the portable path is checked above).
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn avx512_lanes_match_scalar() {
+        if !crate::fluid::simd::KernelVariant::Avx512.available() {
+            return;
+        }
+        for kind in [NoiseKind::Gaussian, NoiseKind::Uniform] {
+            for index0 in [0u64, 977, (1u64 << 32) - 3] {
+                let mut out = vec![0.0; 16 * 8];
+                // SAFETY: AVX-512F/DQ checked above.
+                unsafe {
+                    sixteen_x8_on::<true>(kind, (99, Stream::Fluid, 12), index0, 16, &mut out, 8)
+                };
+                for l in 0..8 {
+                    let r = sixteen(kind, 99, Stream::Fluid, 12, index0 + l as u64);
+                    for k in 0..16 {
+                        assert_eq!(out[k * 8 + l].to_bits(), r[k].to_bits(), "{kind:?} {k} {l}");
+                    }
                 }
             }
         }

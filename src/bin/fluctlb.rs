@@ -690,6 +690,13 @@ fn bench_cmd(
         copy_bytes,
         "two copy buffers",
     )?;
+    let (variant, avail) = bench::kernel_variant()?;
+    let avail: Vec<&str> = avail.iter().map(|k| k.name()).collect();
+    println!(
+        "kernel variant: {} (this CPU runs: {}; FLUCTLB_KERNEL forces one)",
+        variant.name(),
+        avail.join(", ")
+    );
     println!("bytes moved per node update: {BYTES_PER_NODE} (19 f64 read + 19 written)");
     let mut bound = Vec::new();
     for &t in threads {

@@ -27,7 +27,7 @@ use crate::rng::{self, Stream};
 use boundaries::{Face, LinkTable, Source, Walls};
 use collision::{collide, Relaxation, NOISY};
 pub use params::{FluidParams, GhostModes, LatticeParams};
-use simd::{Lanes, LANES};
+use simd::{KernelVariant, LaneVec, Lanes, LANES};
 
 /// A fluctuating lattice Boltzmann fluid on one block of a periodic lattice.
 pub struct Fluid {
@@ -65,6 +65,8 @@ pub struct Fluid {
     pool: Option<rayon::ThreadPool>,
     warnings: Vec<String>,
     stability: StabilityMonitor,
+    /// Compiled version of the row kernel, chosen at creation (see [`simd::KernelVariant`]).
+    kernel: KernelVariant,
 }
 
 /// Scratch space for one row, reused across rows of a thread.
@@ -203,6 +205,7 @@ impl Fluid {
         let block = Block::whole(params.shape)?;
         let (lp, mut warnings) = params.to_lattice()?;
         let rel = Relaxation::new(&lp);
+        let kernel = KernelVariant::from_env()?;
         // Two grids of Q f64 per node, allocated fallibly: a legal but huge shape is an error.
         let len = Q * block.len();
         let shape = format!("{:?}", block.shape);
@@ -245,6 +248,7 @@ impl Fluid {
             pool: None,
             warnings: Vec::new(),
             stability: StabilityMonitor::default(),
+            kernel,
         };
         warnings.extend(fluid.check_flow()?);
         fluid.warnings = warnings;
@@ -284,6 +288,19 @@ impl Fluid {
     /// The solid geometry.
     pub fn walls(&self) -> &Walls {
         &self.walls
+    }
+
+    /// The compiled kernel variant the steps run.
+    pub fn kernel(&self) -> KernelVariant {
+        self.kernel
+    }
+
+    /// Run the steps with kernel variant `k` (for tests and benchmarks: all variants give
+    /// bitwise the same result); refused if this CPU lacks it.
+    #[doc(hidden)]
+    pub fn set_kernel(&mut self, k: KernelVariant) -> Result<()> {
+        self.kernel = KernelVariant::parse(k.name(), "kernel")?;
+        Ok(())
     }
 
     /// Run steps on a private pool of `threads` threads (0 = rayon's global pool).
@@ -997,20 +1014,27 @@ impl Fluid {
     }
 
     /// Unit-variance noise of row (y, z) for this step: NOISY numbers per node, mode-major.
-    fn fill_noise(&self, y: usize, z: usize, noise: &mut [f64]) {
+    ///
+    /// # Safety
+    /// With `AVX512`, the CPU must support AVX-512F/DQ (see [`rng::sixteen_x8_on`]).
+    #[inline(always)]
+    unsafe fn fill_noise<const AVX512: bool>(&self, y: usize, z: usize, noise: &mut [f64]) {
         let nx = self.block.shape[0];
         let g0 = self.block.global_index(0, y, z);
         let (kind, seed, step) = (self.params.noise, self.params.seed, self.steps_done);
         let full = nx - nx % LANES;
         for x in (0..full).step_by(LANES) {
-            rng::sixteen_x8(
-                kind,
-                (seed, Stream::Fluid, step),
-                g0 + x as u64,
-                NOISY,
-                &mut noise[x..],
-                nx,
-            );
+            // SAFETY: forwarded from the caller.
+            unsafe {
+                rng::sixteen_x8_on::<AVX512>(
+                    kind,
+                    (seed, Stream::Fluid, step),
+                    g0 + x as u64,
+                    NOISY,
+                    &mut noise[x..],
+                    nx,
+                )
+            };
         }
         for x in full..nx {
             let r = rng::sixteen(kind, seed, Stream::Fluid, step, g0 + x as u64);
@@ -1103,9 +1127,6 @@ impl Fluid {
                                 prefetch_row(&this.f[s..s + nx]);
                             }
                         }
-                        if thermal {
-                            this.fill_noise(y, z, noise);
-                        }
                         let frow: [&[f64]; 3] = match &this.force_field {
                             Some(ff) => std::array::from_fn(|a| {
                                 let o = ((z * 3 + a) * ny + y) * nx;
@@ -1114,17 +1135,13 @@ impl Fluid {
                             None => std::array::from_fn(|a| &zero_force[a * nx..(a + 1) * nx]),
                         };
                         let row_out = &mut out[y * Q * nx..(y + 1) * Q * nx];
-                        let rowio = RowIo {
+                        let mut rowio = RowIo {
                             rows,
                             off,
                             noise,
                             force: frow,
                         };
-                        let s = if thermal {
-                            collide_row::<true>(this, &rowio, row_out, diag)
-                        } else {
-                            collide_row::<false>(this, &rowio, row_out, diag)
-                        };
+                        let s = row_kernel(this, thermal, [y, z], &mut rowio, row_out, diag);
                         st = st.merge(s);
                         // Bounce-back in the coming stream: n*_opp leaves towards the wall and
                         // comes back as n_i = n*_opp + δ, so the fluid gains c_i (2 n*_opp + δ)
@@ -1162,12 +1179,98 @@ fn prefetch_row(r: &[f64]) {
     }
 }
 
-/// Inputs of one row: n_i(x) = rows[i][x + off[i]], noise (mode-major), force rows.
+/// Inputs of one row: n_i(x) = rows[i][x + off[i]], noise (mode-major, filled by the kernel),
+/// force rows.
 struct RowIo<'a> {
     rows: [&'a [f64]; Q],
     off: [usize; Q],
-    noise: &'a [f64],
+    noise: &'a mut [f64],
     force: [&'a [f64]; 3],
+}
+
+/// Noise and collision of row (y, z) with the fluid's kernel variant. The variants are one
+/// source ([`row_body`]) compiled for different instruction sets; the x86-64 ones are entered
+/// only when the CPU has been checked to support them ([`KernelVariant::parse`]).
+fn row_kernel(
+    fl: &Fluid,
+    thermal: bool,
+    yz: [usize; 2],
+    io: &mut RowIo,
+    out: &mut [f64],
+    diag: &mut [f64],
+) -> StepStats {
+    match (fl.kernel, thermal) {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `fl.kernel` is only ever set to a variant this CPU supports.
+        (KernelVariant::Avx512, true) => unsafe { row_avx512::<true>(fl, yz, io, out, diag) },
+        #[cfg(target_arch = "x86_64")]
+        (KernelVariant::Avx512, false) => unsafe { row_avx512::<false>(fl, yz, io, out, diag) },
+        #[cfg(target_arch = "x86_64")]
+        (KernelVariant::Avx2, true) => unsafe { row_avx2::<true>(fl, yz, io, out, diag) },
+        #[cfg(target_arch = "x86_64")]
+        (KernelVariant::Avx2, false) => unsafe { row_avx2::<false>(fl, yz, io, out, diag) },
+        (_, true) => row_portable::<true>(fl, yz, io, out, diag),
+        (_, false) => row_portable::<false>(fl, yz, io, out, diag),
+    }
+}
+
+#[inline(never)]
+fn row_portable<const THERMAL: bool>(
+    fl: &Fluid,
+    yz: [usize; 2],
+    io: &mut RowIo,
+    out: &mut [f64],
+    diag: &mut [f64],
+) -> StepStats {
+    // SAFETY: no optional instructions.
+    unsafe { row_body::<THERMAL, false, Lanes>(fl, yz, io, out, diag) }
+}
+
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn row_avx2<const THERMAL: bool>(
+    fl: &Fluid,
+    yz: [usize; 2],
+    io: &mut RowIo,
+    out: &mut [f64],
+    diag: &mut [f64],
+) -> StepStats {
+    // SAFETY: no AVX-512.
+    unsafe { row_body::<THERMAL, false, Lanes>(fl, yz, io, out, diag) }
+}
+
+/// # Safety
+/// The CPU must support AVX-512F/DQ, AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512dq,avx2,fma")]
+unsafe fn row_avx512<const THERMAL: bool>(
+    fl: &Fluid,
+    yz: [usize; 2],
+    io: &mut RowIo,
+    out: &mut [f64],
+    diag: &mut [f64],
+) -> StepStats {
+    // SAFETY: forwarded from the caller.
+    unsafe { row_body::<THERMAL, true, simd::Lanes512>(fl, yz, io, out, diag) }
+}
+
+/// # Safety
+/// With `AVX512`, the CPU must support AVX-512F/DQ.
+#[inline(always)]
+unsafe fn row_body<const THERMAL: bool, const AVX512: bool, L: LaneVec>(
+    fl: &Fluid,
+    [y, z]: [usize; 2],
+    io: &mut RowIo,
+    out: &mut [f64],
+    diag: &mut [f64],
+) -> StepStats {
+    if THERMAL {
+        // SAFETY: forwarded from the caller.
+        unsafe { fl.fill_noise::<AVX512>(y, z, io.noise) };
+    }
+    collide_row::<THERMAL, L>(fl, io, out, diag)
 }
 
 /// Collide one row into `out` (19 rows of nx, direction-major); returns its extremes (solid
@@ -1175,8 +1278,8 @@ struct RowIo<'a> {
 ///
 /// Nodes are collided LANES at a time with the generic collision on [`Lanes`], which compiles
 /// to vector instructions; ρ and u² go to row buffers and are reduced afterwards.
-#[inline(never)]
-fn collide_row<const THERMAL: bool>(
+#[inline(always)]
+fn collide_row<const THERMAL: bool, L: LaneVec>(
     fl: &Fluid,
     io: &RowIo,
     out: &mut [f64],
@@ -1189,10 +1292,10 @@ fn collide_row<const THERMAL: bool>(
     // Full batches of LANES nodes, then the remainder one node at a time.
     let full = nx - nx % LANES;
     for x in (0..full).step_by(LANES) {
-        let n: [Lanes; Q] = per_direction!(|i: usize| Lanes::load(io.rows[i], x + io.off[i]));
-        let f: [Lanes; 3] = [0, 1, 2].map(|a| Lanes::load(io.force[a], x) + Lanes::splat(body[a]));
+        let n: [L; Q] = per_direction!(|i: usize| L::load(io.rows[i], x + io.off[i]));
+        let f: [L; 3] = [0, 1, 2].map(|a| L::load(io.force[a], x) + L::splat(body[a]));
         let (post, rho, u2) = if THERMAL {
-            let r: [Lanes; NOISY] = per_noisy_mode!(|k: usize| Lanes::load(io.noise, k * nx + x));
+            let r: [L; NOISY] = per_noisy_mode!(|k: usize| L::load(io.noise, k * nx + x));
             collide(&n, f, &rel, Some(&r))
         } else {
             collide(&n, f, &rel, None)

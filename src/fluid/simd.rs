@@ -1,7 +1,9 @@
 //! Arithmetic over a small fixed batch of nodes ("lanes"), so that one generic collision serves
 //! the scalar slow paths (`f64`) and the kernel (`Lanes`, eight nodes at once). Every operation
-//! on `Lanes` is a plain loop over eight values, which LLVM turns into one vector instruction;
-//! the loop vectoriser alone does not vectorise a 19-population collision.
+//! on `Lanes` is a plain loop over eight values, which LLVM turns into vector instructions of
+//! the width the kernel variant enables ([`KernelVariant`]: one zmm register with AVX-512, two
+//! ymm with AVX2, four xmm on the baseline); the loop vectoriser alone does not vectorise a
+//! 19-population collision.
 
 use std::ops::{Add, Mul, Neg, Sub};
 
@@ -37,17 +39,187 @@ impl Real for f64 {
     }
 }
 
-/// Eight f64 values: one AVX-512 register where the build targets AVX-512 (always, with the
-/// project's `target-cpu=native` on this machine kind), an array elsewhere. Explicit 512-bit
-/// intrinsics because LLVM's auto-vectoriser prefers 256-bit vectors on these CPUs.
-#[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
+/// Eight f64 values. A plain array on every target: each operation is a loop over the eight
+/// lanes, which LLVM turns into vector instructions of whatever width the enclosing kernel
+/// variant enables (see [`KernelVariant`]). Only IEEE-exact operations (+, −, ×, ÷, √ and, in
+/// the noise, fused multiply-adds written as `mul_add`) are used, so every variant gives the
+/// same bits.
+#[derive(Clone, Copy, Debug)]
+#[repr(align(64))]
+pub struct Lanes(pub [f64; LANES]);
+
+macro_rules! lanewise {
+    ($tr:ident, $f:ident, $op:tt) => {
+        impl $tr for Lanes {
+            type Output = Lanes;
+            #[inline(always)]
+            fn $f(self, o: Lanes) -> Lanes {
+                let mut v = [0.0; LANES];
+                for l in 0..LANES {
+                    v[l] = self.0[l] $op o.0[l];
+                }
+                Lanes(v)
+            }
+        }
+    };
+}
+lanewise!(Add, add, +);
+lanewise!(Sub, sub, -);
+lanewise!(Mul, mul, *);
+
+impl Mul<f64> for Lanes {
+    type Output = Lanes;
+    #[inline(always)]
+    fn mul(self, o: f64) -> Lanes {
+        Lanes(self.0.map(|v| v * o))
+    }
+}
+impl Neg for Lanes {
+    type Output = Lanes;
+    #[inline(always)]
+    fn neg(self) -> Lanes {
+        Lanes(self.0.map(|v| -v))
+    }
+}
+impl Lanes {
+    #[inline(always)]
+    pub fn splat(v: f64) -> Lanes {
+        Lanes([v; LANES])
+    }
+    #[inline(always)]
+    pub fn sqrt(self) -> Lanes {
+        Lanes(self.0.map(f64::sqrt))
+    }
+    #[inline(always)]
+    pub fn recip(self) -> Lanes {
+        Lanes(self.0.map(|v| 1.0 / v))
+    }
+    /// Load eight consecutive values starting at `at`.
+    #[inline(always)]
+    pub fn load(s: &[f64], at: usize) -> Lanes {
+        let mut v = [0.0; LANES];
+        v.copy_from_slice(&s[at..at + LANES]);
+        Lanes(v)
+    }
+    /// Store eight consecutive values starting at `at`.
+    #[inline(always)]
+    pub fn store(self, s: &mut [f64], at: usize) {
+        s[at..at + LANES].copy_from_slice(&self.0);
+    }
+    pub fn to_array(self) -> [f64; LANES] {
+        self.0
+    }
+}
+
+/// Which compiled version of the hot kernels (row collision and its noise) a fluid runs. The
+/// build targets the baseline of its architecture; the x86-64 variants are the same source
+/// compiled with `#[target_feature]` and chosen at run time, bitwise equal to `Portable`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum KernelVariant {
+    /// Baseline instructions of the target (SSE2 on x86-64).
+    Portable,
+    /// x86-64 with AVX2 and FMA (256-bit vectors).
+    Avx2,
+    /// x86-64 with AVX-512F/DQ (512-bit vectors).
+    Avx512,
+}
+
+/// Environment variable that forces a kernel variant (`portable`, `avx2`, `avx512`).
+pub const KERNEL_ENV: &str = "FLUCTLB_KERNEL";
+
+impl KernelVariant {
+    pub const ALL: [KernelVariant; 3] = [
+        KernelVariant::Portable,
+        KernelVariant::Avx2,
+        KernelVariant::Avx512,
+    ];
+
+    /// The user-facing name.
+    pub fn name(self) -> &'static str {
+        match self {
+            KernelVariant::Portable => "portable",
+            KernelVariant::Avx2 => "avx2",
+            KernelVariant::Avx512 => "avx512",
+        }
+    }
+
+    /// Whether this CPU can run the variant.
+    pub fn available(self) -> bool {
+        match self {
+            KernelVariant::Portable => true,
+            #[cfg(target_arch = "x86_64")]
+            KernelVariant::Avx2 => {
+                is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma")
+            }
+            #[cfg(target_arch = "x86_64")]
+            KernelVariant::Avx512 => {
+                is_x86_feature_detected!("avx512f")
+                    && is_x86_feature_detected!("avx512dq")
+                    && is_x86_feature_detected!("avx2")
+                    && is_x86_feature_detected!("fma")
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            _ => false,
+        }
+    }
+
+    /// The fastest variant this CPU runs.
+    pub fn best() -> KernelVariant {
+        let mut v = KernelVariant::ALL;
+        v.reverse();
+        v.into_iter()
+            .find(|k| k.available())
+            .unwrap_or(KernelVariant::Portable)
+    }
+
+    /// The variant named `name` (`key` names the setting in errors); refused if this CPU lacks it.
+    pub fn parse(name: &str, key: &str) -> crate::Result<KernelVariant> {
+        let avail: Vec<&str> = KernelVariant::ALL
+            .iter()
+            .filter(|k| k.available())
+            .map(|k| k.name())
+            .collect();
+        let range = format!("one of {} on this CPU", avail.join(", "));
+        match KernelVariant::ALL.into_iter().find(|k| k.name() == name) {
+            Some(k) if k.available() => Ok(k),
+            _ => Err(crate::Error::param(key, name, range)),
+        }
+    }
+
+    /// The variant a new fluid uses: [`KERNEL_ENV`] if set, else the best available.
+    pub fn from_env() -> crate::Result<KernelVariant> {
+        match std::env::var(KERNEL_ENV) {
+            Ok(v) if !v.is_empty() => KernelVariant::parse(&v, KERNEL_ENV),
+            _ => Ok(KernelVariant::best()),
+        }
+    }
+}
+
+/// Loads and stores of a batch of [`LANES`] nodes.
+pub trait LaneVec: Real {
+    fn load(s: &[f64], at: usize) -> Self;
+    fn store(self, s: &mut [f64], at: usize);
+}
+
+impl LaneVec for Lanes {
+    #[inline(always)]
+    fn load(s: &[f64], at: usize) -> Self {
+        Lanes::load(s, at)
+    }
+    #[inline(always)]
+    fn store(self, s: &mut [f64], at: usize) {
+        Lanes::store(self, s, at)
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
 #[derive(Clone, Copy, Debug)]
 #[repr(transparent)]
-pub struct Lanes(std::arch::x86_64::__m512d);
+pub struct Lanes512(std::arch::x86_64::__m512d);
 
-#[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
-mod imp {
-    use super::{Lanes, LANES};
+#[cfg(target_arch = "x86_64")]
+mod imp512 {
+    use super::{LaneVec, Lanes512 as Lanes, Real, LANES};
     use std::arch::x86_64::*;
     use std::ops::{Add, Mul, Neg, Sub};
 
@@ -55,7 +227,8 @@ mod imp {
         type Output = Lanes;
         #[inline(always)]
         fn add(self, o: Lanes) -> Lanes {
-            // SAFETY (all intrinsics in this module): the cfg guarantees AVX-512F.
+            // SAFETY (all intrinsics in this module): `Lanes512` is only used inside the
+            // AVX-512 kernel variant, entered after the CPU was checked.
             Lanes(unsafe { _mm512_add_pd(self.0, o.0) })
         }
     }
@@ -84,115 +257,40 @@ mod imp {
         type Output = Lanes;
         #[inline(always)]
         fn neg(self) -> Lanes {
-            Lanes(unsafe { _mm512_sub_pd(_mm512_setzero_pd(), self.0) })
+            let sign = unsafe { _mm512_set1_epi64(i64::MIN) };
+            Lanes(unsafe {
+                _mm512_castsi512_pd(_mm512_xor_si512(_mm512_castpd_si512(self.0), sign))
+            })
         }
     }
-    impl Lanes {
+    impl Real for Lanes {
         #[inline(always)]
-        pub fn splat(v: f64) -> Lanes {
+        fn splat(v: f64) -> Lanes {
             Lanes(unsafe { _mm512_set1_pd(v) })
         }
         #[inline(always)]
-        pub fn sqrt(self) -> Lanes {
+        fn sqrt(self) -> Lanes {
             Lanes(unsafe { _mm512_sqrt_pd(self.0) })
         }
         #[inline(always)]
-        pub fn recip(self) -> Lanes {
+        fn recip(self) -> Lanes {
             Lanes(unsafe { _mm512_div_pd(_mm512_set1_pd(1.0), self.0) })
         }
+    }
+    impl LaneVec for Lanes {
         /// Load eight consecutive values starting at `at`.
         #[inline(always)]
-        pub fn load(s: &[f64], at: usize) -> Lanes {
+        fn load(s: &[f64], at: usize) -> Lanes {
             let s = &s[at..at + LANES];
             // SAFETY: `s` holds exactly LANES values; unaligned load.
             Lanes(unsafe { _mm512_loadu_pd(s.as_ptr()) })
         }
         /// Store eight consecutive values starting at `at`.
         #[inline(always)]
-        pub fn store(self, s: &mut [f64], at: usize) {
+        fn store(self, s: &mut [f64], at: usize) {
             let s = &mut s[at..at + LANES];
             // SAFETY: `s` holds exactly LANES values; unaligned store.
             unsafe { _mm512_storeu_pd(s.as_mut_ptr(), self.0) }
-        }
-        pub fn to_array(self) -> [f64; LANES] {
-            let mut a = [0.0; LANES];
-            self.store(&mut a, 0);
-            a
-        }
-    }
-}
-
-/// Eight f64 values (portable fallback).
-#[cfg(not(all(target_arch = "x86_64", target_feature = "avx512f")))]
-#[derive(Clone, Copy, Debug)]
-#[repr(align(64))]
-pub struct Lanes(pub [f64; LANES]);
-
-#[cfg(not(all(target_arch = "x86_64", target_feature = "avx512f")))]
-mod imp {
-    use super::{Lanes, LANES};
-    use std::ops::{Add, Mul, Neg, Sub};
-
-    macro_rules! lanewise {
-        ($tr:ident, $f:ident, $op:tt) => {
-            impl $tr for Lanes {
-                type Output = Lanes;
-                #[inline(always)]
-                fn $f(self, o: Lanes) -> Lanes {
-                    let mut v = [0.0; LANES];
-                    for l in 0..LANES {
-                        v[l] = self.0[l] $op o.0[l];
-                    }
-                    Lanes(v)
-                }
-            }
-        };
-    }
-    lanewise!(Add, add, +);
-    lanewise!(Sub, sub, -);
-    lanewise!(Mul, mul, *);
-
-    impl Mul<f64> for Lanes {
-        type Output = Lanes;
-        #[inline(always)]
-        fn mul(self, o: f64) -> Lanes {
-            Lanes(self.0.map(|v| v * o))
-        }
-    }
-    impl Neg for Lanes {
-        type Output = Lanes;
-        #[inline(always)]
-        fn neg(self) -> Lanes {
-            Lanes(self.0.map(|v| -v))
-        }
-    }
-    impl Lanes {
-        #[inline(always)]
-        pub fn splat(v: f64) -> Lanes {
-            Lanes([v; LANES])
-        }
-        #[inline(always)]
-        pub fn sqrt(self) -> Lanes {
-            Lanes(self.0.map(f64::sqrt))
-        }
-        #[inline(always)]
-        pub fn recip(self) -> Lanes {
-            Lanes(self.0.map(|v| 1.0 / v))
-        }
-        /// Load eight consecutive values starting at `at`.
-        #[inline(always)]
-        pub fn load(s: &[f64], at: usize) -> Lanes {
-            let mut v = [0.0; LANES];
-            v.copy_from_slice(&s[at..at + LANES]);
-            Lanes(v)
-        }
-        /// Store eight consecutive values starting at `at`.
-        #[inline(always)]
-        pub fn store(self, s: &mut [f64], at: usize) {
-            s[at..at + LANES].copy_from_slice(&self.0);
-        }
-        pub fn to_array(self) -> [f64; LANES] {
-            self.0
         }
     }
 }

@@ -1238,7 +1238,7 @@ unsafe fn row_avx2<const THERMAL: bool>(
     diag: &mut [f64],
 ) -> StepStats {
     // SAFETY: no AVX-512.
-    unsafe { row_body::<THERMAL, false, Lanes>(fl, yz, io, out, diag) }
+    unsafe { row_body::<THERMAL, false, simd::Lanes256>(fl, yz, io, out, diag) }
 }
 
 /// # Safety
@@ -1289,9 +1289,9 @@ fn collide_row<const THERMAL: bool, L: LaneVec>(
     let rel = fl.rel;
     let body = fl.lp.force;
     let (rho_row, u2_row) = diag.split_at_mut(nx);
-    // Full batches of LANES nodes, then the remainder one node at a time.
-    let full = nx - nx % LANES;
-    for x in (0..full).step_by(LANES) {
+    // Full batches of L::WIDTH nodes, then the remainder one node at a time.
+    let full = nx - nx % L::WIDTH;
+    for x in (0..full).step_by(L::WIDTH) {
         let n: [L; Q] = per_direction!(|i: usize| L::load(io.rows[i], x + io.off[i]));
         let f: [L; 3] = [0, 1, 2].map(|a| L::load(io.force[a], x) + L::splat(body[a]));
         let (post, rho, u2) = if THERMAL {

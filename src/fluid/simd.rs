@@ -197,11 +197,14 @@ impl KernelVariant {
 
 /// Loads and stores of a batch of [`LANES`] nodes.
 pub trait LaneVec: Real {
+    /// Nodes per batch.
+    const WIDTH: usize;
     fn load(s: &[f64], at: usize) -> Self;
     fn store(self, s: &mut [f64], at: usize);
 }
 
 impl LaneVec for Lanes {
+    const WIDTH: usize = LANES;
     #[inline(always)]
     fn load(s: &[f64], at: usize) -> Self {
         Lanes::load(s, at)
@@ -278,6 +281,7 @@ mod imp512 {
         }
     }
     impl LaneVec for Lanes {
+        const WIDTH: usize = LANES;
         /// Load eight consecutive values starting at `at`.
         #[inline(always)]
         fn load(s: &[f64], at: usize) -> Lanes {
@@ -291,6 +295,87 @@ mod imp512 {
             let s = &mut s[at..at + LANES];
             // SAFETY: `s` holds exactly LANES values; unaligned store.
             unsafe { _mm512_storeu_pd(s.as_mut_ptr(), self.0) }
+        }
+    }
+}
+
+/// Four f64 values in one ymm register: the AVX2 kernel's batch (sixteen ymm registers hold a
+/// node batch's 19 populations with few spills; eight lanes as two ymm halves spilled heavily).
+#[cfg(target_arch = "x86_64")]
+#[derive(Clone, Copy, Debug)]
+#[repr(transparent)]
+pub struct Lanes256(std::arch::x86_64::__m256d);
+
+#[cfg(target_arch = "x86_64")]
+mod imp256 {
+    use super::{LaneVec, Lanes256 as Lanes, Real};
+    use std::arch::x86_64::*;
+    use std::ops::{Add, Mul, Neg, Sub};
+
+    impl Add for Lanes {
+        type Output = Lanes;
+        #[inline(always)]
+        fn add(self, o: Lanes) -> Lanes {
+            // SAFETY (all intrinsics in this module): `Lanes256` is only used inside the AVX2
+            // kernel variant, entered after the CPU was checked.
+            Lanes(unsafe { _mm256_add_pd(self.0, o.0) })
+        }
+    }
+    impl Sub for Lanes {
+        type Output = Lanes;
+        #[inline(always)]
+        fn sub(self, o: Lanes) -> Lanes {
+            Lanes(unsafe { _mm256_sub_pd(self.0, o.0) })
+        }
+    }
+    impl Mul for Lanes {
+        type Output = Lanes;
+        #[inline(always)]
+        fn mul(self, o: Lanes) -> Lanes {
+            Lanes(unsafe { _mm256_mul_pd(self.0, o.0) })
+        }
+    }
+    impl Mul<f64> for Lanes {
+        type Output = Lanes;
+        #[inline(always)]
+        fn mul(self, o: f64) -> Lanes {
+            Lanes(unsafe { _mm256_mul_pd(self.0, _mm256_set1_pd(o)) })
+        }
+    }
+    impl Neg for Lanes {
+        type Output = Lanes;
+        #[inline(always)]
+        fn neg(self) -> Lanes {
+            Lanes(unsafe { _mm256_xor_pd(self.0, _mm256_set1_pd(-0.0)) })
+        }
+    }
+    impl Real for Lanes {
+        #[inline(always)]
+        fn splat(v: f64) -> Lanes {
+            Lanes(unsafe { _mm256_set1_pd(v) })
+        }
+        #[inline(always)]
+        fn sqrt(self) -> Lanes {
+            Lanes(unsafe { _mm256_sqrt_pd(self.0) })
+        }
+        #[inline(always)]
+        fn recip(self) -> Lanes {
+            Lanes(unsafe { _mm256_div_pd(_mm256_set1_pd(1.0), self.0) })
+        }
+    }
+    impl LaneVec for Lanes {
+        const WIDTH: usize = 4;
+        #[inline(always)]
+        fn load(s: &[f64], at: usize) -> Lanes {
+            let s = &s[at..at + 4];
+            // SAFETY: `s` holds exactly 4 values; unaligned load.
+            Lanes(unsafe { _mm256_loadu_pd(s.as_ptr()) })
+        }
+        #[inline(always)]
+        fn store(self, s: &mut [f64], at: usize) {
+            let s = &mut s[at..at + 4];
+            // SAFETY: `s` holds exactly 4 values; unaligned store.
+            unsafe { _mm256_storeu_pd(s.as_mut_ptr(), self.0) }
         }
     }
 }

@@ -1,14 +1,17 @@
 //! The fluctuating D3Q19 fluid: state, the fused stream–collide step, walls and initial states.
 //!
 //! Storage: post-collision populations n*(x, t−1) as a structure of arrays of x-rows, the 19
-//! direction rows of one (y, z) side by side: index ((z·ny + y)·19 + i)·nx + x. A step writes
-//! one contiguous block per row and reads nine neighbouring blocks, few enough streams for the
-//! hardware prefetchers. A step pulls n_i(x, t) = n*_i(x − c_i, t−1) row by row: rows away
-//! from walls read their sources in place (±x directions from a copy padded with the periodic
-//! neighbours), rows next to a wall or solid are gathered into a buffer and their bounced links
-//! patched from a precomputed table; the row is collided eight nodes at a time and written to
-//! the other grid. z-planes are independent, so rayon splits them over threads; the random
-//! numbers depend only on (seed, step, global node), so the result is bitwise the same for any
+//! direction rows of one (y, z) side by side: index ((z·ny + y)·19 + i)·sx + XPAD + x, where a
+//! stored row of sx ≥ nx + XPAD + 1 values (a multiple of four, on a cache-line-aligned grid)
+//! holds the nodes at XPAD..XPAD + nx and their periodic images in the x ghosts XPAD − 1 and
+//! XPAD + nx, refreshed as each row is written. A step writes one contiguous block per row and
+//! reads nine neighbouring blocks, few enough streams for the hardware prefetchers. A step pulls
+//! n_i(x, t) = n*_i(x − c_i, t−1) row by row: rows away from walls read their sources in place
+//! (the x ghosts make every direction one plain offset load: no gathers, no wrap, no copies),
+//! rows next to a wall or solid are gathered into a buffer and their bounced links patched from
+//! a precomputed table; the row is collided a batch of nodes at a time and written to the other
+//! grid. z-planes are independent, so rayon splits them over threads; the random numbers depend
+//! only on (seed, step, global node), so the result is bitwise the same for any
 //! split. Traffic: 19 doubles read + 19 written = 304 B per node update.
 
 pub mod boundaries;
@@ -36,9 +39,11 @@ pub struct Fluid {
     rel: Relaxation,
     block: Block,
     /// Post-collision populations of the last step (layout in the module docs).
-    f: Vec<f64>,
+    f: memory::AlignedF64,
     /// The other grid, written by the next step.
-    f_next: Vec<f64>,
+    f_next: memory::AlignedF64,
+    /// Stride of one direction row: [`XPAD`] + nx + ghost, rounded up to four values.
+    sx: usize,
     /// Extra per-node force for the next step (lattice momentum), layout ((z·3 + α)·ny + y)·nx + x;
     /// allocated on first use (particle coupling), cleared by every step.
     force_field: Option<Vec<f64>>,
@@ -69,12 +74,15 @@ pub struct Fluid {
     kernel: KernelVariant,
 }
 
+/// Offset of node x = 0 in a stored direction row; the periodic images (ghosts) of x = nx − 1
+/// and x = 0 sit at XPAD − 1 and XPAD + nx. Four values, so that with a row stride that is a
+/// multiple of four every batch of four nodes starts on 32 bytes (aligned vector stores).
+pub(crate) const XPAD: usize = 4;
+
 /// Scratch space for one row, reused across rows of a thread.
 struct RowScratch {
     /// Gathered populations of a row next to a wall (direction-major, nx each).
     n: Vec<f64>,
-    /// Source rows of the ±x directions with one wrapped value at each end (nx + 2 each).
-    pad: Vec<f64>,
     noise: Vec<f64>,
     zero_force: Vec<f64>,
     diag: Vec<f64>,
@@ -84,7 +92,6 @@ impl RowScratch {
     fn new(nx: usize) -> Self {
         RowScratch {
             n: vec![0.0; Q * nx],
-            pad: vec![0.0; Q * (nx + 2)],
             noise: vec![0.0; NOISY * nx],
             zero_force: vec![0.0; 3 * nx],
             diag: vec![0.0; 2 * nx],
@@ -206,23 +213,25 @@ impl Fluid {
         let (lp, mut warnings) = params.to_lattice()?;
         let rel = Relaxation::new(&lp);
         let kernel = KernelVariant::from_env()?;
-        // Two grids of Q f64 per node, allocated fallibly: a legal but huge shape is an error.
-        let len = Q * block.len();
+        // Two grids of Q f64 per node (and the x ghosts), allocated fallibly: a legal but huge
+        // shape is an error.
+        let [nx, ny, nz] = block.shape;
+        let sx = (XPAD + nx + 1).div_ceil(4) * 4;
+        let len = Q * sx * ny * nz;
         let shape = format!("{:?}", block.shape);
         let what = format!(
-            "the populations ({} nodes x {} B)",
+            "the populations ({} nodes x {} B and x ghosts)",
             block.len(),
             2 * Q * std::mem::size_of::<f64>()
         );
         memory::check_bytes("shape", &shape, 2 * 8 * len as u128, &what)?;
         let grid = "one grid of populations";
-        let mut f = memory::try_filled(len, 0.0, "shape", &shape, grid)?;
-        // Rest state: n*_i = w_i ρ in every x-row of every direction.
-        let nx = block.shape[0];
-        for (b, chunk) in f.chunks_exact_mut(nx).enumerate() {
+        let mut f = memory::try_aligned(len, 0.0, "shape", &shape, grid)?;
+        // Rest state: n*_i = w_i ρ in every x-row of every direction (ghosts included).
+        for (b, chunk) in f.chunks_exact_mut(sx).enumerate() {
             chunk.fill(W[b % Q] * lp.rho);
         }
-        let mut f_next = memory::try_filled(len, 0.0, "shape", &shape, grid)?;
+        let mut f_next = memory::try_aligned(len, 0.0, "shape", &shape, grid)?;
         f_next.copy_from_slice(&f);
         let walls = Walls::default();
         let links = walls.build_links(&block, lp.rho);
@@ -233,6 +242,7 @@ impl Fluid {
             block,
             f_next,
             f,
+            sx,
             force_field: None,
             walls,
             links,
@@ -419,13 +429,35 @@ impl Fluid {
 
     #[inline]
     fn plane_len(&self) -> usize {
-        Q * self.block.shape[0] * self.block.shape[1]
+        Q * self.sx * self.block.shape[1]
     }
 
+    /// Storage index of population i of local node (x, y, z) (layout in the module docs).
     #[inline]
     fn idx(&self, x: usize, y: usize, z: usize, i: usize) -> usize {
-        let [nx, ny, _] = self.block.shape;
-        ((z * ny + y) * Q + i) * nx + x
+        let ny = self.block.shape[1];
+        ((z * ny + y) * Q + i) * self.sx + XPAD + x
+    }
+
+    /// Write population i of local node (x, y, z) of the current grid and its periodic image.
+    fn set_f(&mut self, x: usize, y: usize, z: usize, i: usize, v: f64) {
+        let k = self.idx(x, y, z, i);
+        self.f[k] = v;
+        let nx = self.block.shape[0];
+        if x == nx - 1 {
+            self.f[k - nx] = v;
+        }
+        if x == 0 {
+            self.f[k + nx] = v;
+        }
+    }
+
+    /// Set the x ghosts of every direction row of `grid` to the periodic images.
+    fn fill_ghosts(&self, grid: &mut [f64]) {
+        let (nx, sx) = (self.block.shape[0], self.sx);
+        for r in grid.chunks_exact_mut(sx) {
+            fill_row_ghosts(r, nx);
+        }
     }
 
     /// Pre-collision populations n_i(x, t) of local node (x, y, z).
@@ -459,13 +491,9 @@ impl Fluid {
             match self.walls.source(&self.block, [x, y, z], i, self.lp.rho) {
                 Source::Node(s) => {
                     let [sx, sy, sz] = self.block.coords(s);
-                    let k = self.idx(sx, sy, sz, i);
-                    self.f[k] = v;
+                    self.set_f(sx, sy, sz, i, v);
                 }
-                Source::Bounce(d) => {
-                    let k = self.idx(x, y, z, OPP[i]);
-                    self.f[k] = v - d;
-                }
+                Source::Bounce(d) => self.set_f(x, y, z, OPP[i], v - d),
             }
         }
         Ok(())
@@ -705,12 +733,12 @@ impl Fluid {
                 self.block.wrap(1, y, -cy),
                 self.block.wrap(2, z, -cz),
             );
-            *ni = self.f[((zs * ny + ys) * Q + i) * nx + xs];
+            *ni = self.f[self.idx(xs, ys, zs, i)];
         }
         for l in self.links.row_links(y + ny * z) {
             if l.x as usize == x {
                 let i = l.i as usize;
-                n[i] = self.f[((z * ny + y) * Q + OPP[i]) * nx + x] + l.delta;
+                n[i] = self.f[self.idx(x, y, z, OPP[i])] + l.delta;
             }
         }
         let (mut rho, mut j) = (0.0, [0.0; 3]);
@@ -737,10 +765,11 @@ impl Fluid {
         let [nx, ny, nz] = self.block.shape;
         let nodes = nx * ny * nz;
         let mut populations = vec![0.0; Q * nodes];
-        for (row, chunk) in self.f.chunks_exact(Q * nx).enumerate() {
+        let sx = self.sx;
+        for (row, chunk) in self.f.chunks_exact(Q * sx).enumerate() {
             for i in 0..Q {
                 for x in 0..nx {
-                    populations[(row * nx + x) * Q + i] = chunk[i * nx + x];
+                    populations[(row * nx + x) * Q + i] = chunk[i * sx + XPAD + x];
                 }
             }
         }
@@ -774,13 +803,17 @@ impl Fluid {
     pub(crate) fn set_state(&mut self, s: crate::io::state::FluidState) {
         debug_assert_eq!(s.shape, self.block.shape);
         let [nx, ny, nz] = self.block.shape;
-        for (row, chunk) in self.f.chunks_exact_mut(Q * nx).enumerate() {
+        let sx = self.sx;
+        let mut f = std::mem::take(&mut self.f);
+        for (row, chunk) in f.chunks_exact_mut(Q * sx).enumerate() {
             for i in 0..Q {
                 for x in 0..nx {
-                    chunk[i * nx + x] = s.populations[(row * nx + x) * Q + i];
+                    chunk[i * sx + XPAD + x] = s.populations[(row * nx + x) * Q + i];
                 }
             }
         }
+        self.fill_ghosts(&mut f);
+        self.f = f;
         let fields = |ff: Option<Vec<f64>>| {
             ff.map(|ff| {
                 let mut out = vec![0.0; ff.len()];
@@ -987,24 +1020,13 @@ impl Fluid {
             let [cx, cy, cz] = C[i];
             let ys = self.block.wrap(1, y, -cy);
             let zs = self.block.wrap(2, z, -cz);
-            let s0 = ((zs * ny + ys) * Q + i) * nx;
-            let s = &src[s0..s0 + nx];
-            let d = &mut buf[i * nx..(i + 1) * nx];
-            match cx {
-                0 => d.copy_from_slice(s),
-                1 => {
-                    d[1..].copy_from_slice(&s[..nx - 1]);
-                    d[0] = s[nx - 1];
-                }
-                _ => {
-                    d[..nx - 1].copy_from_slice(&s[1..]);
-                    d[nx - 1] = s[0];
-                }
-            }
+            // The x ghosts hold the periodic images: one plain copy per direction.
+            let s0 = ((zs * ny + ys) * Q + i) * self.sx + XPAD - cx as usize;
+            buf[i * nx..(i + 1) * nx].copy_from_slice(&src[s0..s0 + nx]);
         }
         for l in self.links.row_links(row) {
             let (x, i) = (l.x as usize, l.i as usize);
-            buf[i * nx + x] = src[((z * ny + y) * Q + OPP[i]) * nx + x] + l.delta;
+            buf[i * nx + x] = src[self.idx(x, y, z, OPP[i])] + l.delta;
         }
         for &x in self.links.row_solids(row) {
             for i in 0..Q {
@@ -1044,52 +1066,30 @@ impl Fluid {
         }
     }
 
-    /// Start of the source row of direction i for row (y, z) in `src`.
+    /// Start of the stored source row (ghosts included) of direction i for row (y, z).
     #[inline]
     fn source_row_start(&self, i: usize, y: usize, z: usize) -> usize {
-        let [nx, ny, _] = self.block.shape;
+        let ny = self.block.shape[1];
         let [_, cy, cz] = C[i];
         let ys = self.block.wrap(1, y, -cy);
         let zs = self.block.wrap(2, z, -cz);
-        ((zs * ny + ys) * Q + i) * nx
+        ((zs * ny + ys) * Q + i) * self.sx
     }
 
-    /// Inputs of a row with no wall link: n_i(x) = rows[i][x + off[i]]. Directions with
-    /// c_x = 0 read the source row in place; the ±x ones read a copy padded with the
-    /// periodically wrapped value at each end, so that every batch is one plain load.
-    fn plain_rows<'a>(
-        &'a self,
-        y: usize,
-        z: usize,
-        pad: &'a mut [f64],
-    ) -> ([&'a [f64]; Q], [usize; Q]) {
-        let nx = self.block.shape[0];
-        let w = nx + 2;
-        let mut off = [0usize; Q];
-        for (i, (c, p)) in C.iter().zip(pad.chunks_exact_mut(w)).enumerate() {
+    /// Inputs of a row with no wall link: n_i(x) = rows[i][x + off[i]], read in place from
+    /// the stored rows (the x ghosts hold the periodic images): every batch is one plain load.
+    fn plain_rows(&self, y: usize, z: usize) -> ([&[f64]; Q], [usize; Q]) {
+        let sx = self.sx;
+        let rows = per_direction!(|i: usize| {
             let s = self.source_row_start(i, y, z);
-            let r = &self.f[s..s + nx];
-            if c[0] != 0 {
-                p[0] = r[nx - 1];
-                p[1..=nx].copy_from_slice(r);
-                p[nx + 1] = r[0];
-                off[i] = (1 - c[0]) as usize;
-            }
-        }
-        let pad = &*pad;
-        let rows = per_direction!(|i: usize| -> &'a [f64] {
-            if C[i][0] != 0 {
-                &pad[i * w..(i + 1) * w]
-            } else {
-                let s = self.source_row_start(i, y, z);
-                &self.f[s..s + nx]
-            }
+            &self.f[s..s + sx]
         });
-        (rows, off)
+        (rows, C.map(|c| (XPAD as i32 - c[0]) as usize))
     }
 
     fn step_kernel(&mut self) -> StepStats {
         let [nx, ny, _] = self.block.shape;
+        let sx = self.sx;
         let plane = self.plane_len();
         let thermal = self.lp.kt > 0.0;
         let mut next = std::mem::take(&mut self.f_next);
@@ -1108,13 +1108,12 @@ impl Fluid {
                         // Rows touching a wall or solid are gathered and patched first.
                         let RowScratch {
                             n,
-                            pad,
                             noise,
                             zero_force,
                             diag,
                         } = scratch;
                         let (rows, off) = if plain {
-                            this.plain_rows(y, z, pad)
+                            this.plain_rows(y, z)
                         } else {
                             this.gather_row(&this.f, y, z, n);
                             let b = &*n;
@@ -1124,7 +1123,7 @@ impl Fluid {
                         if y + 1 < ny {
                             for i in 0..Q {
                                 let s = this.source_row_start(i, y + 1, z);
-                                prefetch_row(&this.f[s..s + nx]);
+                                prefetch_row(&this.f[s..s + sx]);
                             }
                         }
                         let frow: [&[f64]; 3] = match &this.force_field {
@@ -1134,7 +1133,7 @@ impl Fluid {
                             }),
                             None => std::array::from_fn(|a| &zero_force[a * nx..(a + 1) * nx]),
                         };
-                        let row_out = &mut out[y * Q * nx..(y + 1) * Q * nx];
+                        let row_out = &mut out[y * Q * sx..(y + 1) * Q * sx];
                         let mut rowio = RowIo {
                             rows,
                             off,
@@ -1143,13 +1142,16 @@ impl Fluid {
                         };
                         let s = row_kernel(this, thermal, [y, z], &mut rowio, row_out, diag);
                         st = st.merge(s);
+                        for r in row_out.chunks_exact_mut(sx) {
+                            fill_row_ghosts(r, nx);
+                        }
                         // Bounce-back in the coming stream: n*_opp leaves towards the wall and
                         // comes back as n_i = n*_opp + δ, so the fluid gains c_i (2 n*_opp + δ)
                         // and the wall the opposite (counted now; the reported fluid momentum
                         // is that of the coming pre-collision populations).
                         for l in this.links.row_links(row) {
                             let (x, i) = (l.x as usize, l.i as usize);
-                            let q = 2.0 * row_out[OPP[i] * nx + x] + l.delta;
+                            let q = 2.0 * row_out[OPP[i] * sx + XPAD + x] + l.delta;
                             for a in 0..3 {
                                 st.wall[a] -= C[i][a] as f64 * q;
                             }
@@ -1163,6 +1165,13 @@ impl Fluid {
         // In plane order, so that the sums are the same for any thread count.
         stats.into_iter().fold(StepStats::START, StepStats::merge)
     }
+}
+
+/// Set the x ghosts of one stored direction row to the periodic images of x = nx − 1 and 0.
+#[inline(always)]
+fn fill_row_ghosts(r: &mut [f64], nx: usize) {
+    r[XPAD - 1] = r[XPAD + nx - 1];
+    r[XPAD + nx] = r[XPAD];
 }
 
 /// Ask the cache hierarchy for a row ahead of use (one hint per 64-byte line).
@@ -1273,7 +1282,7 @@ unsafe fn row_body<const THERMAL: bool, const AVX512: bool, L: LaneVec>(
     collide_row::<THERMAL, L>(fl, io, out, diag)
 }
 
-/// Collide one row into `out` (19 rows of nx, direction-major); returns its extremes (solid
+/// Collide one row into `out` (19 stored rows of stride sx, direction-major); returns its extremes (solid
 /// nodes included: they hold rest populations plus noise, so they never look unstable).
 ///
 /// Nodes are collided LANES at a time with the generic collision on [`Lanes`], which compiles
@@ -1285,7 +1294,7 @@ fn collide_row<const THERMAL: bool, L: LaneVec>(
     out: &mut [f64],
     diag: &mut [f64],
 ) -> StepStats {
-    let nx = fl.block.shape[0];
+    let (nx, sx) = (fl.block.shape[0], fl.sx);
     let rel = fl.rel;
     let body = fl.lp.force;
     let (rho_row, u2_row) = diag.split_at_mut(nx);
@@ -1303,7 +1312,7 @@ fn collide_row<const THERMAL: bool, L: LaneVec>(
         rho.store(rho_row, x);
         u2.store(u2_row, x);
         for i in 0..Q {
-            post[i].store(out, i * nx + x);
+            post[i].store(out, i * sx + XPAD + x);
         }
     }
     for x in full..nx {
@@ -1318,7 +1327,7 @@ fn collide_row<const THERMAL: bool, L: LaneVec>(
         rho_row[x] = rho;
         u2_row[x] = u2;
         for (i, &o) in post.iter().enumerate() {
-            out[i * nx + x] = o;
+            out[i * sx + XPAD + x] = o;
         }
     }
     let mut st = StepStats::START;

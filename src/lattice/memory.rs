@@ -77,6 +77,46 @@ pub fn try_filled<T: Clone>(
     Ok(v)
 }
 
+/// One cache line of f64.
+#[derive(Clone, Copy)]
+#[repr(C, align(64))]
+struct Line([f64; 8]);
+
+/// A buffer of f64 whose first element starts a 64-byte cache line, so that the kernels'
+/// vector stores (streaming stores among them) are aligned. Reads and writes as a slice.
+#[derive(Default)]
+pub struct AlignedF64 {
+    lines: Vec<Line>,
+    len: usize,
+}
+
+impl std::ops::Deref for AlignedF64 {
+    type Target = [f64];
+    fn deref(&self) -> &[f64] {
+        // SAFETY: `lines` holds at least `len` initialised f64 (a Line is eight f64, repr(C)).
+        unsafe { std::slice::from_raw_parts(self.lines.as_ptr() as *const f64, self.len) }
+    }
+}
+
+impl std::ops::DerefMut for AlignedF64 {
+    fn deref_mut(&mut self) -> &mut [f64] {
+        // SAFETY: as in `deref`; the borrow of `self` is exclusive.
+        unsafe { std::slice::from_raw_parts_mut(self.lines.as_mut_ptr() as *mut f64, self.len) }
+    }
+}
+
+/// [`try_filled`] for a cache-line-aligned f64 buffer.
+pub fn try_aligned(
+    len: usize,
+    value: f64,
+    name: &str,
+    value_text: &str,
+    what: &str,
+) -> Result<AlignedF64> {
+    let lines = try_filled(len.div_ceil(8), Line([value; 8]), name, value_text, what)?;
+    Ok(AlignedF64 { lines, len })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -89,5 +129,15 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("n = huge") && e.contains("needs 18.4 EB"), "{e}");
+    }
+
+    #[test]
+    fn aligned_buffer_starts_a_cache_line() {
+        let mut b = try_aligned(13, 1.5, "n", "13", "the test").unwrap();
+        assert_eq!(b.len(), 13);
+        assert_eq!(b.as_ptr() as usize % 64, 0);
+        b[12] = 2.0;
+        assert_eq!(b.iter().sum::<f64>(), 12.0 * 1.5 + 2.0);
+        assert!(AlignedF64::default().is_empty());
     }
 }

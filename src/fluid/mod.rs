@@ -2,7 +2,7 @@
 //!
 //! Storage: post-collision populations n*(x, t−1) as a structure of arrays of x-rows, the 19
 //! direction rows of one (y, z) side by side: index ((z·ny + y)·19 + i)·sx + XPAD + x, where a
-//! stored row of sx ≥ nx + XPAD + 1 values (a multiple of four, on a cache-line-aligned grid)
+//! stored row of sx ≥ nx + XPAD + 1 values (whole cache lines of a cache-line-aligned grid)
 //! holds the nodes at XPAD..XPAD + nx and their periodic images in the x ghosts XPAD − 1 and
 //! XPAD + nx, refreshed as each row is written. A step writes one contiguous block per row and
 //! reads nine neighbouring blocks, few enough streams for the hardware prefetchers. A step pulls
@@ -42,7 +42,7 @@ pub struct Fluid {
     f: memory::AlignedF64,
     /// The other grid, written by the next step.
     f_next: memory::AlignedF64,
-    /// Stride of one direction row: [`XPAD`] + nx + ghost, rounded up to four values.
+    /// Stride of one direction row: [`XPAD`] + nx + ghost, rounded up to a cache line.
     sx: usize,
     /// Extra per-node force for the next step (lattice momentum), layout ((z·3 + α)·ny + y)·nx + x;
     /// allocated on first use (particle coupling), cleared by every step.
@@ -86,15 +86,19 @@ struct RowScratch {
     noise: Vec<f64>,
     zero_force: Vec<f64>,
     diag: Vec<f64>,
+    /// The collided row, written to the grid in one streaming pass (cache-line aligned).
+    out: memory::AlignedF64,
 }
 
 impl RowScratch {
-    fn new(nx: usize) -> Self {
+    fn new(nx: usize, sx: usize) -> Self {
         RowScratch {
             n: vec![0.0; Q * nx],
             noise: vec![0.0; NOISY * nx],
             zero_force: vec![0.0; 3 * nx],
             diag: vec![0.0; 2 * nx],
+            out: memory::try_aligned(Q * sx, 0.0, "nx", &nx.to_string(), "a row buffer")
+                .expect("a row buffer is small"),
         }
     }
 }
@@ -216,7 +220,7 @@ impl Fluid {
         // Two grids of Q f64 per node (and the x ghosts), allocated fallibly: a legal but huge
         // shape is an error.
         let [nx, ny, nz] = block.shape;
-        let sx = (XPAD + nx + 1).div_ceil(4) * 4;
+        let sx = (XPAD + nx + 1).div_ceil(8) * 8;
         let len = Q * sx * ny * nz;
         let shape = format!("{:?}", block.shape);
         let what = format!(
@@ -1098,7 +1102,7 @@ impl Fluid {
             .par_chunks_mut(plane)
             .enumerate()
             .map_init(
-                || RowScratch::new(nx),
+                || RowScratch::new(nx, sx),
                 |scratch, (z, out)| {
                     let mut st = StepStats::START;
                     for y in 0..ny {
@@ -1111,6 +1115,7 @@ impl Fluid {
                             noise,
                             zero_force,
                             diag,
+                            out: obuf,
                         } = scratch;
                         let (rows, off) = if plain {
                             this.plain_rows(y, z)
@@ -1133,7 +1138,7 @@ impl Fluid {
                             }),
                             None => std::array::from_fn(|a| &zero_force[a * nx..(a + 1) * nx]),
                         };
-                        let row_out = &mut out[y * Q * sx..(y + 1) * Q * sx];
+                        let row_out = &mut obuf[..];
                         let mut rowio = RowIo {
                             rows,
                             off,
@@ -1145,6 +1150,7 @@ impl Fluid {
                         for r in row_out.chunks_exact_mut(sx) {
                             fill_row_ghosts(r, nx);
                         }
+                        stream_copy(&mut out[y * Q * sx..(y + 1) * Q * sx], row_out);
                         // Bounce-back in the coming stream: n*_opp leaves towards the wall and
                         // comes back as n_i = n*_opp + δ, so the fluid gains c_i (2 n*_opp + δ)
                         // and the wall the opposite (counted now; the reported fluid momentum
@@ -1165,6 +1171,35 @@ impl Fluid {
         // In plane order, so that the sums are the same for any thread count.
         stats.into_iter().fold(StepStats::START, StepStats::merge)
     }
+}
+
+/// Copy `src` to `dst` (same length, both 16-byte aligned, as rows of an aligned grid are)
+/// with streaming stores: one sequential write stream, no read for ownership of the lines
+/// written (304 instead of 456 B of memory traffic per node update).
+#[inline(always)]
+fn stream_copy(dst: &mut [f64], src: &[f64]) {
+    assert_eq!(dst.len(), src.len());
+    let aligned = |p: *const f64| (p as usize).is_multiple_of(16);
+    #[cfg(target_arch = "x86_64")]
+    if aligned(dst.as_ptr()) && aligned(src.as_ptr()) && dst.len().is_multiple_of(8) {
+        use std::arch::x86_64::{_mm_load_pd, _mm_sfence, _mm_stream_pd};
+        let (d, s) = (dst.as_mut_ptr(), src.as_ptr());
+        let mut k = 0;
+        while k < dst.len() {
+            // SAFETY: k + 8 ≤ len for both slices (len a multiple of 8); both 16-byte aligned
+            // (checked above); SSE2 is part of x86-64. One cache line per iteration.
+            unsafe {
+                for h in [0, 2, 4, 6] {
+                    _mm_stream_pd(d.add(k + h), _mm_load_pd(s.add(k + h)));
+                }
+            }
+            k += 8;
+        }
+        // SAFETY: SSE is part of x86-64. Orders the streaming stores before later ones.
+        unsafe { _mm_sfence() };
+        return;
+    }
+    dst.copy_from_slice(src);
 }
 
 /// Set the x ghosts of one stored direction row to the periodic images of x = nx − 1 and 0.
@@ -1300,19 +1335,31 @@ fn collide_row<const THERMAL: bool, L: LaneVec>(
     let (rho_row, u2_row) = diag.split_at_mut(nx);
     // Full batches of L::WIDTH nodes, then the remainder one node at a time.
     let full = nx - nx % L::WIDTH;
+    // Every batch below reads and writes in bounds (checked once here, not per load).
+    assert!(io.rows.iter().zip(io.off).all(|(r, o)| r.len() >= o + nx));
+    assert!(io.force.iter().all(|r| r.len() >= nx));
+    assert!(!THERMAL || io.noise.len() >= NOISY * nx);
+    assert!(out.len() >= (Q - 1) * sx + XPAD + nx && rho_row.len() >= nx && u2_row.len() >= nx);
+    let src: [*const f64; Q] = per_direction!(|i: usize| io.rows[i][io.off[i]..].as_ptr());
+    let frc: [*const f64; 3] = io.force.map(|r| r.as_ptr());
+    let (noise, dst) = (io.noise.as_ptr(), out.as_mut_ptr());
     for x in (0..full).step_by(L::WIDTH) {
-        let n: [L; Q] = per_direction!(|i: usize| L::load(io.rows[i], x + io.off[i]));
-        let f: [L; 3] = [0, 1, 2].map(|a| L::load(io.force[a], x) + L::splat(body[a]));
+        // SAFETY (the loads and stores of this batch): x + WIDTH ≤ full ≤ nx and the lengths
+        // asserted above.
+        let n: [L; Q] = per_direction!(|i: usize| unsafe { L::load_ptr(src[i].add(x)) });
+        let f: [L; 3] =
+            [0, 1, 2].map(|a| unsafe { L::load_ptr(frc[a].add(x)) } + L::splat(body[a]));
         let (post, rho, u2) = if THERMAL {
-            let r: [L; NOISY] = per_noisy_mode!(|k: usize| L::load(io.noise, k * nx + x));
+            let r: [L; NOISY] =
+                per_noisy_mode!(|k: usize| unsafe { L::load_ptr(noise.add(k * nx + x)) });
             collide(&n, f, &rel, Some(&r))
         } else {
             collide(&n, f, &rel, None)
         };
         rho.store(rho_row, x);
         u2.store(u2_row, x);
-        for i in 0..Q {
-            post[i].store(out, i * sx + XPAD + x);
+        for (i, p) in post.into_iter().enumerate() {
+            unsafe { p.store_ptr(dst.add(i * sx + XPAD + x)) };
         }
     }
     for x in full..nx {

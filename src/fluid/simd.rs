@@ -201,6 +201,16 @@ pub trait LaneVec: Real {
     const WIDTH: usize;
     fn load(s: &[f64], at: usize) -> Self;
     fn store(self, s: &mut [f64], at: usize);
+    /// Load `WIDTH` values from `p`.
+    ///
+    /// # Safety
+    /// `p .. p + WIDTH` must be readable.
+    unsafe fn load_ptr(p: *const f64) -> Self;
+    /// Store `WIDTH` values to `p`.
+    ///
+    /// # Safety
+    /// `p .. p + WIDTH` must be writable and not aliased.
+    unsafe fn store_ptr(self, p: *mut f64);
 }
 
 impl LaneVec for Lanes {
@@ -212,6 +222,16 @@ impl LaneVec for Lanes {
     #[inline(always)]
     fn store(self, s: &mut [f64], at: usize) {
         Lanes::store(self, s, at)
+    }
+    #[inline(always)]
+    unsafe fn load_ptr(p: *const f64) -> Self {
+        // SAFETY: forwarded from the caller.
+        Lanes(unsafe { p.cast::<[f64; LANES]>().read_unaligned() })
+    }
+    #[inline(always)]
+    unsafe fn store_ptr(self, p: *mut f64) {
+        // SAFETY: forwarded from the caller.
+        unsafe { p.cast::<[f64; LANES]>().write_unaligned(self.0) }
     }
 }
 
@@ -296,6 +316,16 @@ mod imp512 {
             // SAFETY: `s` holds exactly LANES values; unaligned store.
             unsafe { _mm512_storeu_pd(s.as_mut_ptr(), self.0) }
         }
+        #[inline(always)]
+        unsafe fn load_ptr(p: *const f64) -> Lanes {
+            // SAFETY: forwarded from the caller.
+            Lanes(unsafe { _mm512_loadu_pd(p) })
+        }
+        #[inline(always)]
+        unsafe fn store_ptr(self, p: *mut f64) {
+            // SAFETY: forwarded from the caller.
+            unsafe { _mm512_storeu_pd(p, self.0) }
+        }
     }
 }
 
@@ -376,6 +406,16 @@ mod imp256 {
             let s = &mut s[at..at + 4];
             // SAFETY: `s` holds exactly 4 values; unaligned store.
             unsafe { _mm256_storeu_pd(s.as_mut_ptr(), self.0) }
+        }
+        #[inline(always)]
+        unsafe fn load_ptr(p: *const f64) -> Lanes {
+            // SAFETY: forwarded from the caller.
+            Lanes(unsafe { _mm256_loadu_pd(p) })
+        }
+        #[inline(always)]
+        unsafe fn store_ptr(self, p: *mut f64) {
+            // SAFETY: forwarded from the caller.
+            unsafe { _mm256_storeu_pd(p, self.0) }
         }
     }
 }

@@ -257,25 +257,39 @@ pub fn three(kind: NoiseKind, seed: u64, stream: Stream, step: u64, index: u64) 
 #[inline(always)]
 pub fn philox4x32_10_lanes<const L: usize>(ctr: [[u64; L]; 4], key: [u32; 2]) -> [[u64; L]; 4] {
     const LO: u64 = 0xFFFF_FFFF;
-    let [mut c0, mut c1, mut c2, mut c3] = ctr;
-    let (mut k0, mut k1) = (key[0] as u64, key[1] as u64);
-    for r in 0..10 {
-        if r > 0 {
-            k0 = (k0 + W0 as u64) & LO;
-            k1 = (k1 + W1 as u64) & LO;
-        }
+    /// One round with round key (k0, k1).
+    #[inline(always)]
+    fn round<const L: usize>(c: [[u64; L]; 4], k0: u64, k1: u64) -> [[u64; L]; 4] {
         let mut n = [[0u64; L]; 4];
         for l in 0..L {
-            let p0 = M0 as u64 * (c0[l] & LO);
-            let p1 = M1 as u64 * (c2[l] & LO);
-            n[0][l] = (p1 >> 32) ^ c1[l] ^ k0;
+            let p0 = M0 as u64 * (c[0][l] & LO);
+            let p1 = M1 as u64 * (c[2][l] & LO);
+            n[0][l] = (p1 >> 32) ^ c[1][l] ^ k0;
             n[1][l] = p1 & LO;
-            n[2][l] = (p0 >> 32) ^ c3[l] ^ k1;
+            n[2][l] = (p0 >> 32) ^ c[3][l] ^ k1;
             n[3][l] = p0 & LO;
         }
-        [c0, c1, c2, c3] = n;
+        n
     }
-    [c0, c1, c2, c3]
+    // Round r's key is key + r·W (mod 2³²), as the scalar's running sum.
+    let k = |r: u32| {
+        (
+            key[0].wrapping_add(W0.wrapping_mul(r)) as u64,
+            key[1].wrapping_add(W1.wrapping_mul(r)) as u64,
+        )
+    };
+    // The rounds unrolled: in a loop, LLVM drops the masks of the multiply operands as
+    // redundant (it sees through the loop at the IR level) and then cannot prove them 32-bit
+    // in the backend, which emits three `vpmuludq` per 64-bit multiply instead of one.
+    let mut c = ctr;
+    macro_rules! rounds {
+        ($($r:literal)*) => {$(
+            let (k0, k1) = k($r);
+            c = round(c, k0, k1);
+        )*};
+    }
+    rounds!(0 1 2 3 4 5 6 7 8 9);
+    c
 }
 
 /// [`philox4x32_10_lanes`] for eight counters (portable; LLVM vectorises the lanes with the
@@ -351,6 +365,93 @@ pub fn sixteen_x8(
 #[inline(always)]
 pub(crate) unsafe fn sixteen_x8_on<const AVX512: bool>(
     kind: NoiseKind,
+    key: (u64, Stream, u64),
+    index0: u64,
+    count: usize,
+    out: &mut [f64],
+    stride: usize,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if AVX512 {
+        // SAFETY: forwarded from the caller.
+        unsafe { sixteen_x8_avx512(kind, key, index0, count, out, stride) };
+        return;
+    }
+    sixteen_x8_lanes(kind, key, index0, count, out, stride);
+}
+
+/// [`sixteen_x8`] in plain lane loops that LLVM vectorises with the width of the enclosing
+/// kernel variant (SSE2, AVX2). Philox runs one sub-block (eight lanes) at a time in
+/// registers; the uniform map follows each block, while Box–Muller waits for all four and
+/// then runs as one loop over the 8 pairs × 8 lanes (its long dependency chains, ln and
+/// sin/cos polynomials, then overlap across loop iterations).
+#[inline(always)]
+fn sixteen_x8_lanes(
+    kind: NoiseKind,
+    (seed, stream, step): (u64, Stream, u64),
+    index0: u64,
+    count: usize,
+    out: &mut [f64],
+    stride: usize,
+) {
+    const L: usize = 8;
+    // Pair p = (numbers 2p, 2p + 1) of every index in lanes p·8 .. p·8 + 8.
+    const P: usize = 8 * L;
+    let key = [seed as u32, (seed >> 32) as u32];
+    let idx: [u64; L] = std::array::from_fn(|l| index0 + l as u64);
+    let (mut a, mut b) = ([0u64; P], [0u64; P]);
+    for sub in 0..4 {
+        let ctr = [
+            [step & 0xFFFF_FFFF; L],
+            [step >> 32; L],
+            idx.map(|i| i & 0xFFFF_FFFF),
+            idx.map(|i| (i >> 32) | ((sub as u64) << 8) | ((stream as u64) << 16)),
+        ];
+        // Word j of sub-block s is number 4s + j.
+        let w = philox4x32_10_lanes(ctr, key);
+        match kind {
+            NoiseKind::Uniform => {
+                for (j, word) in w.iter().enumerate() {
+                    let k = 4 * sub + j;
+                    if k < count {
+                        out[k * stride..k * stride + L].copy_from_slice(&uniform_lanes(word));
+                    }
+                }
+            }
+            NoiseKind::Gaussian => {
+                for h in 0..2 {
+                    let p = 2 * sub + h;
+                    a[p * L..(p + 1) * L].copy_from_slice(&w[2 * h]);
+                    b[p * L..(p + 1) * L].copy_from_slice(&w[2 * h + 1]);
+                }
+            }
+        }
+    }
+    if kind == NoiseKind::Gaussian {
+        let r = radius_lanes(&a);
+        let (sin_v, cos_v) = sin_cos_lanes(&b);
+        for p in 0..8 {
+            // gaussian_pair returns (r cos, r sin).
+            for (k, trig) in [(2 * p, &cos_v), (2 * p + 1, &sin_v)] {
+                if k < count {
+                    let o = &mut out[k * stride..k * stride + L];
+                    for l in 0..L {
+                        o[l] = r[p * L + l] * trig[p * L + l];
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// [`sixteen_x8_on`] with AVX-512 intrinsics for Philox and Box–Muller, one sub-block at a time.
+///
+/// # Safety
+/// The CPU must support AVX-512F and AVX-512DQ.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn sixteen_x8_avx512(
+    kind: NoiseKind,
     (seed, stream, step): (u64, Stream, u64),
     index0: u64,
     count: usize,
@@ -367,15 +468,8 @@ pub(crate) unsafe fn sixteen_x8_on<const AVX512: bool>(
             idx.map(|i| i & 0xFFFF_FFFF),
             idx.map(|i| (i >> 32) | ((sub as u64) << 8) | ((stream as u64) << 16)),
         ];
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: the caller guarantees AVX-512F when AVX512 is set.
-        let w = if AVX512 {
-            unsafe { philox4x32_10_x8_avx512(ctr, key) }
-        } else {
-            philox4x32_10_x8(ctr, key)
-        };
-        #[cfg(not(target_arch = "x86_64"))]
-        let w = philox4x32_10_x8(ctr, key);
+        // SAFETY: the caller guarantees AVX-512F.
+        let w = unsafe { philox4x32_10_x8_avx512(ctr, key) };
         let base = 4 * sub as usize;
         match kind {
             NoiseKind::Uniform => {
@@ -391,15 +485,8 @@ pub(crate) unsafe fn sixteen_x8_on<const AVX512: bool>(
             }
             NoiseKind::Gaussian => {
                 for p in 0..2 {
-                    #[cfg(target_arch = "x86_64")]
-                    // SAFETY: the caller guarantees AVX-512F/DQ when AVX512 is set.
-                    let (g0, g1) = if AVX512 {
-                        unsafe { gaussian_x8_avx512(&w[2 * p], &w[2 * p + 1]) }
-                    } else {
-                        gaussian_x8(&w[2 * p], &w[2 * p + 1])
-                    };
-                    #[cfg(not(target_arch = "x86_64"))]
-                    let (g0, g1) = gaussian_x8(&w[2 * p], &w[2 * p + 1]);
+                    // SAFETY: the caller guarantees AVX-512F/DQ.
+                    let (g0, g1) = unsafe { gaussian_x8_avx512(&w[2 * p], &w[2 * p + 1]) };
                     let k = base + 2 * p;
                     for (kk, g) in [(k, g0), (k + 1, g1)] {
                         if kk < count {
@@ -412,18 +499,111 @@ pub(crate) unsafe fn sixteen_x8_on<const AVX512: bool>(
     }
 }
 
-/// [`gaussian_pair`] on eight pairs of words (< 2³² in u64 lanes), lane by lane.
+/// Bits of 1.0 and 2^52 (the exponents of the magic-number conversions below).
+const ONE_BITS: u64 = 0x3ff0_0000_0000_0000;
+const TWO52_BITS: u64 = 0x4330_0000_0000_0000;
+/// 2^52 as f64.
+const TWO52: f64 = 4_503_599_627_370_496.0;
+/// 1 − 2^-33 and 1.5 − 2^-33 (exact: 34 significant bits at most).
+const OPEN_SUB: f64 = 1.0 - TWO_M32 * 0.5;
+const HALF_OPEN_SUB: f64 = 1.5 - TWO_M32 * 0.5;
+
+/// 1 + u·2^-32 − `sub` for a word u < 2³² in a u64 lane, without an integer→float conversion
+/// (AVX2 has none for 64-bit lanes): 1 + u·2^-32 is exact as bits (0x3ff… | u << 20), and the
+/// difference is representable, hence exact, for both offsets used. So `sub` = [`OPEN_SUB`]
+/// gives (u + ½)·2^-32 = [`open01`](u) and `sub` = [`HALF_OPEN_SUB`] gives [`open01`](u) − ½
+/// (exact in the scalar map too: an integer times 2^-33 below ½ in magnitude), bit for bit.
 #[inline(always)]
-fn gaussian_x8(a: &[u64; 8], b: &[u64; 8]) -> ([f64; 8], [f64; 8]) {
-    let (mut g0, mut g1) = ([0.0; 8], [0.0; 8]);
-    for l in 0..8 {
-        (g0[l], g1[l]) = gaussian_pair(a[l] as u32, b[l] as u32);
+fn open01_minus(w: u64, sub: f64) -> f64 {
+    f64::from_bits(ONE_BITS | (w << 20)) - sub
+}
+
+/// [`uniform_unit`] on words < 2³² in u64 lanes, bitwise equal lane by lane.
+#[inline(always)]
+fn uniform_lanes<const N: usize>(w: &[u64; N]) -> [f64; N] {
+    const SQRT12: f64 = 3.464_101_615_137_754_6;
+    let mut o = [0.0; N];
+    for l in 0..N {
+        o[l] = SQRT12 * open01_minus(w[l], HALF_OPEN_SUB);
+    }
+    o
+}
+
+/// [`gaussian_pair`] on pairs of words (< 2³² in u64 lanes), bitwise equal lane by lane
+/// (the tests' view of the maps that [`sixteen_x8_lanes`] runs).
+#[cfg(test)]
+#[inline(always)]
+fn gaussian_lanes<const N: usize>(a: &[u64; N], b: &[u64; N]) -> ([f64; N], [f64; N]) {
+    let r = radius_lanes(a);
+    let (sin_v, cos_v) = sin_cos_lanes(b);
+    let (mut g0, mut g1) = ([0.0; N], [0.0; N]);
+    for l in 0..N {
+        g0[l] = r[l] * cos_v[l];
+        g1[l] = r[l] * sin_v[l];
     }
     (g0, g1)
 }
 
-/// [`gaussian_x8`] with AVX-512 intrinsics performing the same IEEE operations in the same
-/// order (bitwise equal).
+/// The Box–Muller radius √(−2 [`ln_unit`]([`open01`](a))) on words < 2³² in u64 lanes: the
+/// IEEE operations of the scalar functions in the same order (fused where they fuse), the
+/// integer→float conversion of the exponent by a magic number (2^52 + n as bits, minus 2^52)
+/// and the mantissa branch as a select. Bitwise equal lane by lane.
+#[inline(always)]
+fn radius_lanes<const N: usize>(a: &[u64; N]) -> [f64; N] {
+    const MANT: u64 = 0x000f_ffff_ffff_ffff;
+    let mut r = [0.0; N];
+    for l in 0..N {
+        let bits = open01_minus(a[l], OPEN_SUB).to_bits();
+        let m = f64::from_bits((bits & MANT) | ONE_BITS);
+        let big = m > std::f64::consts::SQRT_2;
+        let m = if big { 0.5 * m } else { m };
+        // e as f64 = (2^52 + E + big) − (2^52 + 1023), exact (E < 2^11).
+        let e =
+            f64::from_bits(TWO52_BITS | (((bits >> 52) & 0x7ff) + big as u64)) - (TWO52 + 1023.0);
+        let s = (m - 1.0) / (m + 1.0);
+        let s2 = s * s;
+        let mut p = LN_COEF[10];
+        for k in (0..10).rev() {
+            p = p.mul_add(s2, LN_COEF[k]);
+        }
+        let ln = 2.0 * s * p + e * std::f64::consts::LN_2;
+        r[l] = (-2.0 * ln).sqrt();
+    }
+    r
+}
+
+/// [`sin_cos_turn`]([`open01`](b)) on words < 2³² in u64 lanes, bitwise equal lane by lane.
+/// t + ½ = (b + ½ + 2^29)·2^-30 exactly, so the scalar floor(t + ½) is the integer
+/// (b + 2^29) >> 30 (0..=4), converted exactly by a magic number; the quadrant match becomes
+/// a swap and sign flips.
+#[inline(always)]
+fn sin_cos_lanes<const N: usize>(b: &[u64; N]) -> ([f64; N], [f64; N]) {
+    let (mut sin_o, mut cos_o) = ([0.0; N], [0.0; N]);
+    for l in 0..N {
+        let t = 4.0 * open01_minus(b[l], OPEN_SUB);
+        let qi = (b[l] + (1 << 29)) >> 30;
+        let q = f64::from_bits(TWO52_BITS | qi) - TWO52;
+        let phi = (t - q) * std::f64::consts::FRAC_PI_2;
+        let p2 = phi * phi;
+        let (mut sp, mut cp) = (SIN_COEF[8], COS_COEF[8]);
+        for k in (0..8).rev() {
+            sp = sp.mul_add(p2, SIN_COEF[k]);
+            cp = cp.mul_add(p2, COS_COEF[k]);
+        }
+        let (s, c) = ((phi * sp).to_bits(), cp.to_bits());
+        // Quadrants 0..3 give (s, c), (c, −s), (−s, −c), (−c, s): swap when odd, negate
+        // (flip the sign bit, as unary minus does) sin when q & 2, cos when q is 1 or 2.
+        let odd = 0u64.wrapping_sub(qi & 1);
+        let sin_v = (c & odd) | (s & !odd);
+        let cos_v = (s & odd) | (c & !odd);
+        sin_o[l] = f64::from_bits(sin_v ^ ((qi & 2) << 62));
+        cos_o[l] = f64::from_bits(cos_v ^ (((qi ^ (qi >> 1)) & 1) << 63));
+    }
+    (sin_o, cos_o)
+}
+
+/// [`gaussian_pair`] on eight lanes with AVX-512 intrinsics performing the same IEEE operations
+/// in the same order (bitwise equal).
 ///
 /// # Safety
 /// The CPU must support AVX-512F and AVX-512DQ.
@@ -702,5 +882,251 @@ mod tests {
             .map(|&b| (b as f64 - expect).powi(2) / expect)
             .sum();
         assert!(chi2 < 63.0 + 5.0 * 126f64.sqrt(), "chi2 = {chi2}");
+    }
+
+    use crate::fluid::simd::KernelVariant;
+
+    /// Lanes of the word-level maps: the width at which `sixteen_x8_lanes` runs Box–Muller.
+    const W: usize = 64;
+    /// Gaussian pair and uniform map of W word pairs, as compiled into a variant's kernel.
+    type WordMaps = ([f64; W], [f64; W], [f64; W]);
+
+    #[inline(always)]
+    fn word_maps_lanes(a: &[u64; W], b: &[u64; W]) -> WordMaps {
+        let (g0, g1) = gaussian_lanes(a, b);
+        (g0, g1, uniform_lanes(a))
+    }
+
+    /// # Safety
+    /// The CPU must support AVX2 and FMA.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn word_maps_avx2(a: &[u64; W], b: &[u64; W]) -> WordMaps {
+        word_maps_lanes(a, b)
+    }
+
+    /// # Safety
+    /// The CPU must support AVX-512F/DQ, AVX2 and FMA.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx512dq,avx2,fma")]
+    unsafe fn word_maps_avx512(a: &[u64; W], b: &[u64; W]) -> WordMaps {
+        let (mut g0, mut g1) = ([0.0; W], [0.0; W]);
+        for c in 0..W / 8 {
+            let r = c * 8..c * 8 + 8;
+            let (a8, b8) = (
+                a[r.clone()].try_into().unwrap(),
+                b[r.clone()].try_into().unwrap(),
+            );
+            // SAFETY: this function's features.
+            let (z0, z1) = unsafe { gaussian_x8_avx512(a8, b8) };
+            g0[r.clone()].copy_from_slice(&z0);
+            g1[r].copy_from_slice(&z1);
+        }
+        (g0, g1, a.map(|w| uniform_unit(w as u32)))
+    }
+
+    fn word_maps(v: KernelVariant, a: &[u64; W], b: &[u64; W]) -> WordMaps {
+        assert!(v.available());
+        match v {
+            KernelVariant::Portable => word_maps_lanes(a, b),
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: checked above.
+            KernelVariant::Avx2 => unsafe { word_maps_avx2(a, b) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: checked above.
+            KernelVariant::Avx512 => unsafe { word_maps_avx512(a, b) },
+            #[cfg(not(target_arch = "x86_64"))]
+            _ => unreachable!(),
+        }
+    }
+
+    /// # Safety
+    /// The CPU must support AVX2 and FMA.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn x8_avx2(kind: NoiseKind, key: (u64, Stream, u64), i0: u64, out: &mut [f64]) {
+        // SAFETY: no AVX-512.
+        unsafe { sixteen_x8_on::<false>(kind, key, i0, 16, out, 8) }
+    }
+
+    /// # Safety
+    /// The CPU must support AVX-512F/DQ, AVX2 and FMA.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx512dq,avx2,fma")]
+    unsafe fn x8_avx512(kind: NoiseKind, key: (u64, Stream, u64), i0: u64, out: &mut [f64]) {
+        // SAFETY: this function's features.
+        unsafe { sixteen_x8_on::<true>(kind, key, i0, 16, out, 8) }
+    }
+
+    /// [`sixteen_x8_on`] as compiled into `variant`'s kernel: 16 numbers × 8 lanes.
+    fn x8(v: KernelVariant, kind: NoiseKind, key: (u64, Stream, u64), i0: u64) -> [f64; 128] {
+        assert!(v.available());
+        let mut out = [0.0; 16 * 8];
+        match v {
+            KernelVariant::Portable => {
+                // SAFETY: no optional instructions.
+                unsafe { sixteen_x8_on::<false>(kind, key, i0, 16, &mut out, 8) }
+            }
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: checked above.
+            KernelVariant::Avx2 => unsafe { x8_avx2(kind, key, i0, &mut out) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: checked above.
+            KernelVariant::Avx512 => unsafe { x8_avx512(kind, key, i0, &mut out) },
+            #[cfg(not(target_arch = "x86_64"))]
+            _ => unreachable!(),
+        }
+        out
+    }
+
+    fn variants() -> Vec<KernelVariant> {
+        KernelVariant::ALL
+            .into_iter()
+            .filter(|v| v.available())
+            .collect()
+    }
+
+    /// Words at the edges of the maps: 0, 1, 2³²−1; each power of two (the exponent of
+    /// U1 = (a + ½)·2^-32 steps there) and ⌊√2·2^j⌋ (the mantissa branch of `ln_unit` flips
+    /// there), and the quadrant edges of `sin_cos_turn` (4U2 + ½ crosses an integer between
+    /// b = q·2^30 − 2^29 − 1 and q·2^30 − 2^29) and q·2^30 (φ near 0), each ±2.
+    fn edge_words() -> Vec<u64> {
+        let mut c: Vec<i64> = vec![0, 1, u32::MAX as i64];
+        for j in 0..32 {
+            c.push(1i64 << j);
+            c.push((std::f64::consts::SQRT_2 * (1u64 << j) as f64) as i64);
+        }
+        for q in 0..=4i64 {
+            c.push(q << 30);
+            c.push((q << 30) - (1 << 29));
+        }
+        let mut w: Vec<u64> = c
+            .iter()
+            .flat_map(|&x| (x - 2..=x + 2).filter(|v| (0..=u32::MAX as i64).contains(v)))
+            .map(|v| v as u64)
+            .collect();
+        w.sort_unstable();
+        w.dedup();
+        w
+    }
+
+    /// Every variant's 8-lane Box–Muller and uniform map give the scalar numbers bit for bit
+    /// at all pairs of edge words (both roles: radius word and angle word).
+    #[test]
+    fn lane_maps_match_scalar_at_edge_words() {
+        let w = edge_words();
+        let pairs: Vec<(u64, u64)> = w
+            .iter()
+            .flat_map(|&a| w.iter().map(move |&b| (a, b)))
+            .collect();
+        for v in variants() {
+            for chunk in pairs.chunks(W) {
+                let a: [u64; W] = std::array::from_fn(|l| chunk[l % chunk.len()].0);
+                let b: [u64; W] = std::array::from_fn(|l| chunk[l % chunk.len()].1);
+                let (g0, g1, uni) = word_maps(v, &a, &b);
+                for l in 0..W {
+                    let (z0, z1) = gaussian_pair(a[l] as u32, b[l] as u32);
+                    let msg = || format!("{v:?} a={:#x} b={:#x}", a[l], b[l]);
+                    assert_eq!(g0[l].to_bits(), z0.to_bits(), "{}", msg());
+                    assert_eq!(g1[l].to_bits(), z1.to_bits(), "{}", msg());
+                    assert_eq!(
+                        uni[l].to_bits(),
+                        uniform_unit(a[l] as u32).to_bits(),
+                        "{}",
+                        msg()
+                    );
+                }
+            }
+        }
+    }
+
+    /// Every variant's [`sixteen_x8_on`] gives [`sixteen`] bit for bit over many counters:
+    /// indices across 2^32 and up to the 2^40 limit, steps across 2^32, several seeds, both
+    /// streams.
+    #[test]
+    fn lanes_match_scalar_over_counters_every_variant() {
+        let mut index0s: Vec<u64> = vec![0, 8, (1 << 32) - 3, (1 << 32) - 8, (1 << 40) - 8];
+        index0s.extend(
+            (0..300u64).map(|i| (i.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 24) % ((1 << 40) - 8)),
+        );
+        let keys = [
+            (0u64, Stream::Fluid, 0u64),
+            (99, Stream::Fluid, 12),
+            (u64::MAX, Stream::Particle, (1 << 32) + 5),
+            (0x0123_4567_89ab_cdef, Stream::Fluid, u64::MAX),
+        ];
+        for v in variants() {
+            for kind in [NoiseKind::Gaussian, NoiseKind::Uniform] {
+                for &key in &keys {
+                    for &i0 in &index0s {
+                        let out = x8(v, kind, key, i0);
+                        for l in 0..8 {
+                            let r = sixteen(kind, key.0, key.1, key.2, i0 + l as u64);
+                            for k in 0..16 {
+                                assert_eq!(
+                                    out[k * 8 + l].to_bits(),
+                                    r[k].to_bits(),
+                                    "{v:?} {kind:?} {key:?} index {} number {k}",
+                                    i0 + l as u64
+                                );
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// All 2³² words through the lane maps of the fastest variant available, against the
+    /// scalar radius, sine/cosine and uniform map (`cargo test --release --lib -- --ignored
+    /// exhaustive`; about 7 CPU minutes, the scalar side dominating).
+    #[test]
+    #[ignore]
+    fn exhaustive_words_match_scalar() {
+        use rayon::prelude::*;
+        let v = *variants().last().unwrap();
+        let bad: u64 = (0..(1u64 << 32) / W as u64)
+            .into_par_iter()
+            .map(|c| {
+                let a: [u64; W] = std::array::from_fn(|l| c * W as u64 + l as u64);
+                // Angle words a permutation of the radius words, so pairs mix.
+                let b: [u64; W] = std::array::from_fn(|l| a[W - 1 - l]);
+                let (g0, g1, uni) = word_maps(v, &a, &b);
+                let mut bad = 0;
+                for l in 0..W {
+                    let (z0, z1) = gaussian_pair(a[l] as u32, b[l] as u32);
+                    bad += (g0[l].to_bits() != z0.to_bits()) as u64
+                        + (g1[l].to_bits() != z1.to_bits()) as u64
+                        + (uni[l].to_bits() != uniform_unit(a[l] as u32).to_bits()) as u64;
+                }
+                bad
+            })
+            .sum();
+        assert_eq!(bad, 0, "{v:?}: {bad} numbers differ");
+    }
+
+    /// Time of the noise of one 128-node row per variant and kind (best of many short trials,
+    /// so that other load on the machine drops out): `cargo test --release -- --ignored
+    /// --nocapture noise_row_timing`.
+    #[test]
+    #[ignore]
+    fn noise_row_timing() {
+        for v in variants() {
+            for kind in [NoiseKind::Gaussian, NoiseKind::Uniform] {
+                let mut best = f64::INFINITY;
+                let mut sink = 0.0;
+                for trial in 0..200u64 {
+                    let t = std::time::Instant::now();
+                    for row in 0..16u64 {
+                        let i0 = (trial * 16 + row) * 128;
+                        for x in (0..128).step_by(8) {
+                            sink += x8(v, kind, (5, Stream::Fluid, trial), i0 + x)[3];
+                        }
+                    }
+                    best = best.min(t.elapsed().as_secs_f64() / (16.0 * 128.0));
+                }
+                println!("{v:?} {kind:?}: {:.2} ns/node ({sink:.1})", best * 1e9);
+            }
+        }
     }
 }

@@ -108,7 +108,8 @@ pub fn copy_bandwidth(threads: usize, mib: usize, repeats: usize) -> f64 {
 
 /// Cost of the particle coupling: ns per particle per MD step of `Coupling::forces`
 /// (interpolation, friction, noise, spreading) for `n` random particles in a thermal `size`³
-/// fluid, and ms per LB step of the node-velocity pass the coupling needs once per LB step.
+/// fluid, and ms per LB step of the node-velocity pass the coupling needs once per LB step;
+/// each the best of three segments of `min_seconds`/3.
 pub fn coupling_cost(
     n: usize,
     size: usize,
@@ -150,25 +151,33 @@ pub fn coupling_cost(
         coupled: None,
     };
     c.forces(&mut fluid, p, &mut out)?; // fills the velocity cache
-    let (mut calls, t0) = (0u64, Instant::now());
-    while t0.elapsed().as_secs_f64() < min_seconds {
-        c.forces(&mut fluid, p, &mut out)?;
-        calls += 1;
+    // Best of three segments (as in `mlups`): on a shared machine the slowest segments measure
+    // the neighbours.
+    let mut per_particle = f64::INFINITY;
+    for _ in 0..3 {
+        let (mut calls, t0) = (0u64, Instant::now());
+        while t0.elapsed().as_secs_f64() < min_seconds / 3.0 {
+            c.forces(&mut fluid, p, &mut out)?;
+            calls += 1;
+        }
+        let ns = t0.elapsed().as_secs_f64() / (calls as f64 * n as f64) * 1e9;
+        per_particle = per_particle.min(ns);
     }
-    let per_particle = t0.elapsed().as_secs_f64() / (calls as f64 * n as f64) * 1e9;
-    // A fresh fluid (the calls above queued far more momentum than one MD step would).
+    // A fresh fluid (the calls above queued far more momentum than one MD step would). Each
+    // LB step drops the cache; only the pass itself is timed.
     let mut fluid = Fluid::new(fluid.params().clone())?;
     fluid.set_threads(threads)?;
-    let (mut passes, t1) = (0u64, Instant::now());
-    while t1.elapsed().as_secs_f64() < min_seconds {
-        fluid.step()?; // drops the cache
-        std::hint::black_box(fluid.node_velocities());
-        passes += 1;
+    let mut per_pass = f64::INFINITY;
+    for _ in 0..3 {
+        let (mut passes, mut in_pass, t1) = (0u64, 0.0, Instant::now());
+        while t1.elapsed().as_secs_f64() < min_seconds / 3.0 {
+            fluid.step()?;
+            let t = Instant::now();
+            std::hint::black_box(fluid.node_velocities());
+            in_pass += t.elapsed().as_secs_f64();
+            passes += 1;
+        }
+        per_pass = per_pass.min(in_pass / passes as f64);
     }
-    // Subtract the fluid steps themselves, timed separately.
-    let with = t1.elapsed().as_secs_f64() / passes as f64;
-    let t2 = Instant::now();
-    fluid.run(passes)?;
-    let without = t2.elapsed().as_secs_f64() / passes as f64;
-    Ok((per_particle, (with - without).max(0.0) * 1e3))
+    Ok((per_particle, per_pass * 1e3))
 }

@@ -150,9 +150,9 @@ pub fn coupling_cost(
         friction: None,
         coupled: None,
     };
-    c.forces(&mut fluid, p, &mut out)?; // fills the velocity cache
-    // Best of three segments (as in `mlups`): on a shared machine the slowest segments measure
-    // the neighbours.
+    // The first call fills the velocity cache. Best of three segments (as in `mlups`): on a
+    // shared machine the slowest segments measure the neighbours.
+    c.forces(&mut fluid, p, &mut out)?;
     let mut per_particle = f64::INFINITY;
     for _ in 0..3 {
         let (mut calls, t0) = (0u64, Instant::now());

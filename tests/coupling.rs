@@ -433,3 +433,126 @@ fn sparse_node_velocities_equal_the_full_pass() {
     assert!(sparse.iter().flatten().any(|&x| x != 0.0));
     assert_eq!(sparse, full);
 }
+
+/// The deposit of −FΔt does not depend on the order of the particles nor on the thread count,
+/// bitwise: the same forces (matched by id), the same queued force field, the same momentum
+/// handed to the walls and, after the LB step, the same populations — dense and sparse node
+/// velocities, next to moving walls and a solid obstacle, and for every kernel variant.
+#[test]
+fn deposit_is_bitwise_independent_of_particle_order_threads_and_variant() {
+    use fluctlb::fluid::simd::KernelVariant;
+    use fluctlb::Face;
+    let shape = [12, 10, 14];
+    let [nx, ny, nz] = shape;
+    let make = |threads: usize, k: KernelVariant| {
+        let mut f = Fluid::new(FluidParams {
+            shape,
+            kt: 1e-4,
+            seed: 21,
+            force_density: [1e-6, 0.0, 0.0],
+            ..Default::default()
+        })
+        .unwrap();
+        f.set_kernel(k).unwrap();
+        f.set_threads(threads).unwrap();
+        f.add_wall(Face::ZLo, [0.0; 3]).unwrap();
+        f.add_wall(Face::ZHi, [0.01, 0.0, 0.0]).unwrap();
+        let mask = (0..nx * ny * nz)
+            .map(|k| {
+                let (x, y, z) = (k % nx, (k / nx) % ny, k / (nx * ny));
+                let d2 =
+                    (x as f64 - 5.5).powi(2) + (y as f64 - 4.5).powi(2) + (z as f64 - 7.0).powi(2);
+                d2 < 4.0
+            })
+            .collect();
+        f.set_solid(mask).unwrap();
+        f.run(2).unwrap();
+        f
+    };
+    let params = CouplingParams {
+        friction: 0.3,
+        dt: 0.1,
+        seed: 5,
+        ..Default::default()
+    };
+    // Ids unique but not in the order of the particles; positions up to both walls.
+    let n = 1500;
+    let ids: Vec<u64> = (0..n as u64).map(|i| (i * 7919) % 10007 + 3).collect();
+    let pos: Vec<[f64; 3]> = (0..n)
+        .map(|i| {
+            let f = |s: f64| (i as f64 * s).fract();
+            [f(0.618) * 12.0, f(0.377) * 10.0, f(0.131) * 14.0]
+        })
+        .collect();
+    let vel: Vec<[f64; 3]> = (0..n)
+        .map(|i| [1e-3 * (i % 5) as f64, -2e-3, 5e-4 * (i % 3) as f64])
+        .collect();
+    // A permutation: reversed, then every other particle swapped with its neighbour.
+    let mut perm: Vec<usize> = (0..n).rev().collect();
+    for k in (0..n - 1).step_by(2) {
+        perm.swap(k, k + 1);
+    }
+    let run = |order: &[usize], threads: usize, k: KernelVariant, count: usize| {
+        let mut f = make(threads, k);
+        let c = Coupling::new(&f, params.clone()).unwrap();
+        let sel: Vec<usize> = order.iter().copied().filter(|&i| i < count).collect();
+        let (p, v, id): (Vec<_>, Vec<_>, Vec<_>) =
+            sel.iter().map(|&i| (pos[i], vel[i], ids[i])).collect();
+        let mut out = vec![[0.0; 3]; sel.len()];
+        let mut forces = vec![[0u64; 3]; count];
+        let mut queued = Vec::new();
+        for _ in 0..3 {
+            c.forces(
+                &mut f,
+                Particles {
+                    positions: &p,
+                    velocities: &v,
+                    ids: Some(&id),
+                    friction: None,
+                    coupled: None,
+                },
+                &mut out,
+            )
+            .unwrap();
+            for (j, &i) in sel.iter().enumerate() {
+                forces[i] = out[j].map(f64::to_bits);
+            }
+            for z in 0..nz {
+                for y in 0..ny {
+                    for x in 0..nx {
+                        queued.extend(f.pending_momentum_at(x, y, z).map(f64::to_bits));
+                    }
+                }
+            }
+            queued.extend(f.boundary_momentum().map(f64::to_bits));
+            f.step().unwrap();
+        }
+        let mut pops = Vec::new();
+        for z in 0..nz {
+            for y in 0..ny {
+                for x in 0..nx {
+                    pops.extend(f.populations_at(x, y, z).map(f64::to_bits));
+                }
+            }
+        }
+        assert!(forces.iter().flatten().any(|&b| f64::from_bits(b) != 0.0));
+        (forces, queued, pops)
+    };
+    let identity: Vec<usize> = (0..n).collect();
+    let portable = KernelVariant::Portable;
+    // 1500 particles: every node velocity in one pass; 40: only at the stencil nodes.
+    for count in [n, 40] {
+        let want = run(&identity, 1, portable, count);
+        for k in KernelVariant::ALL.into_iter().filter(|k| k.available()) {
+            for threads in [1, 2] {
+                for order in [&identity, &perm] {
+                    let got = run(order, threads, k, count);
+                    let what = format!("{count} particles, {threads} threads, {k:?}");
+                    assert!(got.0 == want.0, "forces differ: {what}");
+                    assert!(got.1 == want.1, "queued momentum differs: {what}");
+                    assert!(got.2 == want.2, "populations differ: {what}");
+                }
+            }
+        }
+    }
+}

@@ -39,6 +39,7 @@ struct Axis {
     wall: [Option<usize>; 2],
 }
 
+#[inline(always)]
 fn axis(r: f64, n: usize, walled: bool) -> Axis {
     let s = r - 0.5;
     if walled {
@@ -83,9 +84,11 @@ fn axis(r: f64, n: usize, walled: bool) -> Axis {
 /// on the real line; on an axis with walls `r` must lie between them (the coupling checks it;
 /// round-off beyond is clamped). `walls.faces` are lattice velocities. The caller checks
 /// finiteness.
-#[inline]
+#[inline(always)]
 pub fn stencil(block: &Block, walls: &Walls, r: [f64; 3]) -> Stencil {
-    let ax: [Axis; 3] = std::array::from_fn(|a| axis(r[a], block.shape[a], walls.walled(a)));
+    // Written out: a `from_fn` here is not inlined into the coupling's AVX2 kernel.
+    let ax = |a: usize| axis(r[a], block.shape[a], walls.walled(a));
+    let ax: [Axis; 3] = [ax(0), ax(1), ax(2)];
     let mut st = Stencil {
         nodes: [0; 8],
         coords: [[0; 3]; 8],

@@ -26,18 +26,18 @@
 pub mod effective;
 pub mod host;
 pub mod interpolation;
+mod kernel;
 
 use std::sync::Mutex;
-
-use rayon::prelude::*;
 
 use crate::error::{Error, Result};
 use crate::fluid::Fluid;
 use crate::lattice::MAX_NODES;
-use crate::rng::{self, NoiseKind, Stream};
+use crate::rng::NoiseKind;
 pub use effective::{effective_friction, EffectiveFriction, FrictionScan};
 pub use host::HostCoupling;
-use interpolation::{interpolate, interpolate_nodes, stencil, Stencil};
+use interpolation::{interpolate, stencil, Stencil};
+use kernel::{Buckets, Ctx, Spread};
 
 /// Γτ/(ρa³) above which the explicit coupling is refused (it diverges near 2 for a particle
 /// on a node, where Σ w² = 1).
@@ -96,27 +96,6 @@ pub struct Particles<'a> {
     pub coupled: Option<&'a [bool]>,
 }
 
-/// One particle's stencil, computed once per call: its 8 local nodes, their force-field index
-/// (x component; y and z follow one plane of nx·ny later) and their weights.
-#[derive(Clone, Copy, Debug, Default)]
-struct Spread {
-    nodes: [usize; 8],
-    base: [usize; 8],
-    weights: [f64; 8],
-    /// Weight of the boundary corners (walls, solid nodes) and their Σ w·u_b, lattice units.
-    boundary_weight: f64,
-    boundary_velocity: [f64; 3],
-}
-
-impl Spread {
-    /// u(r) in lattice units: fluid corners from the node velocities, plus the boundary's.
-    #[inline]
-    fn velocity(&self, u_nodes: &[[f64; 3]]) -> [f64; 3] {
-        let u = interpolate_nodes(&self.nodes, &self.weights, u_nodes);
-        std::array::from_fn(|k| u[k] + self.boundary_velocity[k])
-    }
-}
-
 /// Below 8·(particles) = this fraction of the nodes, node velocities are computed only at the
 /// stencil nodes (measured at 32³ on 2 cores: 0.2 vs 0.4–0.5 ms at 10³ particles, 0.3 vs 0.5
 /// ms at 2·10³; equal at 3·10³).
@@ -152,9 +131,11 @@ struct Scratch {
     /// The stencils, used by interpolation and spreading, and the list of their nodes.
     spread: Vec<Spread>,
     needed: Vec<usize>,
-    /// The particle ids last checked for duplicates, and a sorted copy.
+    /// The particle ids last checked for duplicates, and their indices in increasing id.
     checked_ids: Vec<u64>,
-    sorted_ids: Vec<u64>,
+    by_id: Vec<usize>,
+    /// The deposit's buckets.
+    buckets: Buckets,
 }
 
 impl Clone for Coupling {
@@ -197,6 +178,32 @@ fn check_friction(name: &str, g: f64, tau: f64, rho_node: f64) -> Result<Option<
              temperature will deviate from kT"
         )
     }))
+}
+
+/// Particle ids key the noise: two equal ids would get the same noise. Checked when the ids
+/// differ from the last ones checked (a comparison per call otherwise), which also orders them
+/// for the deposit (`sc.by_id`).
+fn check_unique_ids(sc: &mut Scratch, ids: &[u64]) -> Result<()> {
+    if sc.checked_ids.as_slice() == ids {
+        return Ok(());
+    }
+    sc.checked_ids.clear();
+    let order = &mut sc.by_id;
+    order.clear();
+    order.extend(0..ids.len());
+    order.sort_unstable_by_key(|&i| ids[i]);
+    if let Some(w) = order.windows(2).find(|w| ids[w[0]] == ids[w[1]]) {
+        let id = ids[w[0]];
+        let first = ids.iter().position(|&x| x == id).unwrap_or(0);
+        let second = ids.iter().rposition(|&x| x == id).unwrap_or(0);
+        return Err(Error::param(
+            format!("ids[{second}]"),
+            id,
+            format!("must be unique: ids[{first}] is {id} too (ids key the particle noise)"),
+        ));
+    }
+    sc.checked_ids.extend_from_slice(ids);
+    Ok(())
 }
 
 impl Coupling {
@@ -290,7 +297,15 @@ impl Coupling {
             len_ok("coupled", c.len())?;
         }
         // Validate everything before touching the fluid: an error leaves no half-spread force.
-        for i in 0..n {
+        let (tau, rho_node) = (self.tau, self.rho_node);
+        let bad = |i: usize| {
+            let (r, v) = (p.positions[i], p.velocities[i]);
+            let g_ok = |g: f64| g.is_finite() && g > 0.0 && g * tau / rho_node <= FRICTION_REFUSE;
+            r.iter().chain(v.iter()).any(|x| !x.is_finite())
+                || p.ids.is_some_and(|ids| ids[i] >= MAX_NODES)
+                || p.friction.is_some_and(|g| !g_ok(g[i]))
+        };
+        if let Some(i) = (0..n).find(|&i| bad(i)) {
             let (r, v) = (p.positions[i], p.velocities[i]);
             if r.iter().chain(v.iter()).any(|x| !x.is_finite()) {
                 return Err(Error::param(
@@ -309,105 +324,66 @@ impl Coupling {
                 }
             }
             if let Some(g) = p.friction {
-                check_friction(&format!("friction[{i}]"), g[i], self.tau, self.rho_node)?;
+                check_friction(&format!("friction[{i}]"), g[i], tau, rho_node)?;
             }
         }
         self.check_inside_walls(fluid, p.positions)?;
-        if let Some(ids) = p.ids {
-            self.check_unique_ids(ids)?;
-        }
-        let dt = self.params.dt;
-        let kind = self.params.noise;
-        let seed = self.params.seed;
-        let block = fluid.block().clone();
-        let a = self.agrid;
-        let (u_scale, p_scale) = (self.u_from_lattice, self.p_to_lattice);
-        let [nx, ny, _] = block.shape;
         let mut guard = self.scratch.lock().unwrap_or_else(|e| e.into_inner());
-        let Scratch { spread, needed, .. } = &mut *guard;
-        spread.resize(n, Spread::default());
-        let coupled = |i: usize| p.coupled.is_none_or(|c| c[i]);
-        // Pass 0: the stencils (in parallel).
-        let walls = fluid.walls();
-        spread
-            .par_iter_mut()
-            .enumerate()
-            .with_min_len(256)
-            .for_each(|(i, sp)| {
-                if coupled(i) {
-                    let r = p.positions[i];
-                    let st = stencil(&block, walls, [r[0] / a, r[1] / a, r[2] / a]);
-                    sp.nodes = st.nodes;
-                    sp.base = st.coords.map(|[x, y, z]| (z * 3 * ny + y) * nx + x);
-                    sp.weights = st.weights;
-                    sp.boundary_weight = st.boundary_weight;
-                    sp.boundary_velocity = st.boundary_velocity;
-                }
-            });
-        // The fluid velocity at the stencil nodes: all nodes in one pass, or for few particles
-        // only those nodes (the same values either way).
-        let u_nodes = if (8 * n) as f64 >= SPARSE_VELOCITIES * block.len() as f64 {
-            fluid.node_velocities()
-        } else {
-            needed.clear();
-            for (i, sp) in spread.iter().enumerate() {
-                if coupled(i) {
-                    needed.extend_from_slice(&sp.nodes);
-                }
-            }
-            fluid.node_velocities_at(needed)
-        };
-        // Pass 1: forces from the fluid as it is (order independent, so in parallel).
-        let friction = self.params.friction;
-        let (kt, md_step) = (self.kt, self.md_step);
-        out.par_iter_mut()
-            .zip(spread.par_iter())
-            .enumerate()
-            .with_min_len(256)
-            .for_each(|(i, (o, sp))| {
-                if !coupled(i) {
-                    *o = [0.0; 3];
-                    return;
-                }
-                let g = p.friction.map_or(friction, |f| f[i]);
-                let u = sp.velocity(u_nodes);
-                let xi = if kt > 0.0 {
-                    let id = p.ids.map_or(i as u64, |ids| ids[i]);
-                    let amp = (2.0 * kt * g / dt).sqrt();
-                    rng::three(kind, seed, Stream::Particle, md_step, id).map(|z| amp * z)
-                } else {
-                    [0.0; 3]
-                };
-                let v = p.velocities[i];
-                *o = std::array::from_fn(|c| -g * (v[c] - u_scale * u[c]) + xi[c]);
-            });
-        // Pass 2: −F Δt onto the same nodes with the same weights (lattice momentum).
-        // Serial, in particle order (measured faster than spreading by z slabs in parallel at
-        // 10⁴ particles on 2 cores).
-        // The boundary corners' share goes to the walls (counted by the fluid).
-        let ff = fluid.pending_force_field_mut();
-        let plane = nx * ny;
-        let mut to_walls = [0.0; 3];
-        for (i, sp) in spread.iter().enumerate() {
-            if !coupled(i) {
-                continue;
-            }
-            let m = out[i].map(|f| -f * dt * p_scale);
-            for c in 0..8 {
-                for (k, mk) in m.iter().enumerate() {
-                    ff[sp.base[c] + k * plane] += sp.weights[c] * mk;
-                }
-            }
-            if sp.boundary_weight != 0.0 {
-                for (k, mk) in m.iter().enumerate() {
-                    to_walls[k] += sp.boundary_weight * mk;
-                }
-            }
+        let sc = &mut *guard;
+        if let Some(ids) = p.ids {
+            check_unique_ids(sc, ids)?;
         }
+        let shape = fluid.shape();
+        sc.spread.resize(n, Spread::default());
+        // Stencils, interpolation, noise and forces (order independent, so in parallel), from
+        // the fluid velocity at the stencil nodes: all nodes in one pass, or for few particles
+        // only those nodes (the same values either way).
+        if (8 * n) as f64 >= SPARSE_VELOCITIES * fluid.block().len() as f64 {
+            fluid.node_velocities();
+            let fl: &Fluid = fluid;
+            let u_nodes = fl.cached_node_velocities();
+            fl.in_pool(|| self.ctx(fl, p).forces(&mut sc.spread, out, u_nodes, true));
+        } else {
+            let fl: &Fluid = fluid;
+            fl.in_pool(|| self.ctx(fl, p).stencils(&mut sc.spread));
+            kernel::stencil_nodes(&sc.spread, shape[0] * shape[1], &mut sc.needed);
+            fluid.node_velocities_at(&sc.needed);
+            let fl: &Fluid = fluid;
+            let u_nodes = fl.cached_node_velocities();
+            fl.in_pool(|| self.ctx(fl, p).forces(&mut sc.spread, out, u_nodes, false));
+        }
+        // −F Δt onto the same nodes with the same weights (lattice momentum), in an order
+        // independent of the particle order and the thread count (kernel.rs); the boundary
+        // corners' share goes to the walls (counted by the fluid).
+        let by_id = p.ids.map(|_| sc.by_id.as_slice());
+        let Scratch {
+            spread, buckets, ..
+        } = sc;
+        let to_walls =
+            fluid.with_pending_force_field(|ff| kernel::deposit(shape, spread, by_id, buckets, ff));
         if to_walls != [0.0; 3] {
             fluid.add_boundary_momentum(to_walls);
         }
         Ok(())
+    }
+
+    /// What the per-particle work of [`Coupling::forces`] reads.
+    fn ctx<'a>(&self, fl: &'a Fluid, p: Particles<'a>) -> Ctx<'a> {
+        Ctx {
+            block: fl.block(),
+            walls: fl.walls(),
+            p,
+            agrid: self.agrid,
+            u_scale: self.u_from_lattice,
+            p_scale: self.p_to_lattice,
+            dt: self.params.dt,
+            kt: self.kt,
+            friction: self.params.friction,
+            noise: self.params.noise,
+            seed: self.params.seed,
+            md_step: self.md_step,
+            kernel: fl.kernel(),
+        }
     }
 
     /// The fluid velocity u(r) (MD units) that a particle at each of `positions` sees in this
@@ -466,37 +442,6 @@ impl Coupling {
                 ));
             }
         }
-        Ok(())
-    }
-
-    /// Particle ids key the noise: two equal ids would get the same noise. Checked when the ids
-    /// differ from the last ones checked (a comparison per call otherwise).
-    fn check_unique_ids(&self, ids: &[u64]) -> Result<()> {
-        let mut guard = self.scratch.lock().unwrap_or_else(|e| e.into_inner());
-        let Scratch {
-            checked_ids: last,
-            sorted_ids: sorted,
-            ..
-        } = &mut *guard;
-        if last.as_slice() == ids {
-            return Ok(());
-        }
-        sorted.clear();
-        sorted.extend_from_slice(ids);
-        sorted.sort_unstable();
-        if let Some(w) = sorted.windows(2).find(|w| w[0] == w[1]) {
-            let id = w[0];
-            let first = ids.iter().position(|&x| x == id).unwrap_or(0);
-            let second = ids.iter().rposition(|&x| x == id).unwrap_or(0);
-            last.clear();
-            return Err(Error::param(
-                format!("ids[{second}]"),
-                id,
-                format!("must be unique: ids[{first}] is {id} too (ids key the particle noise)"),
-            ));
-        }
-        last.clear();
-        last.extend_from_slice(ids);
         Ok(())
     }
 

@@ -17,6 +17,7 @@ pub mod modes;
 pub mod observables;
 pub mod params;
 pub mod simd;
+mod velocities;
 
 use rayon::prelude::*;
 
@@ -530,13 +531,6 @@ impl Fluid {
         }
     }
 
-    /// The per-node momentum (lattice units) queued for the next step, layout
-    /// ((z·3 + α)·ny + y)·nx + x, allocated on first use: the particle coupling adds to it.
-    pub(crate) fn pending_force_field_mut(&mut self) -> &mut [f64] {
-        let len = 3 * self.block.len();
-        self.force_field.get_or_insert_with(|| vec![0.0; len])
-    }
-
     /// Total momentum (MD units) queued for the next step by [`Fluid::add_node_force`]; half of
     /// it is already counted in [`Fluid::total_momentum`] (physics.md §4).
     pub fn pending_momentum(&self) -> [f64; 3] {
@@ -569,166 +563,6 @@ impl Fluid {
     pub fn pending_momentum_at(&self, x: usize, y: usize, z: usize) -> [f64; 3] {
         let f = self.node_force(x, y, z);
         std::array::from_fn(|a| self.lp.units.momentum_from_lattice(f[a] - self.lp.force[a]))
-    }
-
-    /// Velocity of every local node as the particle coupling sees it, lattice units (0 on solid
-    /// nodes), computed once per LB step on first use: u = (j + (f_body + f_last)/2)/ρ, where
-    /// f_last is the per-node force applied in the previous step. The hydrodynamic velocity
-    /// proper, (j + f/2)/ρ, needs the force of the *coming* step, which the particles are still
-    /// computing; the last one predicts it. Every particle of an MD step sees the same fluid,
-    /// whatever the order in which the particles are coupled. (Measured in `tests/coupling.rs`:
-    /// without the f_last term the particle temperature runs 1.7 % hot at Γτ/(ρa³) = 0.1; with
-    /// it, within 0.2 %.)
-    pub fn node_velocities(&mut self) -> &[[f64; 3]] {
-        if self.velocity_full != self.velocity_epoch {
-            let [nx, ny, _] = self.block.shape;
-            // Reuse the buffer of the last step: no allocation per LB step.
-            let mut v = std::mem::take(&mut self.velocity_cache).unwrap_or_default();
-            v.resize(self.block.len(), [0.0; 3]);
-            let body = self.lp.force;
-            let this = &*self;
-            let fill = |(z, plane): (usize, &mut [[f64; 3]])| {
-                let mut buf = vec![0.0; Q * nx];
-                // ρ, j_x, j_y, j_z of one row, summed population by population over x (the
-                // loops vectorise; this pass reads every population once per LB step).
-                let mut acc = vec![0.0; 4 * nx];
-                for y in 0..ny {
-                    this.gather_row(&this.f, y, z, &mut buf);
-                    acc.fill(0.0);
-                    let (rho, j) = acc.split_at_mut(nx);
-                    let (jx, j) = j.split_at_mut(nx);
-                    let (jy, jz) = j.split_at_mut(nx);
-                    for i in 0..Q {
-                        let row = &buf[i * nx..(i + 1) * nx];
-                        let [cx, cy, cz] = C[i].map(f64::from);
-                        for x in 0..nx {
-                            let n = row[x];
-                            rho[x] += n;
-                            jx[x] += cx * n;
-                            jy[x] += cy * n;
-                            jz[x] += cz * n;
-                        }
-                    }
-                    let out = &mut plane[y * nx..(y + 1) * nx];
-                    let j = [&*jx, &*jy, &*jz];
-                    match &this.last_force_field {
-                        Some(ff) => {
-                            let f = |a: usize| {
-                                let b = ((z * 3 + a) * ny + y) * nx;
-                                &ff[b..b + nx]
-                            };
-                            let last = [f(0), f(1), f(2)];
-                            for x in 0..nx {
-                                let inv = 1.0 / rho[x];
-                                out[x] = std::array::from_fn(|a| {
-                                    (j[a][x] + 0.5 * (body[a] + last[a][x])) * inv
-                                });
-                            }
-                        }
-                        None => {
-                            for x in 0..nx {
-                                let inv = 1.0 / rho[x];
-                                out[x] = std::array::from_fn(|a| {
-                                    (j[a][x] + 0.5 * (body[a] + 0.0)) * inv
-                                });
-                            }
-                        }
-                    }
-                    for &x in this.links.row_solids(y + ny * z) {
-                        out[x as usize] = [0.0; 3];
-                    }
-                }
-            };
-            match &self.pool {
-                Some(pool) => pool.install(|| v.par_chunks_mut(nx * ny).enumerate().for_each(fill)),
-                None => v.par_chunks_mut(nx * ny).enumerate().for_each(fill),
-            }
-            self.velocity_cache = Some(v);
-            self.velocity_full = self.velocity_epoch;
-        }
-        self.velocity_cache.as_deref().expect("just filled")
-    }
-
-    /// [`Fluid::node_velocities`] computed only at the local nodes `nodes` (each once, however
-    /// often listed): the particle coupling uses it when its stencils cover few nodes. Entries
-    /// of other nodes may be stale. Bitwise the same values as the full pass.
-    pub(crate) fn node_velocities_at(&mut self, nodes: &[usize]) -> &[[f64; 3]] {
-        if self.velocity_full != self.velocity_epoch {
-            let len = self.block.len();
-            let e = self.velocity_epoch;
-            let mut v = std::mem::take(&mut self.velocity_cache).unwrap_or_default();
-            v.resize(len, [0.0; 3]);
-            self.velocity_stamp.resize(len, 0);
-            let mut todo = std::mem::take(&mut self.velocity_todo);
-            todo.clear();
-            for &k in nodes {
-                if self.velocity_stamp[k] != e {
-                    self.velocity_stamp[k] = e;
-                    todo.push(k);
-                }
-            }
-            let mut vals = std::mem::take(&mut self.velocity_vals);
-            let this = &*self;
-            let compute = |vals: &mut Vec<[f64; 3]>| {
-                todo.par_iter()
-                    .with_min_len(64)
-                    .map(|&k| this.node_velocity(k))
-                    .collect_into_vec(vals)
-            };
-            match &self.pool {
-                Some(pool) => pool.install(|| compute(&mut vals)),
-                None => compute(&mut vals),
-            }
-            for (&k, u) in todo.iter().zip(&vals) {
-                v[k] = *u;
-            }
-            self.velocity_cache = Some(v);
-            self.velocity_todo = todo;
-            self.velocity_vals = vals;
-        }
-        self.velocity_cache.as_deref().expect("just filled")
-    }
-
-    /// The coupling velocity of one local node, as the row pass of [`Fluid::node_velocities`]
-    /// computes it (same operations in the same order).
-    fn node_velocity(&self, k: usize) -> [f64; 3] {
-        if self.walls.is_solid(k) {
-            return [0.0; 3];
-        }
-        let [nx, ny, _] = self.block.shape;
-        let [x, y, z] = self.block.coords(k);
-        let mut n = [0.0; Q];
-        for (i, ni) in n.iter_mut().enumerate() {
-            let [cx, cy, cz] = C[i];
-            let (xs, ys, zs) = (
-                self.block.wrap(0, x, -cx),
-                self.block.wrap(1, y, -cy),
-                self.block.wrap(2, z, -cz),
-            );
-            *ni = self.f[((zs * ny + ys) * Q + i) * nx + xs];
-        }
-        for l in self.links.row_links(y + ny * z) {
-            if l.x as usize == x {
-                let i = l.i as usize;
-                n[i] = self.f[((z * ny + y) * Q + OPP[i]) * nx + x] + l.delta;
-            }
-        }
-        let (mut rho, mut j) = (0.0, [0.0; 3]);
-        for i in 0..Q {
-            let [cx, cy, cz] = C[i].map(f64::from);
-            rho += n[i];
-            j[0] += cx * n[i];
-            j[1] += cy * n[i];
-            j[2] += cz * n[i];
-        }
-        let body = self.lp.force;
-        let last = |a: usize| {
-            self.last_force_field
-                .as_ref()
-                .map_or(0.0, |ff| ff[((z * 3 + a) * ny + y) * nx + x])
-        };
-        let inv = 1.0 / rho;
-        std::array::from_fn(|a| (j[a] + 0.5 * (body[a] + last(a))) * inv)
     }
 
     /// The dynamic state, for [`crate::io::state`], node-major in global node order

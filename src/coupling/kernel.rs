@@ -1,0 +1,370 @@
+//! The per-particle work of [`super::Coupling::forces`] and the deposit of −FΔt onto the fluid.
+//!
+//! Particles are independent until the deposit: their stencils, interpolated velocities, noise
+//! and forces are computed in parallel, in chunks of [`CHUNK`], by one source compiled for the
+//! fluid's kernel variant (with AVX2/FMA the noise's fused multiply-adds and the floors are
+//! single instructions instead of libm calls; same IEEE operations, so the same bits).
+//!
+//! The deposit is independent of the particle order and the thread count, bitwise: every node
+//! receives its contributions in increasing particle id (the order of the particles passed,
+//! for the default ids = index), each particle's in corner order. The coupled particles are
+//! bucketed by the z-plane of their lower stencil corners, each bucket in id order; node plane
+//! k is then written by one task, which merges, by id, bucket k (lower corners) with bucket
+//! k − 1 (upper corners), the only particles whose stencils reach it.
+
+use rayon::prelude::*;
+
+use super::interpolation::stencil;
+use super::Particles;
+use crate::fluid::boundaries::Walls;
+use crate::fluid::simd::KernelVariant;
+use crate::lattice::Block;
+use crate::rng::{self, NoiseKind, Stream};
+
+/// Particles per parallel task.
+const CHUNK: usize = 256;
+
+/// One particle's stencil and the momentum it gives the fluid.
+#[derive(Clone, Copy, Debug, Default)]
+pub(super) struct Spread {
+    /// Offsets y·nx + x within a z-plane of the corners c & 3 (corner c: x from bit 0, y from
+    /// bit 1, z from bit 2, as in [`stencil`]).
+    xy: [usize; 4],
+    /// z of the lower (c < 4) and upper corners.
+    z: [usize; 2],
+    /// Weights of the fluid corners (0 for boundary corners).
+    weights: [f64; 8],
+    /// Summed weight of the boundary corners and their Σ w·u_b (lattice units).
+    boundary_weight: f64,
+    boundary_velocity: [f64; 3],
+    /// −FΔt, lattice momentum.
+    m: [f64; 3],
+    id: u64,
+    coupled: bool,
+}
+
+impl Spread {
+    /// Local linear index of corner c.
+    #[inline(always)]
+    fn node(&self, c: usize, plane: usize) -> usize {
+        self.z[c >> 2] * plane + self.xy[c & 3]
+    }
+}
+
+/// Everything the per-particle work reads (MD units unless said).
+pub(super) struct Ctx<'a> {
+    pub block: &'a Block,
+    pub walls: &'a Walls,
+    pub p: Particles<'a>,
+    pub agrid: f64,
+    /// a/τ and τ/a.
+    pub u_scale: f64,
+    pub p_scale: f64,
+    pub dt: f64,
+    pub kt: f64,
+    /// Γ of particles without their own.
+    pub friction: f64,
+    pub noise: NoiseKind,
+    pub seed: u64,
+    pub md_step: u64,
+    pub kernel: KernelVariant,
+}
+
+/// [`rng::three`] (the same operations), inlined so that it compiles for the kernel variant.
+#[inline(always)]
+fn noise3(kind: NoiseKind, seed: u64, step: u64, id: u64) -> [f64; 3] {
+    let w = rng::block(seed, Stream::Particle, step, id, 0);
+    match kind {
+        NoiseKind::Uniform => [
+            rng::uniform_unit(w[0]),
+            rng::uniform_unit(w[1]),
+            rng::uniform_unit(w[2]),
+        ],
+        NoiseKind::Gaussian => {
+            let (a, b) = rng::gaussian_pair(w[0], w[1]);
+            let (c, _) = rng::gaussian_pair(w[2], w[3]);
+            [a, b, c]
+        }
+    }
+}
+
+impl Ctx<'_> {
+    #[inline(always)]
+    fn coupled(&self, i: usize) -> bool {
+        self.p.coupled.is_none_or(|c| c[i])
+    }
+
+    /// The stencil of particle i.
+    #[inline(always)]
+    fn stencil_of(&self, i: usize, sp: &mut Spread) {
+        sp.coupled = self.coupled(i);
+        if !sp.coupled {
+            return;
+        }
+        let (r, a) = (self.p.positions[i], self.agrid);
+        let st = stencil(self.block, self.walls, [r[0] / a, r[1] / a, r[2] / a]);
+        let nx = self.block.shape[0];
+        sp.xy = std::array::from_fn(|c| st.coords[c][1] * nx + st.coords[c][0]);
+        sp.z = [st.coords[0][2], st.coords[4][2]];
+        sp.weights = st.weights;
+        sp.boundary_weight = st.boundary_weight;
+        sp.boundary_velocity = st.boundary_velocity;
+        sp.id = self.p.ids.map_or(i as u64, |ids| ids[i]);
+    }
+
+    /// F = −Γ(v − u(r)) + ξ of particle i (stencil in `sp`) into `o`, and −FΔt into `sp.m`.
+    #[inline(always)]
+    fn force_of(&self, i: usize, sp: &mut Spread, u_nodes: &[[f64; 3]], o: &mut [f64; 3]) {
+        if !sp.coupled {
+            *o = [0.0; 3];
+            return;
+        }
+        let plane = self.block.shape[0] * self.block.shape[1];
+        // u(r) = Σ_c w_c u_c + the boundary corners' share (interpolation::interpolate).
+        let mut u = [0.0; 3];
+        for c in 0..8 {
+            let v = u_nodes[sp.node(c, plane)];
+            for k in 0..3 {
+                u[k] += sp.weights[c] * v[k];
+            }
+        }
+        let u: [f64; 3] = std::array::from_fn(|k| u[k] + sp.boundary_velocity[k]);
+        let g = self.p.friction.map_or(self.friction, |f| f[i]);
+        let xi = if self.kt > 0.0 {
+            let amp = (2.0 * self.kt * g / self.dt).sqrt();
+            noise3(self.noise, self.seed, self.md_step, sp.id).map(|z| amp * z)
+        } else {
+            [0.0; 3]
+        };
+        let v = self.p.velocities[i];
+        *o = std::array::from_fn(|c| -g * (v[c] - self.u_scale * u[c]) + xi[c]);
+        sp.m = o.map(|f| -f * self.dt * self.p_scale);
+    }
+
+    /// Particles i0.. of one chunk: stencils if `S`, forces if `F`.
+    #[inline(always)]
+    fn chunk<const S: bool, const F: bool>(
+        &self,
+        i0: usize,
+        sp: &mut [Spread],
+        out: &mut [[f64; 3]],
+        u_nodes: &[[f64; 3]],
+    ) {
+        for (j, s) in sp.iter_mut().enumerate() {
+            if S {
+                self.stencil_of(i0 + j, s);
+            }
+            if F {
+                self.force_of(i0 + j, s, u_nodes, &mut out[j]);
+            }
+        }
+    }
+
+    /// [`Ctx::chunk`] compiled for the fluid's kernel variant.
+    fn run_chunk<const S: bool, const F: bool>(
+        &self,
+        i0: usize,
+        sp: &mut [Spread],
+        out: &mut [[f64; 3]],
+        u_nodes: &[[f64; 3]],
+    ) {
+        match self.kernel {
+            #[cfg(target_arch = "x86_64")]
+            KernelVariant::Avx2 | KernelVariant::Avx512 => {
+                // SAFETY: a fluid's kernel variant is one this CPU supports (checked when set),
+                // and both x86-64 variants include AVX2 and FMA.
+                unsafe { chunk_avx2::<S, F>(self, i0, sp, out, u_nodes) }
+            }
+            _ => chunk_portable::<S, F>(self, i0, sp, out, u_nodes),
+        }
+    }
+
+    /// The stencils of all particles (in parallel).
+    pub fn stencils(&self, spread: &mut [Spread]) {
+        spread
+            .par_chunks_mut(CHUNK)
+            .enumerate()
+            .for_each(|(k, s)| self.run_chunk::<true, false>(k * CHUNK, s, &mut [], &[]));
+    }
+
+    /// The forces of all particles into `out`, computing their stencils first if `with_stencils`
+    /// (else [`Ctx::stencils`] did), from the node velocities `u_nodes` (in parallel).
+    pub fn forces(
+        &self,
+        spread: &mut [Spread],
+        out: &mut [[f64; 3]],
+        u_nodes: &[[f64; 3]],
+        with_stencils: bool,
+    ) {
+        let tasks = out.par_chunks_mut(CHUNK).zip(spread.par_chunks_mut(CHUNK));
+        tasks.enumerate().for_each(|(k, (o, s))| {
+            if with_stencils {
+                self.run_chunk::<true, true>(k * CHUNK, s, o, u_nodes)
+            } else {
+                self.run_chunk::<false, true>(k * CHUNK, s, o, u_nodes)
+            }
+        });
+    }
+}
+
+#[inline(never)]
+fn chunk_portable<const S: bool, const F: bool>(
+    ctx: &Ctx,
+    i0: usize,
+    sp: &mut [Spread],
+    out: &mut [[f64; 3]],
+    u_nodes: &[[f64; 3]],
+) {
+    ctx.chunk::<S, F>(i0, sp, out, u_nodes)
+}
+
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn chunk_avx2<const S: bool, const F: bool>(
+    ctx: &Ctx,
+    i0: usize,
+    sp: &mut [Spread],
+    out: &mut [[f64; 3]],
+    u_nodes: &[[f64; 3]],
+) {
+    ctx.chunk::<S, F>(i0, sp, out, u_nodes)
+}
+
+/// The local nodes of the coupled particles' stencils (8 each, listed as often as used).
+pub(super) fn stencil_nodes(spread: &[Spread], plane: usize, nodes: &mut Vec<usize>) {
+    nodes.clear();
+    for sp in spread.iter().filter(|s| s.coupled) {
+        nodes.extend((0..8).map(|c| sp.node(c, plane)));
+    }
+}
+
+/// Coupled particles bucketed by the z of their lower stencil corners, each bucket in id order.
+#[derive(Debug, Default)]
+pub(super) struct Buckets {
+    /// Bucket k is `items[start[k]..start[k + 1]]`.
+    start: Vec<usize>,
+    cursor: Vec<usize>,
+    items: Vec<usize>,
+}
+
+impl Buckets {
+    /// Bucket the particles of `spread`, visited in increasing id (`by_id`).
+    fn fill(&mut self, nz: usize, spread: &[Spread], by_id: impl Iterator<Item = usize> + Clone) {
+        self.start.clear();
+        self.start.resize(nz + 1, 0);
+        for i in by_id.clone() {
+            let s = &spread[i];
+            if s.coupled {
+                self.start[s.z[0] + 1] += 1;
+            }
+        }
+        for k in 0..nz {
+            self.start[k + 1] += self.start[k];
+        }
+        self.items.resize(self.start[nz], 0);
+        self.cursor.clear();
+        self.cursor.extend_from_slice(&self.start[..nz]);
+        for i in by_id {
+            let s = &spread[i];
+            if s.coupled {
+                let c = &mut self.cursor[s.z[0]];
+                self.items[*c] = i;
+                *c += 1;
+            }
+        }
+    }
+
+    fn bucket(&self, k: usize) -> &[usize] {
+        &self.items[self.start[k]..self.start[k + 1]]
+    }
+}
+
+/// Add every coupled particle's −FΔt (`Spread::m`, lattice momentum) with its stencil weights to
+/// the force field `ff` (layout ((z·3 + α)·ny + y)·nx + x) in the order of the module docs;
+/// `by_id` lists the particle indices in increasing id (`None`: ids are the indices). Returns
+/// the boundary corners' share, summed in id order.
+pub(super) fn deposit(
+    shape: [usize; 3],
+    spread: &[Spread],
+    by_id: Option<&[usize]>,
+    buckets: &mut Buckets,
+    ff: &mut [f64],
+) -> [f64; 3] {
+    let [nx, ny, nz] = shape;
+    let plane = nx * ny;
+    match by_id {
+        Some(order) => buckets.fill(nz, spread, order.iter().copied()),
+        None => buckets.fill(nz, spread, 0..spread.len()),
+    }
+    let buckets = &*buckets;
+    ff.par_chunks_mut(3 * plane)
+        .enumerate()
+        .for_each(|(k, ffk)| {
+            let (fx, f) = ffk.split_at_mut(plane);
+            let (fy, fz) = f.split_at_mut(plane);
+            let mut add = |s: &Spread| {
+                for h in 0..2 {
+                    if s.z[h] == k {
+                        for c in 4 * h..4 * h + 4 {
+                            let (w, q) = (s.weights[c], s.xy[c & 3]);
+                            fx[q] += w * s.m[0];
+                            fy[q] += w * s.m[1];
+                            fz[q] += w * s.m[2];
+                        }
+                    }
+                }
+            };
+            let lower = buckets.bucket(k);
+            let below = if nz == 1 { 0 } else { (k + nz - 1) % nz };
+            let upper = if below == k {
+                &[][..]
+            } else {
+                buckets.bucket(below)
+            };
+            // Merge the two id-ordered lists (ids are unique).
+            let (mut a, mut b) = (0, 0);
+            while a < lower.len() || b < upper.len() {
+                let take_lower = b == upper.len()
+                    || (a < lower.len() && spread[lower[a]].id < spread[upper[b]].id);
+                if take_lower {
+                    add(&spread[lower[a]]);
+                    a += 1;
+                } else {
+                    add(&spread[upper[b]]);
+                    b += 1;
+                }
+            }
+        });
+    let mut to_walls = [0.0; 3];
+    let mut wall_share = |s: &Spread| {
+        if s.coupled && s.boundary_weight != 0.0 {
+            for (t, m) in to_walls.iter_mut().zip(s.m) {
+                *t += s.boundary_weight * m;
+            }
+        }
+    };
+    match by_id {
+        Some(order) => order.iter().for_each(|&i| wall_share(&spread[i])),
+        None => spread.iter().for_each(wall_share),
+    }
+    to_walls
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn noise_is_that_of_rng_three() {
+        for kind in [NoiseKind::Gaussian, NoiseKind::Uniform] {
+            for id in (0..2000u64).chain([(1 << 40) - 1, 123_456_789_012]) {
+                let (seed, step) = (id.wrapping_mul(0x9E37_79B9), id / 3);
+                let want = rng::three(kind, seed, Stream::Particle, step, id);
+                let got = noise3(kind, seed, step, id);
+                assert_eq!(got.map(f64::to_bits), want.map(f64::to_bits), "id {id}");
+            }
+        }
+    }
+}

@@ -1,0 +1,330 @@
+//! The node velocities the particle coupling interpolates (coupling/mod.rs, physics.md §7):
+//! u = (j + (f_body + f_last)/2)/ρ of the pulled populations, once per LB step.
+//!
+//! The full pass reads every population once, row by row like the step (rows away from walls
+//! in place, ±x directions from a copy padded with the periodic neighbours, rows next to a wall
+//! or solid gathered), and sums ρ and j over the 19 directions a batch of x-consecutive nodes at
+//! a time (vector adds, no gathers). Every variant performs the same IEEE operations in the same
+//! order: ρ = Σ_i n_i and j = Σ_i c_i n_i in direction order (a term with c_iα = 0 adds an exact
+//! zero and is skipped; ±n_i adds exactly c_iα n_i), so the values are bitwise the same for any
+//! variant, any thread count, and the sparse pass.
+
+use rayon::prelude::*;
+
+#[cfg(target_arch = "x86_64")]
+use super::simd::Lanes256;
+use super::simd::{KernelVariant, LaneVec, Lanes, Real, LANES};
+use super::Fluid;
+use crate::lattice::d3q19::{C, OPP, Q};
+
+/// Row scratch of the velocity pass, one per thread.
+struct VelocityScratch {
+    /// Gathered populations of a row next to a wall (direction-major, nx each).
+    n: Vec<f64>,
+    /// Source rows of the ±x directions with one wrapped value at each end (nx + 2 each).
+    pad: Vec<f64>,
+}
+
+/// ρ and j_x, j_y, j_z of the nodes from x (one batch `L`): n_i = rows[i][x + off[i]..].
+#[inline(always)]
+fn moments<L: Real>(
+    rows: &[&[f64]; Q],
+    off: &[usize; Q],
+    x: usize,
+    load: impl Fn(&[f64], usize) -> L,
+) -> [L; 4] {
+    let mut m = [L::splat(0.0); 4];
+    macro_rules! dir {
+        ($($i:literal)*) => {$({
+            const CI: [i32; 3] = C[$i];
+            let n = load(rows[$i], x + off[$i]);
+            m[0] = m[0] + n;
+            for a in 0..3 {
+                if CI[a] == 1 {
+                    m[1 + a] = m[1 + a] + n;
+                } else if CI[a] == -1 {
+                    m[1 + a] = m[1 + a] - n;
+                }
+            }
+        })*};
+    }
+    dir!(0 1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16 17 18);
+    m
+}
+
+/// u = (j + (f_body + f_last)/2)/ρ of the nodes from x (one batch `L`).
+#[inline(always)]
+fn batch_velocity<L: Real>(
+    m: [L; 4],
+    body: [f64; 3],
+    last: Option<[&[f64]; 3]>,
+    x: usize,
+    load: impl Fn(&[f64], usize) -> L,
+) -> [L; 3] {
+    let inv = m[0].recip();
+    std::array::from_fn(|a| {
+        let f = L::splat(body[a]) + last.map_or(L::splat(0.0), |l| load(l[a], x));
+        (m[1 + a] + f * 0.5) * inv
+    })
+}
+
+/// The velocities of one row into `out` (nx nodes), batches of `L` then single nodes.
+#[inline(always)]
+fn row_velocities<L: LaneVec>(
+    rows: &[&[f64]; Q],
+    off: &[usize; Q],
+    body: [f64; 3],
+    last: Option<[&[f64]; 3]>,
+    out: &mut [[f64; 3]],
+) {
+    let nx = out.len();
+    let w = L::WIDTH;
+    let full = nx - nx % w;
+    for x in (0..full).step_by(w) {
+        let m = moments::<L>(rows, off, x, L::load);
+        let u = batch_velocity::<L>(m, body, last, x, L::load);
+        let mut b = [[0.0; LANES]; 3];
+        for a in 0..3 {
+            u[a].store(&mut b[a], 0);
+        }
+        for (l, o) in out[x..x + w].iter_mut().enumerate() {
+            *o = [b[0][l], b[1][l], b[2][l]];
+        }
+    }
+    let one = |s: &[f64], at: usize| s[at];
+    for x in full..nx {
+        let m = moments::<f64>(rows, off, x, one);
+        out[x] = batch_velocity::<f64>(m, body, last, x, one);
+    }
+}
+
+#[inline(never)]
+fn row_velocities_portable(
+    rows: &[&[f64]; Q],
+    off: &[usize; Q],
+    body: [f64; 3],
+    last: Option<[&[f64]; 3]>,
+    out: &mut [[f64; 3]],
+) {
+    row_velocities::<Lanes>(rows, off, body, last, out)
+}
+
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn row_velocities_avx2(
+    rows: &[&[f64]; Q],
+    off: &[usize; Q],
+    body: [f64; 3],
+    last: Option<[&[f64]; 3]>,
+    out: &mut [[f64; 3]],
+) {
+    row_velocities::<Lanes256>(rows, off, body, last, out)
+}
+
+impl Fluid {
+    /// Run `op` on the fluid's thread pool (the global one without [`Fluid::set_threads`]).
+    pub(crate) fn in_pool<R: Send>(&self, op: impl FnOnce() -> R + Send) -> R {
+        match &self.pool {
+            Some(pool) => pool.install(op),
+            None => op(),
+        }
+    }
+
+    /// The per-node momentum (lattice units) queued for the next step, layout
+    /// ((z·3 + α)·ny + y)·nx + x, allocated on first use, handed to `op` on the fluid's thread
+    /// pool: the particle coupling adds to it.
+    pub(crate) fn with_pending_force_field<R: Send>(
+        &mut self,
+        op: impl FnOnce(&mut [f64]) -> R + Send,
+    ) -> R {
+        let len = 3 * self.block.len();
+        let ff = self.force_field.get_or_insert_with(|| vec![0.0; len]);
+        match &self.pool {
+            Some(pool) => pool.install(|| op(ff)),
+            None => op(ff),
+        }
+    }
+
+    /// The node velocities last computed by [`Fluid::node_velocities`] (all nodes) or
+    /// [`Fluid::node_velocities_at`] (those nodes; others may be stale); empty before.
+    pub(crate) fn cached_node_velocities(&self) -> &[[f64; 3]] {
+        self.velocity_cache.as_deref().unwrap_or(&[])
+    }
+
+    /// Velocity of every local node as the particle coupling sees it, lattice units (0 on solid
+    /// nodes), computed once per LB step on first use: u = (j + (f_body + f_last)/2)/ρ, where
+    /// f_last is the per-node force applied in the previous step. The hydrodynamic velocity
+    /// proper, (j + f/2)/ρ, needs the force of the *coming* step, which the particles are still
+    /// computing; the last one predicts it. Every particle of an MD step sees the same fluid,
+    /// whatever the order in which the particles are coupled. (Measured in `tests/coupling.rs`:
+    /// without the f_last term the particle temperature runs 1.7 % hot at Γτ/(ρa³) = 0.1; with
+    /// it, within 0.2 %.)
+    pub fn node_velocities(&mut self) -> &[[f64; 3]] {
+        if self.velocity_full != self.velocity_epoch {
+            let [nx, ny, _] = self.block.shape;
+            // Reuse the buffer of the last step: no allocation per LB step.
+            let mut v = std::mem::take(&mut self.velocity_cache).unwrap_or_default();
+            v.resize(self.block.len(), [0.0; 3]);
+            let this = &*self;
+            let scratch = || VelocityScratch {
+                n: vec![0.0; Q * nx],
+                pad: vec![0.0; Q * (nx + 2)],
+            };
+            let fill = |s: &mut VelocityScratch, (z, plane): (usize, &mut [[f64; 3]])| {
+                for y in 0..ny {
+                    this.velocity_row(y, z, s, &mut plane[y * nx..(y + 1) * nx]);
+                }
+            };
+            this.in_pool(|| {
+                v.par_chunks_mut(nx * ny)
+                    .enumerate()
+                    .for_each_init(scratch, fill)
+            });
+            self.velocity_cache = Some(v);
+            self.velocity_full = self.velocity_epoch;
+        }
+        self.velocity_cache.as_deref().expect("just filled")
+    }
+
+    /// The coupling velocities of row (y, z) into `out`.
+    fn velocity_row(&self, y: usize, z: usize, s: &mut VelocityScratch, out: &mut [[f64; 3]]) {
+        let [nx, ny, _] = self.block.shape;
+        let row = y + ny * z;
+        let solids = self.links.row_solids(row);
+        let plain = self.links.row_links(row).is_empty() && solids.is_empty();
+        let mut off = [0usize; Q];
+        if plain {
+            for i in 0..Q {
+                let cx = C[i][0];
+                if cx != 0 {
+                    let s0 = self.source_row_start(i, y, z);
+                    let src = &self.f[s0..s0 + nx];
+                    let p = &mut s.pad[i * (nx + 2)..(i + 1) * (nx + 2)];
+                    p[0] = src[nx - 1];
+                    p[1..nx + 1].copy_from_slice(src);
+                    p[nx + 1] = src[0];
+                    // n_i(x) = src[x − c_x] = p[x + 1 − c_x].
+                    off[i] = (1 - cx) as usize;
+                }
+            }
+        } else {
+            self.gather_row(&self.f, y, z, &mut s.n);
+        }
+        let rows: [&[f64]; Q] = std::array::from_fn(|i| {
+            if !plain {
+                &s.n[i * nx..(i + 1) * nx]
+            } else if C[i][0] != 0 {
+                &s.pad[i * (nx + 2)..(i + 1) * (nx + 2)]
+            } else {
+                let s0 = self.source_row_start(i, y, z);
+                &self.f[s0..s0 + nx]
+            }
+        });
+        // Start the memory traffic of the next row while this one computes (as the step does).
+        if y + 1 < ny {
+            for i in 0..Q {
+                let s = self.source_row_start(i, y + 1, z);
+                super::prefetch_row(&self.f[s..s + nx]);
+            }
+        }
+        let last = self.last_force_field.as_deref().map(|ff| {
+            std::array::from_fn(|a| {
+                let b = ((z * 3 + a) * ny + y) * nx;
+                &ff[b..b + nx]
+            })
+        });
+        let body = self.lp.force;
+        match self.kernel {
+            #[cfg(target_arch = "x86_64")]
+            KernelVariant::Avx2 | KernelVariant::Avx512 => {
+                // SAFETY: `self.kernel` is only ever a variant this CPU supports, and both
+                // x86-64 variants imply AVX2 and FMA.
+                unsafe { row_velocities_avx2(&rows, &off, body, last, out) }
+            }
+            _ => row_velocities_portable(&rows, &off, body, last, out),
+        }
+        for &x in solids {
+            out[x as usize] = [0.0; 3];
+        }
+    }
+
+    /// [`Fluid::node_velocities`] computed only at the local nodes `nodes` (each once, however
+    /// often listed): the particle coupling uses it when its stencils cover few nodes. Entries
+    /// of other nodes may be stale. Bitwise the same values as the full pass.
+    pub(crate) fn node_velocities_at(&mut self, nodes: &[usize]) -> &[[f64; 3]] {
+        if self.velocity_full != self.velocity_epoch {
+            let len = self.block.len();
+            let e = self.velocity_epoch;
+            let mut v = std::mem::take(&mut self.velocity_cache).unwrap_or_default();
+            v.resize(len, [0.0; 3]);
+            self.velocity_stamp.resize(len, 0);
+            let mut todo = std::mem::take(&mut self.velocity_todo);
+            todo.clear();
+            for &k in nodes {
+                if self.velocity_stamp[k] != e {
+                    self.velocity_stamp[k] = e;
+                    todo.push(k);
+                }
+            }
+            let mut vals = std::mem::take(&mut self.velocity_vals);
+            let this = &*self;
+            this.in_pool(|| {
+                todo.par_iter()
+                    .with_min_len(64)
+                    .map(|&k| this.node_velocity(k))
+                    .collect_into_vec(&mut vals)
+            });
+            for (&k, u) in todo.iter().zip(&vals) {
+                v[k] = *u;
+            }
+            self.velocity_cache = Some(v);
+            self.velocity_todo = todo;
+            self.velocity_vals = vals;
+        }
+        self.velocity_cache.as_deref().expect("just filled")
+    }
+
+    /// The coupling velocity of one local node, as the row pass of [`Fluid::node_velocities`]
+    /// computes it (same operations in the same order).
+    fn node_velocity(&self, k: usize) -> [f64; 3] {
+        if self.walls.is_solid(k) {
+            return [0.0; 3];
+        }
+        let [nx, ny, _] = self.block.shape;
+        let [x, y, z] = self.block.coords(k);
+        let mut n = [0.0; Q];
+        for (i, ni) in n.iter_mut().enumerate() {
+            let [cx, cy, cz] = C[i];
+            let (xs, ys, zs) = (
+                self.block.wrap(0, x, -cx),
+                self.block.wrap(1, y, -cy),
+                self.block.wrap(2, z, -cz),
+            );
+            *ni = self.f[((zs * ny + ys) * Q + i) * nx + xs];
+        }
+        for l in self.links.row_links(y + ny * z) {
+            if l.x as usize == x {
+                let i = l.i as usize;
+                n[i] = self.f[((z * ny + y) * Q + OPP[i]) * nx + x] + l.delta;
+            }
+        }
+        let (mut rho, mut j) = (0.0, [0.0; 3]);
+        for i in 0..Q {
+            let [cx, cy, cz] = C[i].map(f64::from);
+            rho += n[i];
+            j[0] += cx * n[i];
+            j[1] += cy * n[i];
+            j[2] += cz * n[i];
+        }
+        let body = self.lp.force;
+        let last = |a: usize| {
+            self.last_force_field
+                .as_ref()
+                .map_or(0.0, |ff| ff[((z * 3 + a) * ny + y) * nx + x])
+        };
+        let inv = 1.0 / rho;
+        std::array::from_fn(|a| (j[a] + 0.5 * (body[a] + last(a))) * inv)
+    }
+}

@@ -32,11 +32,11 @@ pub struct Stencil {
 
 /// One axis of a stencil: the lower and upper points, each a node index or a wall plane.
 #[derive(Clone, Copy)]
-struct Axis {
-    node: [usize; 2],
-    weight: [f64; 2],
+pub(super) struct Axis {
+    pub node: [usize; 2],
+    pub weight: [f64; 2],
     /// Which point is a wall plane: Some(face side 0 = lo, 1 = hi).
-    wall: [Option<usize>; 2],
+    pub wall: [Option<usize>; 2],
 }
 
 #[inline(always)]
@@ -72,7 +72,13 @@ fn axis(r: f64, n: usize, walled: bool) -> Axis {
     }
     let f = s.floor();
     let d = s - f;
-    let i0 = (f as i64).rem_euclid(n as i64) as usize;
+    // The remainder only for positions outside the box (an integer division otherwise).
+    let fi = f as i64;
+    let i0 = if (0..n as i64).contains(&fi) {
+        fi as usize
+    } else {
+        fi.rem_euclid(n as i64) as usize
+    };
     Axis {
         node: [i0, if i0 + 1 == n { 0 } else { i0 + 1 }],
         weight: [1.0 - d, d],
@@ -86,9 +92,26 @@ fn axis(r: f64, n: usize, walled: bool) -> Axis {
 /// finiteness.
 #[inline(always)]
 pub fn stencil(block: &Block, walls: &Walls, r: [f64; 3]) -> Stencil {
-    // Written out: a `from_fn` here is not inlined into the coupling's AVX2 kernel.
-    let ax = |a: usize| axis(r[a], block.shape[a], walls.walled(a));
-    let ax: [Axis; 3] = [ax(0), ax(1), ax(2)];
+    stencil_of_axes(block, walls, &axes(block, walls, r))
+}
+
+/// The three axes of the stencil of `r` (see [`stencil`]).
+#[inline(always)]
+pub(super) fn axes(block: &Block, walls: &Walls, r: [f64; 3]) -> [Axis; 3] {
+    // Written out: a `from_fn` or closure here is not inlined into the coupling's AVX2 kernel
+    // (whose floor would then be a libm call).
+    let [nx, ny, nz] = block.shape;
+    [
+        axis(r[0], nx, walls.walled(0)),
+        axis(r[1], ny, walls.walled(1)),
+        axis(r[2], nz, walls.walled(2)),
+    ]
+}
+
+/// [`stencil`] from its axes. Corner c takes the lower or upper point of axis a by bit a of c;
+/// its weight is w_x·w_y·w_z in that order.
+#[inline(always)]
+pub(super) fn stencil_of_axes(block: &Block, walls: &Walls, ax: &[Axis; 3]) -> Stencil {
     let mut st = Stencil {
         nodes: [0; 8],
         coords: [[0; 3]; 8],

@@ -14,7 +14,7 @@
 
 use rayon::prelude::*;
 
-use super::interpolation::stencil;
+use super::interpolation::{axes, stencil_of_axes};
 use super::Particles;
 use crate::fluid::boundaries::Walls;
 use crate::fluid::simd::KernelVariant;
@@ -102,14 +102,29 @@ impl Ctx<'_> {
             return;
         }
         let (r, a) = (self.p.positions[i], self.agrid);
-        let st = stencil(self.block, self.walls, [r[0] / a, r[1] / a, r[2] / a]);
+        let ax = axes(self.block, self.walls, [r[0] / a, r[1] / a, r[2] / a]);
         let nx = self.block.shape[0];
-        sp.xy = std::array::from_fn(|c| st.coords[c][1] * nx + st.coords[c][0]);
-        sp.z = [st.coords[0][2], st.coords[4][2]];
-        sp.weights = st.weights;
-        sp.boundary_weight = st.boundary_weight;
-        sp.boundary_velocity = st.boundary_velocity;
         sp.id = self.p.ids.map_or(i as u64, |ids| ids[i]);
+        if self.walls.solid.is_empty() && ax.iter().all(|x| x.wall == [None, None]) {
+            // Eight fluid corners: what `stencil_of_axes` computes, without its boundary tests.
+            for c in 0..8 {
+                sp.weights[c] =
+                    ax[0].weight[c & 1] * ax[1].weight[(c >> 1) & 1] * ax[2].weight[c >> 2];
+            }
+            for c in 0..4 {
+                sp.xy[c] = ax[1].node[c >> 1] * nx + ax[0].node[c & 1];
+            }
+            sp.z = ax[2].node;
+            sp.boundary_weight = 0.0;
+            sp.boundary_velocity = [0.0; 3];
+        } else {
+            let st = stencil_of_axes(self.block, self.walls, &ax);
+            sp.xy = std::array::from_fn(|c| st.coords[c][1] * nx + st.coords[c][0]);
+            sp.z = [st.coords[0][2], st.coords[4][2]];
+            sp.weights = st.weights;
+            sp.boundary_weight = st.boundary_weight;
+            sp.boundary_velocity = st.boundary_velocity;
+        }
     }
 
     /// F = −Γ(v − u(r)) + ξ of particle i (stencil in `sp`) into `o`, and −FΔt into `sp.m`.
@@ -281,6 +296,22 @@ impl Buckets {
     }
 }
 
+/// Add particle `s`'s share of node plane k (x, y, z components of the force field there),
+/// corners in order.
+#[inline(always)]
+fn add_to_plane(s: &Spread, k: usize, fx: &mut [f64], fy: &mut [f64], fz: &mut [f64]) {
+    for h in 0..2 {
+        if s.z[h] == k {
+            for c in 4 * h..4 * h + 4 {
+                let (w, q) = (s.weights[c], s.xy[c & 3]);
+                fx[q] += w * s.m[0];
+                fy[q] += w * s.m[1];
+                fz[q] += w * s.m[2];
+            }
+        }
+    }
+}
+
 /// Add every coupled particle's −FΔt (`Spread::m`, lattice momentum) with its stencil weights to
 /// the force field `ff` (layout ((z·3 + α)·ny + y)·nx + x) in the order of the module docs;
 /// `by_id` lists the particle indices in increasing id (`None`: ids are the indices). Returns
@@ -304,18 +335,7 @@ pub(super) fn deposit(
         .for_each(|(k, ffk)| {
             let (fx, f) = ffk.split_at_mut(plane);
             let (fy, fz) = f.split_at_mut(plane);
-            let mut add = |s: &Spread| {
-                for h in 0..2 {
-                    if s.z[h] == k {
-                        for c in 4 * h..4 * h + 4 {
-                            let (w, q) = (s.weights[c], s.xy[c & 3]);
-                            fx[q] += w * s.m[0];
-                            fy[q] += w * s.m[1];
-                            fz[q] += w * s.m[2];
-                        }
-                    }
-                }
-            };
+            let mut add = |s: &Spread| add_to_plane(s, k, fx, fy, fz);
             let lower = buckets.bucket(k);
             let below = if nz == 1 { 0 } else { (k + nz - 1) % nz };
             let upper = if below == k {
@@ -355,6 +375,66 @@ pub(super) fn deposit(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The stencil of a particle as `Coupling::forces` stores it equals [`stencil`]'s, bitwise,
+    /// with and without walls and solids (the fast path for all-fluid corners included).
+    #[test]
+    fn stored_stencil_is_that_of_interpolation() {
+        use super::super::interpolation::stencil;
+        let block = Block::whole([7, 5, 6]).unwrap();
+        let mut walled = Walls::default();
+        walled.faces[4] = Some([0.01, 0.0, 0.0]);
+        walled.faces[5] = Some([0.0; 3]);
+        let mut solid = walled.clone();
+        solid.solid = (0..block.len()).map(|k| k % 13 == 4).collect();
+        let n = 3000;
+        let pos: Vec<[f64; 3]> = (0..n)
+            .map(|i| {
+                let f = |s: f64, l: f64| (i as f64 * s).fract() * l;
+                // Some beyond the periodic box (wrapped) on x and y.
+                [f(0.618, 9.0) - 1.0, f(0.377, 5.0), f(0.131, 6.0)]
+            })
+            .collect();
+        let vel = vec![[0.0; 3]; n];
+        for walls in [Walls::default(), walled, solid] {
+            let ctx = Ctx {
+                block: &block,
+                walls: &walls,
+                p: Particles {
+                    positions: &pos,
+                    velocities: &vel,
+                    ids: None,
+                    friction: None,
+                    coupled: None,
+                },
+                agrid: 1.0,
+                u_scale: 1.0,
+                p_scale: 1.0,
+                dt: 1.0,
+                kt: 0.0,
+                friction: 1.0,
+                noise: NoiseKind::Gaussian,
+                seed: 0,
+                md_step: 0,
+                kernel: KernelVariant::Portable,
+            };
+            for (i, r) in pos.iter().enumerate() {
+                let mut sp = Spread::default();
+                ctx.stencil_of(i, &mut sp);
+                let st = stencil(&block, &walls, *r);
+                let plane = block.shape[0] * block.shape[1];
+                for c in 0..8 {
+                    assert_eq!(sp.node(c, plane), st.nodes[c], "particle {i} corner {c}");
+                }
+                assert_eq!(sp.weights.map(f64::to_bits), st.weights.map(f64::to_bits));
+                assert_eq!(sp.boundary_weight.to_bits(), st.boundary_weight.to_bits());
+                assert_eq!(
+                    sp.boundary_velocity.map(f64::to_bits),
+                    st.boundary_velocity.map(f64::to_bits)
+                );
+            }
+        }
+    }
 
     #[test]
     fn noise_is_that_of_rng_three() {

@@ -78,6 +78,10 @@ fn row_velocities<L: LaneVec>(
     out: &mut [[f64; 3]],
 ) {
     let nx = out.len();
+    // Each direction's nx values, offset applied: slices of known length, so that the loads
+    // of the batches need no bounds checks.
+    let rows: [&[f64]; Q] = std::array::from_fn(|i| &rows[i][off[i]..off[i] + nx]);
+    let (rows, off) = (&rows, &[0; Q]);
     let w = L::WIDTH;
     let full = nx - nx % w;
     for x in (0..full).step_by(w) {

@@ -28,7 +28,7 @@ const CHUNK: usize = 256;
 #[derive(Clone, Copy, Debug, Default)]
 pub(super) struct Spread {
     /// Offsets y·nx + x within a z-plane of the corners c & 3 (corner c: x from bit 0, y from
-    /// bit 1, z from bit 2, as in [`stencil`]).
+    /// bit 1, z from bit 2, as in [`super::interpolation::stencil`]).
     xy: [usize; 4],
     /// z of the lower (c < 4) and upper corners.
     z: [usize; 2],
@@ -376,7 +376,7 @@ pub(super) fn deposit(
 mod tests {
     use super::*;
 
-    /// The stencil of a particle as `Coupling::forces` stores it equals [`stencil`]'s, bitwise,
+    /// The stencil of a particle as `Coupling::forces` stores it equals `stencil`'s, bitwise,
     /// with and without walls and solids (the fast path for all-fluid corners included).
     #[test]
     fn stored_stencil_is_that_of_interpolation() {

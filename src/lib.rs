@@ -55,6 +55,6 @@ pub mod units;
 pub use coupling::{Coupling, CouplingParams, Particles};
 pub use error::{Error, Result};
 pub use fluid::boundaries::Face;
-pub use fluid::{Fluid, FluidParams, GhostModes};
+pub use fluid::{Fluid, FluidParams, GhostModes, Precision};
 pub use md::System;
 pub use rng::NoiseKind;

@@ -25,6 +25,7 @@ class Fluid:
         ghost_modes: str = "zero",
         noise: str = "gaussian",
         threads: int = 0,
+        precision: str = "f64",  # or "f32": f32 storage of n_i - w_i rho, f64 arithmetic
     ) -> None: ...
     def step(self, n: int = 1, progress: bool = False) -> None: ...
     @property

@@ -281,6 +281,8 @@ impl FluctlbParams {
             force_density: self.force_density,
             ghost_modes,
             noise,
+            // The C struct has no size or version field to extend compatibly: f64 storage.
+            precision: crate::fluid::Precision::F64,
         })?;
         let host = HostCoupling::new(
             &fluid,

@@ -13,6 +13,11 @@
 //! grid. z-planes are independent, so rayon splits them over threads; the random numbers depend
 //! only on (seed, step, global node), so the result is bitwise the same for any
 //! split. Traffic: 19 doubles read + 19 written = 304 B per node update.
+//!
+//! Precision ([`Precision`]): an f64 grid stores n_i; an f32 grid stores δ_i = n_i − w_i ρ₀
+//! ([`simd::Store`]), 152 B per node update. The kernels are monomorphised per storage type
+//! (no per-load branch); loads convert to f64, the collision is the same f64 code, stores
+//! round to f32. Rows next to walls are gathered as f64 n_i in either case.
 
 pub mod boundaries;
 pub mod collision;
@@ -29,8 +34,8 @@ use crate::lattice::{memory, Block};
 use crate::rng::{self, Stream};
 use boundaries::{Face, LinkTable, Source, Walls};
 use collision::{collide, Relaxation, NOISY};
-pub use params::{FluidParams, GhostModes, LatticeParams};
-use simd::{KernelVariant, LaneVec, Lanes, LANES};
+pub use params::{FluidParams, GhostModes, LatticeParams, Precision};
+use simd::{KernelVariant, LaneVec, Lanes, Store, LANES};
 
 /// A fluctuating lattice Boltzmann fluid on one block of a periodic lattice.
 pub struct Fluid {
@@ -39,9 +44,9 @@ pub struct Fluid {
     rel: Relaxation,
     block: Block,
     /// Post-collision populations of the last step (layout in the module docs).
-    f: memory::AlignedF64,
+    f: Grid,
     /// The other grid, written by the next step.
-    f_next: memory::AlignedF64,
+    f_next: Grid,
     /// Stride of one direction row: [`XPAD`] + nx + ghost, rounded up to a cache line.
     sx: usize,
     /// Extra per-node force for the next step (lattice momentum), layout ((z·3 + α)·ny + y)·nx + x;
@@ -79,26 +84,87 @@ pub struct Fluid {
 /// multiple of four every batch of four nodes starts on 32 bytes (aligned vector stores).
 pub(crate) const XPAD: usize = 4;
 
+/// A grid of populations in its storage precision (see [`simd::Store`]).
+enum Grid {
+    F64(memory::AlignedBuf<f64>),
+    F32(memory::AlignedBuf<f32>),
+}
+
+impl Default for Grid {
+    fn default() -> Self {
+        Grid::F64(Default::default())
+    }
+}
+
+impl Grid {
+    /// Population n at storage index k, whose rest value w_i ρ₀ is `rest`.
+    #[inline]
+    fn get(&self, k: usize, rest: f64) -> f64 {
+        match self {
+            Grid::F64(g) => g[k],
+            Grid::F32(g) => f32::get(g[k], rest),
+        }
+    }
+
+    /// Store population n at storage index k.
+    #[inline]
+    fn set(&mut self, k: usize, n: f64, rest: f64) {
+        match self {
+            Grid::F64(g) => g[k] = n,
+            Grid::F32(g) => g[k] = f32::put(n, rest),
+        }
+    }
+
+    /// The stored value at k exactly, as f64 (n, or δ for f32), for checkpoints.
+    fn raw(&self, k: usize) -> f64 {
+        match self {
+            Grid::F64(g) => g[k],
+            Grid::F32(g) => g[k] as f64,
+        }
+    }
+
+    /// Set the stored value at k from [`Grid::raw`].
+    fn set_raw(&mut self, k: usize, v: f64) {
+        match self {
+            Grid::F64(g) => g[k] = v,
+            Grid::F32(g) => g[k] = v as f32,
+        }
+    }
+
+    fn len(&self) -> usize {
+        match self {
+            Grid::F64(g) => g.len(),
+            Grid::F32(g) => g.len(),
+        }
+    }
+}
+
 /// Scratch space for one row, reused across rows of a thread.
-struct RowScratch {
+struct RowScratch<S: Store> {
     /// Gathered populations of a row next to a wall (direction-major, nx each).
     n: Vec<f64>,
     noise: Vec<f64>,
     zero_force: Vec<f64>,
     diag: Vec<f64>,
     /// The collided row, written to the grid in one streaming pass (cache-line aligned).
-    out: memory::AlignedF64,
+    out: memory::AlignedBuf<S>,
 }
 
-impl RowScratch {
+impl<S: Store> RowScratch<S> {
     fn new(nx: usize, sx: usize) -> Self {
         RowScratch {
             n: vec![0.0; Q * nx],
             noise: vec![0.0; NOISY * nx],
             zero_force: vec![0.0; 3 * nx],
             diag: vec![0.0; 2 * nx],
-            out: memory::try_aligned(Q * sx, 0.0, "nx", &nx.to_string(), "a row buffer")
-                .expect("a row buffer is small"),
+            out: memory::try_aligned(
+                Q * sx,
+                S::put(0.0, 0.0),
+                "nx",
+                &nx.to_string(),
+                "a row buffer",
+            )
+            .expect("a row buffer is small"),
         }
     }
 }
@@ -217,26 +283,39 @@ impl Fluid {
         let (lp, mut warnings) = params.to_lattice()?;
         let rel = Relaxation::new(&lp);
         let kernel = KernelVariant::from_env()?;
-        // Two grids of Q f64 per node (and the x ghosts), allocated fallibly: a legal but huge
-        // shape is an error.
+        // Two grids of Q populations per node (and the x ghosts), allocated fallibly: a legal
+        // but huge shape is an error.
         let [nx, ny, nz] = block.shape;
-        let sx = (XPAD + nx + 1).div_ceil(8) * 8;
+        let bytes = params.precision.bytes();
+        // Rows of whole cache lines.
+        let per_line = 64 / bytes;
+        let sx = (XPAD + nx + 1).div_ceil(per_line) * per_line;
         let len = Q * sx * ny * nz;
         let shape = format!("{:?}", block.shape);
         let what = format!(
             "the populations ({} nodes x {} B and x ghosts)",
             block.len(),
-            2 * Q * std::mem::size_of::<f64>()
+            2 * Q * bytes
         );
-        memory::check_bytes("shape", &shape, 2 * 8 * len as u128, &what)?;
+        memory::check_bytes("shape", &shape, 2 * bytes as u128 * len as u128, &what)?;
         let grid = "one grid of populations";
-        let mut f = memory::try_aligned(len, 0.0, "shape", &shape, grid)?;
-        // Rest state: n*_i = w_i ρ in every x-row of every direction (ghosts included).
-        for (b, chunk) in f.chunks_exact_mut(sx).enumerate() {
-            chunk.fill(W[b % Q] * lp.rho);
-        }
-        let mut f_next = memory::try_aligned(len, 0.0, "shape", &shape, grid)?;
-        f_next.copy_from_slice(&f);
+        let (f, f_next) = match params.precision {
+            Precision::F64 => {
+                let mut f = memory::try_aligned(len, 0.0, "shape", &shape, grid)?;
+                // Rest state: n*_i = w_i ρ in every x-row of every direction (ghosts included).
+                for (b, chunk) in f.chunks_exact_mut(sx).enumerate() {
+                    chunk.fill(W[b % Q] * lp.rho);
+                }
+                let mut f_next = memory::try_aligned(len, 0.0, "shape", &shape, grid)?;
+                f_next.copy_from_slice(&f);
+                (Grid::F64(f), Grid::F64(f_next))
+            }
+            // Rest state: δ = 0.
+            Precision::F32 => (
+                Grid::F32(memory::try_aligned(len, 0.0f32, "shape", &shape, grid)?),
+                Grid::F32(memory::try_aligned(len, 0.0f32, "shape", &shape, grid)?),
+            ),
+        };
         let walls = Walls::default();
         let links = walls.build_links(&block, lp.rho);
         let mut fluid = Fluid {
@@ -446,22 +525,41 @@ impl Fluid {
     /// Write population i of local node (x, y, z) of the current grid and its periodic image.
     fn set_f(&mut self, x: usize, y: usize, z: usize, i: usize, v: f64) {
         let k = self.idx(x, y, z, i);
-        self.f[k] = v;
+        let rest = self.rest(i);
+        self.f.set(k, v, rest);
         let nx = self.block.shape[0];
         if x == nx - 1 {
-            self.f[k - nx] = v;
+            self.f.set(k - nx, v, rest);
         }
         if x == 0 {
-            self.f[k + nx] = v;
+            self.f.set(k + nx, v, rest);
         }
     }
 
+    /// The rest population w_i ρ₀ of direction i (lattice units).
+    #[inline]
+    fn rest(&self, i: usize) -> f64 {
+        W[i] * self.lp.rho
+    }
+
+    /// The rest populations of all directions.
+    #[inline]
+    fn rests(&self) -> [f64; Q] {
+        W.map(|w| w * self.lp.rho)
+    }
+
     /// Set the x ghosts of every direction row of `grid` to the periodic images.
-    fn fill_ghosts(&self, grid: &mut [f64]) {
+    fn fill_ghosts(&self, grid: &mut Grid) {
         let (nx, sx) = (self.block.shape[0], self.sx);
-        for r in grid.chunks_exact_mut(sx) {
-            fill_row_ghosts(r, nx);
+        match grid {
+            Grid::F64(g) => g.chunks_exact_mut(sx).for_each(|r| fill_row_ghosts(r, nx)),
+            Grid::F32(g) => g.chunks_exact_mut(sx).for_each(|r| fill_row_ghosts(r, nx)),
         }
+    }
+
+    /// The storage precision of the populations.
+    pub fn precision(&self) -> Precision {
+        self.params.precision
     }
 
     /// Pre-collision populations n_i(x, t) of local node (x, y, z).
@@ -471,9 +569,9 @@ impl Fluid {
             *v = match self.walls.source(&self.block, [x, y, z], i, self.lp.rho) {
                 Source::Node(s) => {
                     let [sx, sy, sz] = self.block.coords(s);
-                    self.f[self.idx(sx, sy, sz, i)]
+                    self.f.get(self.idx(sx, sy, sz, i), self.rest(i))
                 }
-                Source::Bounce(d) => self.f[self.idx(x, y, z, OPP[i])] + d,
+                Source::Bounce(d) => self.f.get(self.idx(x, y, z, OPP[i]), self.rest(OPP[i])) + d,
             };
         }
         n
@@ -737,12 +835,12 @@ impl Fluid {
                 self.block.wrap(1, y, -cy),
                 self.block.wrap(2, z, -cz),
             );
-            *ni = self.f[self.idx(xs, ys, zs, i)];
+            *ni = self.f.get(self.idx(xs, ys, zs, i), self.rest(i));
         }
         for l in self.links.row_links(y + ny * z) {
             if l.x as usize == x {
                 let i = l.i as usize;
-                n[i] = self.f[self.idx(x, y, z, OPP[i])] + l.delta;
+                n[i] = self.f.get(self.idx(x, y, z, OPP[i]), self.rest(OPP[i])) + l.delta;
             }
         }
         let (mut rho, mut j) = (0.0, [0.0; 3]);
@@ -770,10 +868,12 @@ impl Fluid {
         let nodes = nx * ny * nz;
         let mut populations = vec![0.0; Q * nodes];
         let sx = self.sx;
-        for (row, chunk) in self.f.chunks_exact(Q * sx).enumerate() {
+        // The stored values exactly: n for f64, δ for f32 (so that a restart is bitwise).
+        for row in 0..self.f.len() / (Q * sx) {
             for i in 0..Q {
                 for x in 0..nx {
-                    populations[(row * nx + x) * Q + i] = chunk[i * sx + XPAD + x];
+                    populations[(row * nx + x) * Q + i] =
+                        self.f.raw(row * Q * sx + i * sx + XPAD + x);
                 }
             }
         }
@@ -809,10 +909,13 @@ impl Fluid {
         let [nx, ny, nz] = self.block.shape;
         let sx = self.sx;
         let mut f = std::mem::take(&mut self.f);
-        for (row, chunk) in f.chunks_exact_mut(Q * sx).enumerate() {
+        for row in 0..f.len() / (Q * sx) {
             for i in 0..Q {
                 for x in 0..nx {
-                    chunk[i * sx + XPAD + x] = s.populations[(row * nx + x) * Q + i];
+                    f.set_raw(
+                        row * Q * sx + i * sx + XPAD + x,
+                        s.populations[(row * nx + x) * Q + i],
+                    );
                 }
             }
         }
@@ -1017,7 +1120,15 @@ impl Fluid {
 
     /// Gather the pre-collision populations of row (y, z) into `buf` (direction-major, nx per
     /// direction): periodic pull, then bounced links patched, solid nodes set to rest.
-    fn gather_row(&self, src: &[f64], y: usize, z: usize, buf: &mut [f64]) {
+    fn gather_row(&self, src: &Grid, y: usize, z: usize, buf: &mut [f64]) {
+        match src {
+            Grid::F64(g) => self.gather_row_in(g, y, z, buf),
+            Grid::F32(g) => self.gather_row_in(g, y, z, buf),
+        }
+    }
+
+    /// [`Fluid::gather_row`] from a grid of storage type S.
+    fn gather_row_in<S: Store>(&self, src: &[S], y: usize, z: usize, buf: &mut [f64]) {
         let [nx, ny, _] = self.block.shape;
         let row = y + ny * z;
         for i in 0..Q {
@@ -1026,11 +1137,14 @@ impl Fluid {
             let zs = self.block.wrap(2, z, -cz);
             // The x ghosts hold the periodic images: one plain copy per direction.
             let s0 = ((zs * ny + ys) * Q + i) * self.sx + XPAD - cx as usize;
-            buf[i * nx..(i + 1) * nx].copy_from_slice(&src[s0..s0 + nx]);
+            let rest = self.rest(i);
+            for (b, &v) in buf[i * nx..(i + 1) * nx].iter_mut().zip(&src[s0..s0 + nx]) {
+                *b = S::get(v, rest);
+            }
         }
         for l in self.links.row_links(row) {
             let (x, i) = (l.x as usize, l.i as usize);
-            buf[i * nx + x] = src[self.idx(x, y, z, OPP[i])] + l.delta;
+            buf[i * nx + x] = S::get(src[self.idx(x, y, z, OPP[i])], self.rest(OPP[i])) + l.delta;
         }
         for &x in self.links.row_solids(row) {
             for i in 0..Q {
@@ -1082,34 +1196,49 @@ impl Fluid {
 
     /// Inputs of a row with no wall link: n_i(x) = rows[i][x + off[i]], read in place from
     /// the stored rows (the x ghosts hold the periodic images): every batch is one plain load.
-    fn plain_rows(&self, y: usize, z: usize) -> ([&[f64]; Q], [usize; Q]) {
+    fn plain_rows<'g, S: Store>(
+        &self,
+        f: &'g [S],
+        y: usize,
+        z: usize,
+    ) -> ([&'g [S]; Q], [usize; Q]) {
         let sx = self.sx;
         let rows = per_direction!(|i: usize| {
             let s = self.source_row_start(i, y, z);
-            &self.f[s..s + sx]
+            &f[s..s + sx]
         });
         (rows, C.map(|c| (XPAD as i32 - c[0]) as usize))
     }
 
     fn step_kernel(&mut self) -> StepStats {
+        let mut next = std::mem::take(&mut self.f_next);
+        let stats = match (&self.f, &mut next) {
+            (Grid::F64(f), Grid::F64(n)) => self.step_rows(f, n),
+            (Grid::F32(f), Grid::F32(n)) => self.step_rows(f, n),
+            _ => unreachable!("both grids have the fluid's precision"),
+        };
+        self.f_next = next;
+        stats
+    }
+
+    /// One step from grid `f` into grid `next`, both of storage type S.
+    fn step_rows<S: Store>(&self, f: &[S], next: &mut [S]) -> StepStats {
         let [nx, ny, _] = self.block.shape;
         let sx = self.sx;
         let plane = self.plane_len();
         let thermal = self.lp.kt > 0.0;
-        let mut next = std::mem::take(&mut self.f_next);
-        let this = &*self;
+        let this = self;
         let stats = next
             .par_chunks_mut(plane)
             .enumerate()
             .map_init(
-                || RowScratch::new(nx, sx),
+                || RowScratch::<S>::new(nx, sx),
                 |scratch, (z, out)| {
                     let mut st = StepStats::START;
                     for y in 0..ny {
                         let row = y + ny * z;
                         let plain = this.links.row_links(row).is_empty()
                             && this.links.row_solids(row).is_empty();
-                        // Rows touching a wall or solid are gathered and patched first.
                         let RowScratch {
                             n,
                             noise,
@@ -1117,20 +1246,6 @@ impl Fluid {
                             diag,
                             out: obuf,
                         } = scratch;
-                        let (rows, off) = if plain {
-                            this.plain_rows(y, z)
-                        } else {
-                            this.gather_row(&this.f, y, z, n);
-                            let b = &*n;
-                            (per_direction!(|i: usize| &b[i * nx..(i + 1) * nx]), [0; Q])
-                        };
-                        // Start the memory traffic of the next row while this one computes.
-                        if y + 1 < ny {
-                            for i in 0..Q {
-                                let s = this.source_row_start(i, y + 1, z);
-                                prefetch_row(&this.f[s..s + sx]);
-                            }
-                        }
                         let frow: [&[f64]; 3] = match &this.force_field {
                             Some(ff) => std::array::from_fn(|a| {
                                 let o = ((z * 3 + a) * ny + y) * nx;
@@ -1139,13 +1254,30 @@ impl Fluid {
                             None => std::array::from_fn(|a| &zero_force[a * nx..(a + 1) * nx]),
                         };
                         let row_out = &mut obuf[..];
-                        let mut rowio = RowIo {
-                            rows,
-                            off,
-                            noise,
-                            force: frow,
+                        // Rows touching a wall or solid are gathered (as f64 n_i) and patched
+                        // first.
+                        let s = if plain {
+                            let (rows, off) = this.plain_rows(f, y, z);
+                            this.prefetch_next(f, y, z);
+                            let mut rowio = RowIo {
+                                rows,
+                                off,
+                                noise,
+                                force: frow,
+                            };
+                            row_kernel(this, thermal, [y, z], &mut rowio, row_out, diag)
+                        } else {
+                            this.gather_row_in(f, y, z, n);
+                            this.prefetch_next(f, y, z);
+                            let b = &*n;
+                            let mut rowio = RowIo {
+                                rows: per_direction!(|i: usize| &b[i * nx..(i + 1) * nx]),
+                                off: [0; Q],
+                                noise,
+                                force: frow,
+                            };
+                            row_kernel(this, thermal, [y, z], &mut rowio, row_out, diag)
                         };
-                        let s = row_kernel(this, thermal, [y, z], &mut rowio, row_out, diag);
                         st = st.merge(s);
                         for r in row_out.chunks_exact_mut(sx) {
                             fill_row_ghosts(r, nx);
@@ -1157,7 +1289,8 @@ impl Fluid {
                         // is that of the coming pre-collision populations).
                         for l in this.links.row_links(row) {
                             let (x, i) = (l.x as usize, l.i as usize);
-                            let q = 2.0 * row_out[OPP[i] * sx + XPAD + x] + l.delta;
+                            let stored = row_out[OPP[i] * sx + XPAD + x];
+                            let q = 2.0 * S::get(stored, this.rest(OPP[i])) + l.delta;
                             for a in 0..3 {
                                 st.wall[a] -= C[i][a] as f64 * q;
                             }
@@ -1167,9 +1300,19 @@ impl Fluid {
                 },
             )
             .collect::<Vec<_>>();
-        self.f_next = next;
         // In plane order, so that the sums are the same for any thread count.
         stats.into_iter().fold(StepStats::START, StepStats::merge)
+    }
+
+    /// Start the memory traffic of the row after (y, z) while this one computes.
+    #[inline(always)]
+    fn prefetch_next<S: Store>(&self, f: &[S], y: usize, z: usize) {
+        if y + 1 < self.block.shape[1] {
+            for i in 0..Q {
+                let s = self.source_row_start(i, y + 1, z);
+                prefetch_row(&f[s..s + self.sx]);
+            }
+        }
     }
 }
 
@@ -1177,17 +1320,20 @@ impl Fluid {
 /// with streaming stores: one sequential write stream, no read for ownership of the lines
 /// written (304 instead of 456 B of memory traffic per node update).
 #[inline(always)]
-fn stream_copy(dst: &mut [f64], src: &[f64]) {
+fn stream_copy<T: memory::Pod>(dst: &mut [T], src: &[T]) {
     assert_eq!(dst.len(), src.len());
-    let aligned = |p: *const f64| (p as usize).is_multiple_of(16);
+    let aligned = |p: *const T| (p as usize).is_multiple_of(16);
+    // Copied as f64-sized words (bit patterns only: no arithmetic on them).
+    let bytes = std::mem::size_of_val(dst);
     #[cfg(target_arch = "x86_64")]
-    if aligned(dst.as_ptr()) && aligned(src.as_ptr()) && dst.len().is_multiple_of(8) {
+    if aligned(dst.as_ptr()) && aligned(src.as_ptr()) && bytes.is_multiple_of(64) {
         use std::arch::x86_64::{_mm_load_pd, _mm_sfence, _mm_stream_pd};
-        let (d, s) = (dst.as_mut_ptr(), src.as_ptr());
+        let (d, s) = (dst.as_mut_ptr() as *mut f64, src.as_ptr() as *const f64);
+        let words = bytes / 8;
         let mut k = 0;
-        while k < dst.len() {
-            // SAFETY: k + 8 ≤ len for both slices (len a multiple of 8); both 16-byte aligned
-            // (checked above); SSE2 is part of x86-64. One cache line per iteration.
+        while k < words {
+            // SAFETY: k + 8 ≤ words for both slices (bytes a multiple of 64); both 16-byte
+            // aligned (checked above); SSE2 is part of x86-64. One cache line per iteration.
             unsafe {
                 for h in [0, 2, 4, 6] {
                     _mm_stream_pd(d.add(k + h), _mm_load_pd(s.add(k + h)));
@@ -1204,16 +1350,16 @@ fn stream_copy(dst: &mut [f64], src: &[f64]) {
 
 /// Set the x ghosts of one stored direction row to the periodic images of x = nx − 1 and 0.
 #[inline(always)]
-fn fill_row_ghosts(r: &mut [f64], nx: usize) {
+fn fill_row_ghosts<T: Copy>(r: &mut [T], nx: usize) {
     r[XPAD - 1] = r[XPAD + nx - 1];
     r[XPAD + nx] = r[XPAD];
 }
 
 /// Ask the cache hierarchy for a row ahead of use (one hint per 64-byte line).
 #[inline(always)]
-fn prefetch_row(r: &[f64]) {
+fn prefetch_row<T>(r: &[T]) {
     #[cfg(target_arch = "x86_64")]
-    for chunk in r.chunks(8) {
+    for chunk in r.chunks(64 / std::mem::size_of::<T>()) {
         // SAFETY: a prefetch is a hint; it never faults and the pointer is in bounds.
         unsafe {
             std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(
@@ -1225,8 +1371,8 @@ fn prefetch_row(r: &[f64]) {
 
 /// Inputs of one row: n_i(x) = rows[i][x + off[i]], noise (mode-major, filled by the kernel),
 /// force rows.
-struct RowIo<'a> {
-    rows: [&'a [f64]; Q],
+struct RowIo<'a, I> {
+    rows: [&'a [I]; Q],
     off: [usize; Q],
     noise: &'a mut [f64],
     force: [&'a [f64]; 3],
@@ -1235,86 +1381,88 @@ struct RowIo<'a> {
 /// Noise and collision of row (y, z) with the fluid's kernel variant. The variants are one
 /// source ([`row_body`]) compiled for different instruction sets; the x86-64 ones are entered
 /// only when the CPU has been checked to support them ([`KernelVariant::parse`]).
-fn row_kernel(
+fn row_kernel<I: Store, O: Store>(
     fl: &Fluid,
     thermal: bool,
     yz: [usize; 2],
-    io: &mut RowIo,
-    out: &mut [f64],
+    io: &mut RowIo<I>,
+    out: &mut [O],
     diag: &mut [f64],
 ) -> StepStats {
     match (fl.kernel, thermal) {
         #[cfg(target_arch = "x86_64")]
         // SAFETY: `fl.kernel` is only ever set to a variant this CPU supports.
-        (KernelVariant::Avx512, true) => unsafe { row_avx512::<true>(fl, yz, io, out, diag) },
+        (KernelVariant::Avx512, true) => unsafe { row_avx512::<true, I, O>(fl, yz, io, out, diag) },
         #[cfg(target_arch = "x86_64")]
-        (KernelVariant::Avx512, false) => unsafe { row_avx512::<false>(fl, yz, io, out, diag) },
+        (KernelVariant::Avx512, false) => unsafe {
+            row_avx512::<false, I, O>(fl, yz, io, out, diag)
+        },
         #[cfg(target_arch = "x86_64")]
-        (KernelVariant::Avx2, true) => unsafe { row_avx2::<true>(fl, yz, io, out, diag) },
+        (KernelVariant::Avx2, true) => unsafe { row_avx2::<true, I, O>(fl, yz, io, out, diag) },
         #[cfg(target_arch = "x86_64")]
-        (KernelVariant::Avx2, false) => unsafe { row_avx2::<false>(fl, yz, io, out, diag) },
-        (_, true) => row_portable::<true>(fl, yz, io, out, diag),
-        (_, false) => row_portable::<false>(fl, yz, io, out, diag),
+        (KernelVariant::Avx2, false) => unsafe { row_avx2::<false, I, O>(fl, yz, io, out, diag) },
+        (_, true) => row_portable::<true, I, O>(fl, yz, io, out, diag),
+        (_, false) => row_portable::<false, I, O>(fl, yz, io, out, diag),
     }
 }
 
 #[inline(never)]
-fn row_portable<const THERMAL: bool>(
+fn row_portable<const THERMAL: bool, I: Store, O: Store>(
     fl: &Fluid,
     yz: [usize; 2],
-    io: &mut RowIo,
-    out: &mut [f64],
+    io: &mut RowIo<I>,
+    out: &mut [O],
     diag: &mut [f64],
 ) -> StepStats {
     // SAFETY: no optional instructions.
-    unsafe { row_body::<THERMAL, false, Lanes>(fl, yz, io, out, diag) }
+    unsafe { row_body::<THERMAL, false, Lanes, I, O>(fl, yz, io, out, diag) }
 }
 
 /// # Safety
 /// The CPU must support AVX2 and FMA.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn row_avx2<const THERMAL: bool>(
+unsafe fn row_avx2<const THERMAL: bool, I: Store, O: Store>(
     fl: &Fluid,
     yz: [usize; 2],
-    io: &mut RowIo,
-    out: &mut [f64],
+    io: &mut RowIo<I>,
+    out: &mut [O],
     diag: &mut [f64],
 ) -> StepStats {
     // SAFETY: no AVX-512.
-    unsafe { row_body::<THERMAL, false, simd::Lanes256>(fl, yz, io, out, diag) }
+    unsafe { row_body::<THERMAL, false, simd::Lanes256, I, O>(fl, yz, io, out, diag) }
 }
 
 /// # Safety
 /// The CPU must support AVX-512F/DQ, AVX2 and FMA.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512dq,avx2,fma")]
-unsafe fn row_avx512<const THERMAL: bool>(
+unsafe fn row_avx512<const THERMAL: bool, I: Store, O: Store>(
     fl: &Fluid,
     yz: [usize; 2],
-    io: &mut RowIo,
-    out: &mut [f64],
+    io: &mut RowIo<I>,
+    out: &mut [O],
     diag: &mut [f64],
 ) -> StepStats {
     // SAFETY: forwarded from the caller.
-    unsafe { row_body::<THERMAL, true, simd::Lanes512>(fl, yz, io, out, diag) }
+    unsafe { row_body::<THERMAL, true, simd::Lanes512, I, O>(fl, yz, io, out, diag) }
 }
 
 /// # Safety
 /// With `AVX512`, the CPU must support AVX-512F/DQ.
 #[inline(always)]
-unsafe fn row_body<const THERMAL: bool, const AVX512: bool, L: LaneVec>(
+unsafe fn row_body<const THERMAL: bool, const AVX512: bool, L: LaneVec, I: Store, O: Store>(
     fl: &Fluid,
     [y, z]: [usize; 2],
-    io: &mut RowIo,
-    out: &mut [f64],
+    io: &mut RowIo<I>,
+    out: &mut [O],
     diag: &mut [f64],
 ) -> StepStats {
     if THERMAL {
         // SAFETY: forwarded from the caller.
         unsafe { fl.fill_noise::<AVX512>(y, z, io.noise) };
     }
-    collide_row::<THERMAL, L>(fl, io, out, diag)
+    collide_row::<THERMAL, L, I, O>(fl, io, out, diag)
 }
 
 /// Collide one row into `out` (19 stored rows of stride sx, direction-major); returns its extremes (solid
@@ -1323,15 +1471,17 @@ unsafe fn row_body<const THERMAL: bool, const AVX512: bool, L: LaneVec>(
 /// Nodes are collided LANES at a time with the generic collision on [`Lanes`], which compiles
 /// to vector instructions; ρ and u² go to row buffers and are reduced afterwards.
 #[inline(always)]
-fn collide_row<const THERMAL: bool, L: LaneVec>(
+fn collide_row<const THERMAL: bool, L: LaneVec, I: Store, O: Store>(
     fl: &Fluid,
-    io: &RowIo,
-    out: &mut [f64],
+    io: &RowIo<I>,
+    out: &mut [O],
     diag: &mut [f64],
 ) -> StepStats {
     let (nx, sx) = (fl.block.shape[0], fl.sx);
     let rel = fl.rel;
     let body = fl.lp.force;
+    // Rest populations w_i ρ₀, the offset of f32 storage (unused for f64).
+    let rest = fl.rests();
     let (rho_row, u2_row) = diag.split_at_mut(nx);
     // Full batches of L::WIDTH nodes, then the remainder one node at a time.
     let full = nx - nx % L::WIDTH;
@@ -1340,13 +1490,13 @@ fn collide_row<const THERMAL: bool, L: LaneVec>(
     assert!(io.force.iter().all(|r| r.len() >= nx));
     assert!(!THERMAL || io.noise.len() >= NOISY * nx);
     assert!(out.len() >= (Q - 1) * sx + XPAD + nx && rho_row.len() >= nx && u2_row.len() >= nx);
-    let src: [*const f64; Q] = per_direction!(|i: usize| io.rows[i][io.off[i]..].as_ptr());
+    let src: [*const I; Q] = per_direction!(|i: usize| io.rows[i][io.off[i]..].as_ptr());
     let frc: [*const f64; 3] = io.force.map(|r| r.as_ptr());
     let (noise, dst) = (io.noise.as_ptr(), out.as_mut_ptr());
     for x in (0..full).step_by(L::WIDTH) {
         // SAFETY (the loads and stores of this batch): x + WIDTH ≤ full ≤ nx and the lengths
         // asserted above.
-        let n: [L; Q] = per_direction!(|i: usize| unsafe { L::load_ptr(src[i].add(x)) });
+        let n: [L; Q] = per_direction!(|i: usize| unsafe { I::load::<L>(src[i].add(x), rest[i]) });
         let f: [L; 3] =
             [0, 1, 2].map(|a| unsafe { L::load_ptr(frc[a].add(x)) } + L::splat(body[a]));
         let (post, rho, u2) = if THERMAL {
@@ -1359,11 +1509,11 @@ fn collide_row<const THERMAL: bool, L: LaneVec>(
         rho.store(rho_row, x);
         u2.store(u2_row, x);
         for (i, p) in post.into_iter().enumerate() {
-            unsafe { p.store_ptr(dst.add(i * sx + XPAD + x)) };
+            unsafe { O::store(p, dst.add(i * sx + XPAD + x), rest[i]) };
         }
     }
     for x in full..nx {
-        let n: [f64; Q] = per_direction!(|i: usize| io.rows[i][x + io.off[i]]);
+        let n: [f64; Q] = per_direction!(|i: usize| I::get(io.rows[i][x + io.off[i]], rest[i]));
         let f: [f64; 3] = std::array::from_fn(|a| io.force[a][x] + body[a]);
         let (post, rho, u2) = if THERMAL {
             let r: [f64; NOISY] = std::array::from_fn(|k| io.noise[k * nx + x]);
@@ -1374,7 +1524,7 @@ fn collide_row<const THERMAL: bool, L: LaneVec>(
         rho_row[x] = rho;
         u2_row[x] = u2;
         for (i, &o) in post.iter().enumerate() {
-            out[i * sx + XPAD + x] = o;
+            out[i * sx + XPAD + x] = O::put(o, rest[i]);
         }
     }
     let mut st = StepStats::START;

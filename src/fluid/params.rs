@@ -36,6 +36,44 @@ impl GhostModes {
     }
 }
 
+/// How the fluid stores its populations (the arithmetic is f64 in both).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Precision {
+    /// f64 populations (the default).
+    #[default]
+    F64,
+    /// f32 deviations from the rest equilibrium, δ_i = n_i − w_i ρ₀: half the memory and
+    /// memory traffic (README, "Precision", for the accuracy).
+    F32,
+}
+
+impl Precision {
+    /// Parse the user-facing name (`f64` or `f32`).
+    pub fn parse(name: &str, key: &str) -> Result<Self> {
+        match name {
+            "f64" => Ok(Precision::F64),
+            "f32" => Ok(Precision::F32),
+            other => Err(Error::param(key, other, "one of \"f64\", \"f32\"")),
+        }
+    }
+
+    /// The user-facing name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Precision::F64 => "f64",
+            Precision::F32 => "f32",
+        }
+    }
+
+    /// Bytes of one stored population.
+    pub fn bytes(self) -> usize {
+        match self {
+            Precision::F64 => 8,
+            Precision::F32 => 4,
+        }
+    }
+}
+
 /// The TRT magic parameter Λ = 3/16.
 pub const TRT_MAGIC: f64 = 3.0 / 16.0;
 
@@ -76,6 +114,8 @@ pub struct FluidParams {
     pub ghost_modes: GhostModes,
     /// Distribution of the thermal noise.
     pub noise: NoiseKind,
+    /// Storage precision of the populations.
+    pub precision: Precision,
 }
 
 impl Default for FluidParams {
@@ -93,6 +133,7 @@ impl Default for FluidParams {
             force_density: [0.0; 3],
             ghost_modes: GhostModes::Zero,
             noise: NoiseKind::Gaussian,
+            precision: Precision::F64,
         }
     }
 }

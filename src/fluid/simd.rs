@@ -211,6 +211,80 @@ pub trait LaneVec: Real {
     /// # Safety
     /// `p .. p + WIDTH` must be writable and not aliased.
     unsafe fn store_ptr(self, p: *mut f64);
+    /// Load `WIDTH` f32 from `p`, converted to f64 (exact).
+    ///
+    /// # Safety
+    /// `p .. p + WIDTH` must be readable.
+    unsafe fn load_f32_ptr(p: *const f32) -> Self;
+    /// Store `WIDTH` values to `p`, rounded to f32 (IEEE round to nearest, ties to even: the
+    /// same bits as `as f32`).
+    ///
+    /// # Safety
+    /// `p .. p + WIDTH` must be writable and not aliased.
+    unsafe fn store_f32_ptr(self, p: *mut f32);
+}
+
+/// How a grid stores a population n_i: [`f64`] as is, [`f32`] as the deviation from the rest
+/// equilibrium δ_i = n_i − w_i ρ₀ (`rest` = w_i ρ₀), so that the 24-bit mantissa resolves the
+/// small non-equilibrium and thermal parts. Conversions happen at loads and stores only: the
+/// arithmetic stays f64.
+pub trait Store: crate::lattice::memory::Pod {
+    /// n from the stored value `s`.
+    fn get(s: Self, rest: f64) -> f64;
+    /// The stored value of n.
+    fn put(n: f64, rest: f64) -> Self;
+    /// [`Store::get`] of `WIDTH` consecutive values.
+    ///
+    /// # Safety
+    /// `p .. p + L::WIDTH` must be readable.
+    unsafe fn load<L: LaneVec>(p: *const Self, rest: f64) -> L;
+    /// [`Store::put`] of `WIDTH` consecutive values.
+    ///
+    /// # Safety
+    /// `p .. p + L::WIDTH` must be writable and not aliased.
+    unsafe fn store<L: LaneVec>(v: L, p: *mut Self, rest: f64);
+}
+
+impl Store for f64 {
+    #[inline(always)]
+    fn get(s: f64, _rest: f64) -> f64 {
+        s
+    }
+    #[inline(always)]
+    fn put(n: f64, _rest: f64) -> f64 {
+        n
+    }
+    #[inline(always)]
+    unsafe fn load<L: LaneVec>(p: *const f64, _rest: f64) -> L {
+        // SAFETY: forwarded from the caller.
+        unsafe { L::load_ptr(p) }
+    }
+    #[inline(always)]
+    unsafe fn store<L: LaneVec>(v: L, p: *mut f64, _rest: f64) {
+        // SAFETY: forwarded from the caller.
+        unsafe { v.store_ptr(p) }
+    }
+}
+
+impl Store for f32 {
+    #[inline(always)]
+    fn get(s: f32, rest: f64) -> f64 {
+        rest + s as f64
+    }
+    #[inline(always)]
+    fn put(n: f64, rest: f64) -> f32 {
+        (n - rest) as f32
+    }
+    #[inline(always)]
+    unsafe fn load<L: LaneVec>(p: *const f32, rest: f64) -> L {
+        // SAFETY: forwarded from the caller.
+        L::splat(rest) + unsafe { L::load_f32_ptr(p) }
+    }
+    #[inline(always)]
+    unsafe fn store<L: LaneVec>(v: L, p: *mut f32, rest: f64) {
+        // SAFETY: forwarded from the caller.
+        unsafe { (v - L::splat(rest)).store_f32_ptr(p) }
+    }
 }
 
 impl LaneVec for Lanes {
@@ -232,6 +306,19 @@ impl LaneVec for Lanes {
     unsafe fn store_ptr(self, p: *mut f64) {
         // SAFETY: forwarded from the caller.
         unsafe { p.cast::<[f64; LANES]>().write_unaligned(self.0) }
+    }
+    #[inline(always)]
+    unsafe fn load_f32_ptr(p: *const f32) -> Self {
+        // SAFETY: forwarded from the caller.
+        Lanes(unsafe { p.cast::<[f32; LANES]>().read_unaligned() }.map(f64::from))
+    }
+    #[inline(always)]
+    unsafe fn store_f32_ptr(self, p: *mut f32) {
+        // SAFETY: forwarded from the caller.
+        unsafe {
+            p.cast::<[f32; LANES]>()
+                .write_unaligned(self.0.map(|v| v as f32))
+        }
     }
 }
 
@@ -326,6 +413,16 @@ mod imp512 {
             // SAFETY: forwarded from the caller.
             unsafe { _mm512_storeu_pd(p, self.0) }
         }
+        #[inline(always)]
+        unsafe fn load_f32_ptr(p: *const f32) -> Lanes {
+            // SAFETY: forwarded from the caller (eight f32 = one ymm load).
+            Lanes(unsafe { _mm512_cvtps_pd(_mm256_loadu_ps(p)) })
+        }
+        #[inline(always)]
+        unsafe fn store_f32_ptr(self, p: *mut f32) {
+            // SAFETY: forwarded from the caller; rounds under the default MXCSR (to nearest).
+            unsafe { _mm256_storeu_ps(p, _mm512_cvtpd_ps(self.0)) }
+        }
     }
 }
 
@@ -416,6 +513,16 @@ mod imp256 {
         unsafe fn store_ptr(self, p: *mut f64) {
             // SAFETY: forwarded from the caller.
             unsafe { _mm256_storeu_pd(p, self.0) }
+        }
+        #[inline(always)]
+        unsafe fn load_f32_ptr(p: *const f32) -> Lanes {
+            // SAFETY: forwarded from the caller (four f32 = one xmm load).
+            Lanes(unsafe { _mm256_cvtps_pd(_mm_loadu_ps(p)) })
+        }
+        #[inline(always)]
+        unsafe fn store_f32_ptr(self, p: *mut f32) {
+            // SAFETY: forwarded from the caller; rounds under the default MXCSR (to nearest).
+            unsafe { _mm_storeu_ps(p, _mm256_cvtpd_ps(self.0)) }
         }
     }
 }

@@ -14,6 +14,7 @@
 //! force_density = [0.0, 0.0, 0.0]
 //! ghost_modes = "zero"   # or "trt"
 //! noise = "gaussian"     # or "uniform"
+//! precision = "f64"      # or "f32" (storage only; arithmetic stays f64)
 //!
 //! [[wall]]
 //! face = "zlo"           # xlo xhi ylo yhi zlo zhi
@@ -33,7 +34,7 @@ use serde::Deserialize;
 
 use crate::error::{Error, Result};
 use crate::fluid::boundaries::Face;
-use crate::fluid::{FluidParams, GhostModes};
+use crate::fluid::{FluidParams, GhostModes, Precision};
 use crate::rng::NoiseKind;
 
 #[derive(Debug, Deserialize)]
@@ -153,6 +154,8 @@ pub struct FluidSection {
     pub ghost_modes: String,
     #[serde(default = "gaussian")]
     pub noise: String,
+    #[serde(default = "f64_name")]
+    pub precision: String,
 }
 
 #[derive(Debug, Deserialize)]
@@ -219,6 +222,9 @@ fn zero_ghosts() -> String {
 }
 fn gaussian() -> String {
     "gaussian".into()
+}
+fn f64_name() -> String {
+    "f64".into()
 }
 
 impl Config {
@@ -287,6 +293,7 @@ impl Config {
             force_density: f.force_density,
             ghost_modes: GhostModes::parse(&f.ghost_modes, "fluid.ghost_modes")?,
             noise: NoiseKind::parse(&f.noise, "fluid.noise")?,
+            precision: Precision::parse(&f.precision, "fluid.precision")?,
         })
     }
 
@@ -515,6 +522,13 @@ mod tests {
     fn bad_choice_is_named() {
         let c = Config::parse("[fluid]\nshape=[4,4,4]\nviscosity=0.1\nnoise=\"pink\"\n").unwrap();
         let e = c.fluid_params().unwrap_err().to_string();
+        let p =
+            Config::parse("[fluid]\nshape=[4,4,4]\nviscosity=0.1\nprecision=\"f16\"\n").unwrap();
+        let e2 = p.fluid_params().unwrap_err().to_string();
+        assert!(
+            e2.contains("fluid.precision = f16") && e2.contains("\"f32\""),
+            "{e2}"
+        );
         assert!(
             e.contains("fluid.noise = pink") && e.contains("uniform"),
             "{e}"

@@ -10,6 +10,10 @@
 //! solid-node count and FNV-1a hash of the mask), u64 steps, f64 × 3 boundary momentum, the
 //! populations (u64 count + f64 × 19·nodes), two optional force fields (u8 flag, u64 count +
 //! f64 × 3·nodes), an optional host part, and a FNV-1a 64 checksum of everything before it.
+//! Version 3, written for fluids of f32 precision only (f64 fluids still write version 2, byte
+//! for byte as before), adds a u8 precision (1 = f32) after the noise byte; its populations are
+//! the stored f32 deviations δ_i = n_i − w_i ρ₀ (exact in f64), so that a restart is bitwise.
+//! A state is refused by a fluid of the other precision.
 //! Populations are post-collision, node-major in global node order x + nx (y + ny z)
 //! (19 per node); force fields node-major too (3 per node). Files are written atomically.
 
@@ -19,11 +23,13 @@ use std::path::{Path, PathBuf};
 
 use crate::coupling::HostCoupling;
 use crate::error::{Error, Result};
-use crate::fluid::{Fluid, GhostModes};
+use crate::fluid::{Fluid, GhostModes, Precision};
 use crate::rng::NoiseKind;
 
 const MAGIC: &[u8; 8] = b"FLUCTLBS";
 const VERSION: u32 = 2;
+/// The version with a precision byte, written for f32 fluids.
+const VERSION_PRECISION: u32 = 3;
 /// Magic, version and total length.
 const PREFIX: usize = 8 + 4 + 8;
 
@@ -81,6 +87,8 @@ struct Header {
     force_density: [f64; 3],
     ghost_modes: u8,
     noise: u8,
+    /// 0 f64, 1 f32.
+    precision: u8,
     faces: [Option<[f64; 3]>; 6],
     solid_count: u64,
     solid_hash: u64,
@@ -108,6 +116,10 @@ impl Header {
             noise: match p.noise {
                 NoiseKind::Gaussian => 0,
                 NoiseKind::Uniform => 1,
+            },
+            precision: match fluid.precision() {
+                Precision::F64 => 0,
+                Precision::F32 => 1,
             },
             faces: fluid.walls().faces,
             solid_count: solid.iter().filter(|&&s| s).count() as u64,
@@ -167,6 +179,14 @@ impl Header {
                 "noise = {}, this fluid noise = {}",
                 name(&noises, self.noise),
                 name(&noises, fluid.noise)
+            ))
+        } else if self.precision != fluid.precision {
+            let names = ["f64", "f32"];
+            Some(format!(
+                "precision = {}, this fluid precision = {} (states do not convert between \
+                 precisions)",
+                name(&names, self.precision),
+                name(&names, fluid.precision)
             ))
         } else if let Some(i) = (0..6).find(|&i| {
             self.faces[i].map(|u| u.map(f64::to_bits))
@@ -354,8 +374,13 @@ pub fn to_bytes(fluid: &Fluid, host: Option<&HostCoupling>) -> Result<Vec<u8>> {
     let mut w = W::default();
     let s = fluid.state();
     let h = Header::of(fluid);
+    let version = if h.precision == 0 {
+        VERSION
+    } else {
+        VERSION_PRECISION
+    };
     w.bytes(MAGIC);
-    w.bytes(&VERSION.to_le_bytes());
+    w.bytes(&version.to_le_bytes());
     w.u64(0); // total length, patched below
     for n in h.shape {
         w.u64(n);
@@ -375,6 +400,9 @@ pub fn to_bytes(fluid: &Fluid, host: Option<&HostCoupling>) -> Result<Vec<u8>> {
         w.f64(v);
     }
     w.bytes(&[h.ghost_modes, h.noise]);
+    if version == VERSION_PRECISION {
+        w.bytes(&[h.precision]);
+    }
     for face in h.faces {
         w.bytes(&[face.is_some() as u8]);
         for v in face.unwrap_or([0.0; 3]) {
@@ -441,7 +469,7 @@ fn verify(b: &[u8], path: &Path) -> Result<()> {
         return Err(bad(path, "no fluctlb state header".into()));
     }
     let version = u32::from_le_bytes(b[8..12].try_into().expect("4 bytes"));
-    if version != VERSION {
+    if version != VERSION && version != VERSION_PRECISION {
         let hint = if version < VERSION {
             " (version 1 states carry no parameters and no checksum and are not read; restart \
              from the run's configuration and save it again with this version)"
@@ -450,7 +478,10 @@ fn verify(b: &[u8], path: &Path) -> Result<()> {
         };
         return Err(bad(
             path,
-            format!("format version {version}, this fluctlb reads version {VERSION}{hint}"),
+            format!(
+                "format version {version}, this fluctlb reads version {VERSION} (and \
+                 {VERSION_PRECISION} for f32 fluids){hint}"
+            ),
         ));
     }
     if b.len() < PREFIX {
@@ -515,6 +546,12 @@ fn load_from(
     let seed = r.u64()?;
     let force_density = [r.f64()?, r.f64()?, r.f64()?];
     let (ghost_modes, noise) = (r.u8()?, r.u8()?);
+    let version = u32::from_le_bytes(b[8..12].try_into().expect("4 bytes"));
+    let precision = if version == VERSION_PRECISION {
+        r.u8()?
+    } else {
+        0
+    };
     let mut faces = [None; 6];
     for face in &mut faces {
         let on = r.u8()? != 0;
@@ -533,6 +570,7 @@ fn load_from(
         force_density,
         ghost_modes,
         noise,
+        precision,
         faces,
         solid_count: r.u64()?,
         solid_hash: r.u64()?,

@@ -77,44 +77,72 @@ pub fn try_filled<T: Clone>(
     Ok(v)
 }
 
-/// One cache line of f64.
+/// One cache line.
 #[derive(Clone, Copy)]
 #[repr(C, align(64))]
-struct Line([f64; 8]);
+struct Line([u64; 8]);
 
-/// A buffer of f64 whose first element starts a 64-byte cache line, so that the kernels'
+/// Element types of an [`AlignedBuf`]: plain numbers for which every bit pattern (all zeros
+/// in particular) is a value.
+pub trait Pod: Copy + Send + Sync + 'static {}
+impl Pod for f64 {}
+impl Pod for f32 {}
+
+/// A buffer of `T` whose first element starts a 64-byte cache line, so that the kernels'
 /// vector stores (streaming stores among them) are aligned. Reads and writes as a slice.
-#[derive(Default)]
-pub struct AlignedF64 {
+pub struct AlignedBuf<T: Pod> {
     lines: Vec<Line>,
     len: usize,
+    _t: std::marker::PhantomData<T>,
 }
 
-impl std::ops::Deref for AlignedF64 {
-    type Target = [f64];
-    fn deref(&self) -> &[f64] {
-        // SAFETY: `lines` holds at least `len` initialised f64 (a Line is eight f64, repr(C)).
-        unsafe { std::slice::from_raw_parts(self.lines.as_ptr() as *const f64, self.len) }
+/// The f64 buffer of the fluid's default precision.
+pub type AlignedF64 = AlignedBuf<f64>;
+
+impl<T: Pod> Default for AlignedBuf<T> {
+    fn default() -> Self {
+        AlignedBuf {
+            lines: Vec::new(),
+            len: 0,
+            _t: std::marker::PhantomData,
+        }
     }
 }
 
-impl std::ops::DerefMut for AlignedF64 {
-    fn deref_mut(&mut self) -> &mut [f64] {
+impl<T: Pod> std::ops::Deref for AlignedBuf<T> {
+    type Target = [T];
+    fn deref(&self) -> &[T] {
+        // SAFETY: `lines` holds at least `len` initialised T (len · size_of::<T>() ≤ 64 ·
+        // lines.len(), checked at allocation; any bit pattern is a T, see `Pod`); a Line is
+        // 64-byte aligned, more than any Pod needs.
+        unsafe { std::slice::from_raw_parts(self.lines.as_ptr() as *const T, self.len) }
+    }
+}
+
+impl<T: Pod> std::ops::DerefMut for AlignedBuf<T> {
+    fn deref_mut(&mut self) -> &mut [T] {
         // SAFETY: as in `deref`; the borrow of `self` is exclusive.
-        unsafe { std::slice::from_raw_parts_mut(self.lines.as_mut_ptr() as *mut f64, self.len) }
+        unsafe { std::slice::from_raw_parts_mut(self.lines.as_mut_ptr() as *mut T, self.len) }
     }
 }
 
-/// [`try_filled`] for a cache-line-aligned f64 buffer.
-pub fn try_aligned(
+/// [`try_filled`] for a cache-line-aligned buffer.
+pub fn try_aligned<T: Pod>(
     len: usize,
-    value: f64,
+    value: T,
     name: &str,
     value_text: &str,
     what: &str,
-) -> Result<AlignedF64> {
-    let lines = try_filled(len.div_ceil(8), Line([value; 8]), name, value_text, what)?;
-    Ok(AlignedF64 { lines, len })
+) -> Result<AlignedBuf<T>> {
+    let per_line = 64 / std::mem::size_of::<T>();
+    let lines = try_filled(len.div_ceil(per_line), Line([0; 8]), name, value_text, what)?;
+    let mut b = AlignedBuf {
+        lines,
+        len,
+        _t: std::marker::PhantomData,
+    };
+    b.fill(value);
+    Ok(b)
 }
 
 #[cfg(test)]
@@ -139,5 +167,8 @@ mod tests {
         b[12] = 2.0;
         assert_eq!(b.iter().sum::<f64>(), 12.0 * 1.5 + 2.0);
         assert!(AlignedF64::default().is_empty());
+        let c = try_aligned(21, 0.5f32, "n", "21", "the test").unwrap();
+        assert_eq!((c.len(), c.as_ptr() as usize % 64), (21, 0));
+        assert!(c.iter().all(|&v| v == 0.5));
     }
 }

@@ -20,7 +20,7 @@ use pyo3::prelude::*;
 
 use crate::coupling::{Coupling, CouplingParams, Particles};
 use crate::error::Error;
-use crate::fluid::{Fluid, FluidParams, GhostModes};
+use crate::fluid::{Fluid, FluidParams, GhostModes, Precision};
 use crate::lattice::d3q19::{C, Q, W};
 use crate::rng::NoiseKind;
 use crate::Face;
@@ -238,7 +238,7 @@ impl PyFluid {
 #[pymethods]
 impl PyFluid {
     #[new]
-    #[pyo3(signature = (shape, agrid=1.0, tau=1.0, density=1.0, viscosity=1.0/6.0, bulk_viscosity=None, kT=0.0, seed=Seed(0), force_density=(0.0, 0.0, 0.0), ghost_modes="zero", noise="gaussian", threads=Threads(0)))]
+    #[pyo3(signature = (shape, agrid=1.0, tau=1.0, density=1.0, viscosity=1.0/6.0, bulk_viscosity=None, kT=0.0, seed=Seed(0), force_density=(0.0, 0.0, 0.0), ghost_modes="zero", noise="gaussian", threads=Threads(0), precision="f64"))]
     #[allow(non_snake_case, clippy::too_many_arguments)]
     fn new(
         shape: (usize, usize, usize),
@@ -253,6 +253,7 @@ impl PyFluid {
         ghost_modes: &str,
         noise: &str,
         threads: Threads,
+        precision: &str,
     ) -> PyResult<Self> {
         let params = FluidParams {
             shape: [shape.0, shape.1, shape.2],
@@ -266,6 +267,7 @@ impl PyFluid {
             force_density: [force_density.0, force_density.1, force_density.2],
             ghost_modes: GhostModes::parse(ghost_modes, "ghost_modes").map_err(to_pyerr)?,
             noise: NoiseKind::parse(noise, "noise").map_err(to_pyerr)?,
+            precision: Precision::parse(precision, "precision").map_err(to_pyerr)?,
         };
         let mut inner = Fluid::new(params).map_err(to_pyerr)?;
         inner.set_threads(threads.0).map_err(to_pyerr)?;

@@ -1,0 +1,301 @@
+//! f32 storage (`precision = "f32"`): the grid holds δ_i = n_i − w_i ρ₀ in f32, the collision
+//! stays f64. Physics at the tolerances f32 allows (equipartition, shear wave, Poiseuille),
+//! the mass drift from round-off, and bitwise reproducibility across thread counts, kernel
+//! variants and checkpoints.
+
+use fluctlb::analysis::{self, block_mean_stderr};
+use fluctlb::fluid::boundaries::Face;
+use fluctlb::fluid::simd::KernelVariant;
+use fluctlb::io::state;
+use fluctlb::lattice::d3q19::{Q, W};
+use fluctlb::{Fluid, FluidParams, GhostModes, NoiseKind, Precision};
+
+/// ε of f32 (2⁻²³, one ulp of 1).
+const EPS32: f64 = f32::EPSILON as f64;
+
+/// The state bytes of `f` (its populations exactly: δ for f32), for bitwise comparisons.
+fn bytes(f: &Fluid) -> Vec<u8> {
+    state::to_bytes(f, None).unwrap()
+}
+
+/// A fluid with noise, a body force, node forces, a moving wall and solid nodes (as
+/// tests/kernels.rs), nx = 19: full batches of 8 and of 4 nodes and a scalar remainder.
+fn busy(precision: Precision, k: KernelVariant, threads: usize, steps: u64) -> Fluid {
+    let shape = [19, 10, 9];
+    let mut f = Fluid::new(FluidParams {
+        shape,
+        kt: 1e-4,
+        noise: NoiseKind::Gaussian,
+        seed: 12345,
+        viscosity: 0.13,
+        bulk_viscosity: Some(0.3),
+        force_density: [2e-5, -1e-5, 0.0],
+        precision,
+        ..Default::default()
+    })
+    .unwrap();
+    f.set_kernel(k).unwrap();
+    f.set_threads(threads).unwrap();
+    f.add_wall(Face::ZLo, [0.02, 0.0, 0.0]).unwrap();
+    let [nx, ny, nz] = shape;
+    let mask = (0..nx * ny * nz)
+        .map(|i| {
+            let (x, y, z) = (i % nx, (i / nx) % ny, i / (nx * ny));
+            (x + 2 * y + 3 * z) % 23 == 0 && z > 1
+        })
+        .collect();
+    f.set_solid(mask).unwrap();
+    for s in 0..steps {
+        f.add_node_force(3, 4, 5, [1e-4, 2e-4 * s as f64, -1e-4]);
+        f.add_node_force(18, 0, 8, [-3e-4, 0.0, 1e-4]);
+        f.step().unwrap();
+    }
+    f
+}
+
+#[test]
+fn f32_is_bitwise_equal_across_kernel_variants_and_thread_counts() {
+    let want = bytes(&busy(Precision::F32, KernelVariant::Portable, 1, 12));
+    for k in KernelVariant::ALL.into_iter().filter(|k| k.available()) {
+        for threads in [1, 3] {
+            let got = bytes(&busy(Precision::F32, k, threads, 12));
+            assert!(want == got, "{k:?}, {threads} threads: f32 state differs");
+        }
+    }
+    // And it is a different (rounded) fluid from the f64 one, close to it.
+    let a = busy(Precision::F32, KernelVariant::Portable, 1, 12);
+    let b = busy(Precision::F64, KernelVariant::Portable, 1, 12);
+    let mut max = 0.0f64;
+    for (x, y, z) in [(0, 0, 0), (5, 3, 2), (18, 9, 8), (3, 4, 5)] {
+        let (p, q) = (a.populations_at(x, y, z), b.populations_at(x, y, z));
+        for i in 0..Q {
+            max = max.max((p[i] - q[i]).abs());
+        }
+    }
+    // δ ~ 1e-2 w_i here: 12 steps of rounding at ~1e-9 each.
+    assert!(
+        max > 0.0 && max < 1e-7,
+        "f32 vs f64 populations differ by {max:e}"
+    );
+}
+
+#[test]
+fn f32_checkpoint_restarts_bitwise_and_is_refused_by_an_f64_fluid() {
+    let mut a = busy(Precision::F32, KernelVariant::Portable, 2, 10);
+    let saved = bytes(&a);
+    for _ in 0..5 {
+        a.step().unwrap();
+    }
+    let mut b = busy(Precision::F32, KernelVariant::Portable, 2, 0);
+    state::from_bytes(&saved, &mut b, None).unwrap();
+    for _ in 0..5 {
+        b.step().unwrap();
+    }
+    assert!(bytes(&a) == bytes(&b), "restarted f32 fluid differs");
+    let mut c = busy(Precision::F64, KernelVariant::Portable, 2, 0);
+    let e = state::from_bytes(&saved, &mut c, None)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("precision = f32") && e.contains("this fluid precision = f64"),
+        "{e}"
+    );
+    let f64_state = bytes(&c);
+    let e = state::from_bytes(&f64_state, &mut b, None)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("precision = f64"), "{e}");
+}
+
+#[test]
+fn f32_accessors_round_trip_within_f32_rounding() {
+    let mut f = Fluid::new(FluidParams {
+        shape: [5, 4, 3],
+        precision: Precision::F32,
+        ..Default::default()
+    })
+    .unwrap();
+    assert_eq!(f.precision(), Precision::F32);
+    // Rest state is exact (δ = 0).
+    assert_eq!(f.populations_at(1, 2, 0), W);
+    let mut n = W;
+    n[3] += 1.234567e-3;
+    n[0] -= 1.234567e-3;
+    f.set_populations_at(4, 0, 2, &n).unwrap();
+    let got = f.populations_at(4, 0, 2);
+    for i in 0..Q {
+        // Only δ is rounded: error ≤ ½ ulp(δ) ≤ 2⁻²⁴ |δ|.
+        assert!(
+            (got[i] - n[i]).abs() <= 0.5 * EPS32 * (n[i] - W[i]).abs(),
+            "i = {i}"
+        );
+    }
+    assert!((f.total_mass() - 60.0).abs() < 1e-9);
+}
+
+/// Equipartition of the f32 fluid: ⟨j²⟩/3 = ρ k_BT (1 − 1/N) with N = 16³ nodes, 400 samples
+/// 4 steps apart; the relative standard error of a variance is √(2/(N·samples)) ≈ 0.11 % (from
+/// 20 block means here, time correlation included); accept 4 SE and require SE < 1 %. The f32
+/// rounding of δ (thermal δ_i ~ 10⁻² w_i at k_BT = 10⁻⁴) is a relative 10⁻⁷ of each population's
+/// fluctuation: invisible at this precision.
+#[test]
+fn f32_equipartition() {
+    let mut fl = Fluid::new(FluidParams {
+        shape: [16, 16, 16],
+        viscosity: 0.25,
+        bulk_viscosity: Some(0.4),
+        kt: 1e-4,
+        seed: 11,
+        precision: Precision::F32,
+        ..Default::default()
+    })
+    .unwrap();
+    fl.run(300).unwrap();
+    let n = fl.fluid_nodes() as f64;
+    let mut jj = Vec::new();
+    for _ in 0..400 {
+        fl.run(4).unwrap();
+        let mut s = 0.0;
+        fl.for_each_fluid_node(|v| {
+            let (_, j) = v.rho_j();
+            s += j[0] * j[0] + j[1] * j[1] + j[2] * j[2];
+        });
+        jj.push(s / (3.0 * n));
+    }
+    let want = 1e-4 * (1.0 - 1.0 / n);
+    let (m, se) = block_mean_stderr(&jj, 20);
+    println!("f32 <j^2>/(rho kT) = {:.5} ± {:.5}", m / want, se / want);
+    assert!(se < 0.01 * want, "standard error {se:e} too large");
+    assert!(
+        (m - want).abs() < 4.0 * se,
+        "<j^2> {m:e} ± {se:e} vs {want:e}"
+    );
+}
+
+/// Shear-wave decay of an f32 fluid (as tests/hydrodynamics.rs: 8 × 1 × 64, amplitude 10⁻³,
+/// ν = 1/6): ν within 1 % of the input (the O(k²) lattice dispersion) and within 10⁻⁶ of the
+/// f64 fluid's measurement. Round-off: each stored δ ~ 10⁻³ w_i is rounded by ≤ 2⁻²⁴ of itself,
+/// so the amplitude carries relative errors ~ 2⁻²⁴ ≈ 6·10⁻⁸, and so does the fitted rate
+/// (measured: −6.5·10⁻⁸); we allow 16 × that.
+#[test]
+fn f32_shear_wave_viscosity() {
+    let nu = 1.0 / 6.0;
+    let measure = |precision| {
+        let mut fl = Fluid::new(FluidParams {
+            shape: [8, 1, 64],
+            viscosity: nu,
+            precision,
+            ..Default::default()
+        })
+        .unwrap();
+        analysis::set_shear_wave(&mut fl, 1e-3, 1).unwrap();
+        let k = std::f64::consts::TAU / 64.0;
+        let (mut t, mut a) = (Vec::new(), Vec::new());
+        let steps = (1.5 / (nu * k * k)) as u64;
+        for s in 1..=steps {
+            fl.step().unwrap();
+            if s >= 20 {
+                t.push(s as f64);
+                a.push(analysis::shear_wave_amplitude(&fl, 1));
+            }
+        }
+        analysis::viscosity_from_decay(&t, &a, k)
+    };
+    let (v32, v64) = (measure(Precision::F32), measure(Precision::F64));
+    println!(
+        "shear wave nu: f32 {v32:.9}, f64 {v64:.9}, relative difference {:.2e}",
+        v32 / v64 - 1.0
+    );
+    assert!((v32 / nu - 1.0).abs() < 0.01, "f32 nu {v32}");
+    assert!((v32 / v64 - 1.0).abs() < 1e-6, "f32 {v32} vs f64 {v64}");
+}
+
+/// Poiseuille flow between halfway bounce-back walls with TRT (Λ = 3/16: exact in f64 to
+/// 10⁻⁹ of u_max, tests/hydrodynamics.rs). In f32 the steady state carries the rounding of δ
+/// (δ_i ∝ u here, rest removed): a relative ≤ 2⁻²⁴ ≈ 6·10⁻⁸ per step, remembered over the
+/// relaxation time H²/(νπ²) ≈ 155 steps: ~√155 · 6·10⁻⁸ ≈ 7·10⁻⁷ of u_max if the errors are
+/// independent, 155 · 6·10⁻⁸ ≈ 10⁻⁵ if they all add up; we require the latter (measured
+/// 2.5·10⁻⁶).
+#[test]
+fn f32_poiseuille_profile() {
+    let (h, f, rho, nu) = (16usize, 1e-6, 1.3, 1.0 / 6.0);
+    let mut fl = Fluid::new(FluidParams {
+        shape: [8, 2, h],
+        density: rho,
+        viscosity: nu * rho,
+        force_density: [f, 0.0, 0.0],
+        ghost_modes: GhostModes::Trt,
+        precision: Precision::F32,
+        ..Default::default()
+    })
+    .unwrap();
+    fl.add_wall(Face::ZLo, [0.0; 3]).unwrap();
+    let exact = |z: f64| f * z * (h as f64 - z) / (2.0 * rho * nu);
+    fl.set_equilibrium(|_, _, z| (rho, [exact(z as f64 + 0.5), 0.0, 0.0]))
+        .unwrap();
+    let steps = (40.0 * (h * h) as f64 / (nu * std::f64::consts::PI.powi(2))) as u64;
+    fl.run(steps).unwrap();
+    let v = fl.velocity_field();
+    let umax = exact(h as f64 / 2.0);
+    let max_err = (0..h)
+        .map(|z| (v[3 * z] - exact(z as f64 + 0.5)).abs())
+        .fold(0.0f64, f64::max)
+        / umax;
+    println!("f32 Poiseuille TRT: max |u - u_exact|/u_max = {max_err:.3e}");
+    assert!(max_err < 1e-5, "f32 Poiseuille: {max_err:e}");
+}
+
+/// Mass drift of a thermal f32 fluid over 10⁴ steps (16³ nodes, k_BT = 10⁻⁴). The collision
+/// conserves mass in f64; each stored δ_i is rounded to nearest, an unbiased error of rms
+/// ≤ ulp(δ)/√12 ≤ 2⁻²³ |δ|/√12, so the total mass random-walks:
+/// σ_M ≈ √(steps · nodes · Q) · 2⁻²³ δ_rms / √12. We require |ΔM| < 5 σ_M (computed from the
+/// measured δ_rms) and print the drift (README, "Precision").
+#[test]
+fn f32_mass_drift_is_a_round_off_random_walk() {
+    let steps = 10_000u64;
+    let mut fl = Fluid::new(FluidParams {
+        shape: [16, 16, 16],
+        viscosity: 0.25,
+        kt: 1e-4,
+        seed: 5,
+        precision: Precision::F32,
+        ..Default::default()
+    })
+    .unwrap();
+    let m0 = fl.total_mass();
+    assert!((m0 - 4096.0).abs() < 1e-9, "{m0}");
+    fl.run(steps).unwrap();
+    let m1 = fl.total_mass();
+    let (mut s2, mut count) = (0.0, 0.0);
+    fl.for_each_fluid_node(|v| {
+        for i in 0..Q {
+            s2 += (v.n[i] - W[i]).powi(2);
+            count += 1.0;
+        }
+    });
+    let delta_rms = (s2 / count).sqrt();
+    let nodes = fl.fluid_nodes() as f64;
+    let sigma = (steps as f64 * nodes * Q as f64).sqrt() * EPS32 * delta_rms / 12f64.sqrt();
+    println!(
+        "f32 mass drift over {steps} steps of 16^3: {:.3e} (relative {:.2e}); delta_rms \
+         {delta_rms:.2e}, random-walk sigma {sigma:.2e}",
+        m1 - m0,
+        (m1 - m0) / m0
+    );
+    assert!(
+        (m1 - m0).abs() < 5.0 * sigma,
+        "drift {:e} vs sigma {sigma:e}",
+        m1 - m0
+    );
+}
+
+#[test]
+fn bad_precision_is_named() {
+    let e = Precision::parse("f16", "precision")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("precision = f16") && e.contains("\"f32\""),
+        "{e}"
+    );
+}

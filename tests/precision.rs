@@ -299,3 +299,20 @@ fn bad_precision_is_named() {
         "{e}"
     );
 }
+
+#[test]
+fn f32_stability_check_names_the_supersonic_node() {
+    let mut f = Fluid::new(FluidParams {
+        shape: [6, 5, 4],
+        precision: Precision::F32,
+        ..Default::default()
+    })
+    .unwrap();
+    f.set_equilibrium(|x, y, z| {
+        let u = if (x, y, z) == (2, 1, 3) { 0.9 } else { 0.0 };
+        (1.0, [u, 0.0, 0.0])
+    })
+    .unwrap();
+    let e = f.step().unwrap_err().to_string();
+    assert!(e.contains("speed of sound") && e.contains("node ("), "{e}");
+}

@@ -1137,10 +1137,11 @@ impl Fluid {
             let zs = self.block.wrap(2, z, -cz);
             // The x ghosts hold the periodic images: one plain copy per direction.
             let s0 = ((zs * ny + ys) * Q + i) * self.sx + XPAD - cx as usize;
-            let rest = self.rest(i);
-            for (b, &v) in buf[i * nx..(i + 1) * nx].iter_mut().zip(&src[s0..s0 + nx]) {
-                *b = S::get(v, rest);
-            }
+            S::get_row(
+                &src[s0..s0 + nx],
+                self.rest(i),
+                &mut buf[i * nx..(i + 1) * nx],
+            );
         }
         for l in self.links.row_links(row) {
             let (x, i) = (l.x as usize, l.i as usize);

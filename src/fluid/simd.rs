@@ -233,6 +233,8 @@ pub trait Store: crate::lattice::memory::Pod {
     fn get(s: Self, rest: f64) -> f64;
     /// The stored value of n.
     fn put(n: f64, rest: f64) -> Self;
+    /// [`Store::get`] of a row of values into `dst` (same length).
+    fn get_row(src: &[Self], rest: f64, dst: &mut [f64]);
     /// [`Store::get`] of `WIDTH` consecutive values.
     ///
     /// # Safety
@@ -255,6 +257,10 @@ impl Store for f64 {
         n
     }
     #[inline(always)]
+    fn get_row(src: &[f64], _rest: f64, dst: &mut [f64]) {
+        dst.copy_from_slice(src);
+    }
+    #[inline(always)]
     unsafe fn load<L: LaneVec>(p: *const f64, _rest: f64) -> L {
         // SAFETY: forwarded from the caller.
         unsafe { L::load_ptr(p) }
@@ -274,6 +280,13 @@ impl Store for f32 {
     #[inline(always)]
     fn put(n: f64, rest: f64) -> f32 {
         (n - rest) as f32
+    }
+    #[inline(always)]
+    fn get_row(src: &[f32], rest: f64, dst: &mut [f64]) {
+        assert_eq!(src.len(), dst.len());
+        for (d, &v) in dst.iter_mut().zip(src) {
+            *d = rest + v as f64;
+        }
     }
     #[inline(always)]
     unsafe fn load<L: LaneVec>(p: *const f32, rest: f64) -> L {

@@ -135,14 +135,16 @@ pub fn try_aligned<T: Pod>(
     what: &str,
 ) -> Result<AlignedBuf<T>> {
     let per_line = 64 / std::mem::size_of::<T>();
-    let lines = try_filled(len.div_ceil(per_line), Line([0; 8]), name, value_text, what)?;
-    let mut b = AlignedBuf {
+    let mut line = Line([0; 8]);
+    // SAFETY: a Line is 64 bytes, 64-byte aligned: room for per_line values of any Pod T.
+    unsafe { std::slice::from_raw_parts_mut(&mut line as *mut Line as *mut T, per_line) }
+        .fill(value);
+    let lines = try_filled(len.div_ceil(per_line), line, name, value_text, what)?;
+    Ok(AlignedBuf {
         lines,
         len,
         _t: std::marker::PhantomData,
-    };
-    b.fill(value);
-    Ok(b)
+    })
 }
 
 #[cfg(test)]

@@ -2,20 +2,26 @@
 //! measured by the same code so that their ratio is meaningful.
 //!
 //! A node update moves 19 doubles in and 19 out: 304 B. The bandwidth bound is therefore
-//! copy bandwidth / 304 B (STREAM convention: a copy of n doubles moves 16 n bytes).
+//! copy bandwidth / 304 B (STREAM convention: a copy of n doubles moves 16 n bytes). With f32
+//! storage it moves 152 B ([`bytes_per_node`]).
 
 use std::time::Instant;
 
 use rayon::prelude::*;
 
 use crate::fluid::simd::KernelVariant;
-use crate::fluid::{Fluid, FluidParams};
+use crate::fluid::{Fluid, FluidParams, Precision};
 use crate::lattice::d3q19::Q;
 use crate::rng::NoiseKind;
 use crate::Result;
 
 /// Bytes moved per node update (19 reads + 19 writes of f64).
 pub const BYTES_PER_NODE: f64 = (2 * Q * 8) as f64;
+
+/// Bytes moved per node update with populations stored in `p`.
+pub fn bytes_per_node(p: Precision) -> f64 {
+    (2 * Q * p.bytes()) as f64
+}
 
 /// Which collision the benchmark runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -48,6 +54,17 @@ pub fn kernel_variant() -> Result<(KernelVariant, Vec<KernelVariant>)> {
 /// Million lattice-node updates per second of a cubic `size`³ fluid on `threads` threads:
 /// the best of three segments of `min_seconds`/3 each, after two warm-up steps.
 pub fn mlups(size: usize, threads: usize, kernel: Kernel, min_seconds: f64) -> Result<f64> {
+    mlups_in(size, threads, kernel, Precision::F64, min_seconds)
+}
+
+/// [`mlups`] of a fluid stored in `precision`.
+pub fn mlups_in(
+    size: usize,
+    threads: usize,
+    kernel: Kernel,
+    precision: Precision,
+    min_seconds: f64,
+) -> Result<f64> {
     let (kt, noise) = match kernel {
         Kernel::Deterministic => (0.0, NoiseKind::Uniform),
         Kernel::Fluctuating(k) => (1e-4, k),
@@ -56,6 +73,7 @@ pub fn mlups(size: usize, threads: usize, kernel: Kernel, min_seconds: f64) -> R
         shape: [size; 3],
         kt,
         noise,
+        precision,
         ..Default::default()
     })?;
     fluid.set_threads(threads)?;

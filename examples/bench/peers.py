@@ -41,7 +41,8 @@ FLUCTLB_KERNELS = {
     "uniform": "fluct-uniform",
     "gaussian": "fluct-gaussian",
 }
-# (fluctlb kernel, lbmpy kernel) per f64 row; f32 rows are lbmpy only (fluctlb has no f32).
+# (fluctlb kernel, lbmpy kernel) per row, in f64 and in f32 (fluctlb `--precision f32` rows carry
+# the kernel name with "-f32" appended: f32 storage of n_i - w_i rho, f64 arithmetic).
 ROWS = [
     ("deterministic", "mrt"),
     ("deterministic", "srt"),
@@ -60,14 +61,22 @@ def parse_fluctlb(text):
     return mlups, max(float(b) for b in bw)
 
 
+SUFFIX = {"float64": "", "float32": "-f32"}
+
+
 def fluctlb_bench(binary, n, threads, seconds):
+    """({(kernel, dtype): MLUPS}, copy GB/s) of one `fluctlb bench` run, f64 and f32."""
     cmd = [binary, "bench", "--size", str(n), "--threads", str(threads)]
-    cmd += ["--seconds", str(seconds)]
+    cmd += ["--seconds", str(seconds), "--precision", "f64", "--precision", "f32"]
     for k in FLUCTLB_KERNELS:
         cmd += ["--kernel", k]
     out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
     res, bw = parse_fluctlb(out)
-    return {k: res[(n, threads, FLUCTLB_KERNELS[k])] for k in FLUCTLB_KERNELS}, bw
+    return {
+        (k, d): res[(n, threads, FLUCTLB_KERNELS[k] + SUFFIX[d])]
+        for k in FLUCTLB_KERNELS
+        for d in SUFFIX
+    }, bw
 
 
 class OtherLoad:
@@ -280,7 +289,7 @@ def main():
     gomp = ctypes.CDLL("libgomp.so.1")  # the OpenMP runtime the kernels run on
 
     head = (
-        f"{'size':>5} {'thr':>3}  {'fluctlb':<15} {'MLUPS':>6}  {'lbmpy':<12} "
+        f"{'size':>5} {'thr':>3}  {'fluctlb':<18} {'MLUPS':>6}  {'lbmpy':<12} "
         f"{'MLUPS':>6} {'ratio':>6}"
     )
     table = []
@@ -289,7 +298,7 @@ def main():
         for t in threads:
             gomp.omp_set_num_threads(t)
             load = OtherLoad()
-            fl = {k: 0.0 for k in FLUCTLB_KERNELS}
+            fl = {(k, d): 0.0 for k in FLUCTLB_KERNELS for d in SUFFIX}
             lb = {key: 0.0 for key in funcs}
             bw = 0.0
             for _ in range(args.rounds):
@@ -300,21 +309,26 @@ def main():
                     m = best_segment(grids[d], fn, kernel_kw(kind), args.seconds)
                     lb[(kind, d)] = max(lb[(kind, d)], m)
             rows = [
-                (fk, FLUCTLB_KERNELS[fk], fl[fk], f"{lk} f64", lb[(lk, "float64")])
+                (
+                    fk,
+                    FLUCTLB_KERNELS[fk] + SUFFIX[d],
+                    fl[(fk, d)],
+                    f"{lk} {d.replace('float', 'f')}",
+                    lb[(lk, d)],
+                )
+                for d in dtypes
                 for fk, lk in ROWS
-            ]
-            rows += [
-                (None, "-", None, f"{k} f32", lb[(k, "float32")]) for k in LBMPY_KERNELS
             ]
             for _, fname, fm, lname, lm in rows:
                 ratio = f"{fm / lm:6.2f}" if fm is not None else "   n/a"
                 fms = f"{fm:6.1f}" if fm is not None else "     -"
                 table.append(
-                    f"{n:>4}^3 {t:>3}  {fname:<15} {fms}  {lname:<12} {lm:6.1f} {ratio}"
+                    f"{n:>4}^3 {t:>3}  {fname:<18} {fms}  {lname:<12} {lm:6.1f} {ratio}"
                 )
             table.append(
                 f"{'':>9}  (copy bandwidth {bw:.1f} GB/s = {bw * 1e3 / 304:.1f} MLUPS "
-                f"at 304 B/node; other processes used {load.cores():.2f} cores)"
+                f"at 304 B/node, twice that at 152 B/node in f32; other processes used "
+                f"{load.cores():.2f} cores)"
             )
             print("\n".join([head] + table[-len(rows) - 1 :]), flush=True)
     print(

@@ -152,7 +152,8 @@ class LBForce(openmm.Force):
     ``centipoise`` as a quantity), ``temperature`` (K), ``friction`` Γ (amu/ps); ``seed``
     keys fluid and particle noise; ``particles``: System indices to couple (default all);
     ``particle_friction``: their Γ. Further keywords as in ``fluctlb.Fluid``:
-    ``bulk_viscosity``, ``force_density``, ``ghost_modes``, ``noise``, ``threads``;
+    ``bulk_viscosity``, ``force_density``, ``ghost_modes``, ``noise``, ``threads``,
+    ``precision`` (``"f64"`` or ``"f32"`` storage of the fluid);
     ``allow_default_box``: accept OpenMM's default 2 nm box (otherwise refused as "no box
     set"). Warnings of the engine (poorly resolved fluid, large Γτ/ρa³) are issued as
     ``LBForceWarning``.
@@ -179,6 +180,7 @@ class LBForce(openmm.Force):
         ghost_modes="zero",
         noise="gaussian",
         threads=0,
+        precision="f64",
         allow_default_box=False,
     ):
         t = _value("temperature", temperature)
@@ -206,6 +208,7 @@ class LBForce(openmm.Force):
             "ghost_modes": ghost_modes,
             "noise": noise,
             "threads": threads,
+            "precision": precision,
             "allow_default_box": bool(allow_default_box),
         }
         host = _make_host(spec)
@@ -346,6 +349,8 @@ def _make_host(spec):
         "ghost_modes": spec["ghost_modes"],
         "noise": spec["noise"],
         "threads": spec["threads"],
+        # Specs serialised before the keyword existed are f64.
+        "precision": spec.get("precision", "f64"),
     }
     probe = Fluid((1, 1, 1), **fluid_kw)  # validates the fluid parameters now
     host = _native.HostCoupling(

@@ -12,7 +12,7 @@ use fluctlb::bench::{self, Kernel, BYTES_PER_NODE};
 use fluctlb::io::{config::Config, npy};
 use fluctlb::lattice::memory;
 use fluctlb::md::observables::{self as md_obs, Correlator};
-use fluctlb::{Error, Fluid, NoiseKind, Result};
+use fluctlb::{Error, Fluid, NoiseKind, Precision, Result};
 
 #[derive(Parser)]
 #[command(
@@ -51,6 +51,10 @@ enum Command {
         /// Kernels: deterministic, uniform, gaussian.
         #[arg(long = "kernel", default_values_t = vec!["deterministic".to_string(), "uniform".to_string(), "gaussian".to_string()])]
         kernels: Vec<String>,
+        /// Storage precisions of the populations: f64, f32 (f32 rows carry the kernel name
+        /// with "-f32" appended; `--precision f64 --precision f32` times both).
+        #[arg(long = "precision", default_values_t = vec!["f64".to_string()])]
+        precisions: Vec<String>,
         /// Seconds per measurement.
         #[arg(long, default_value_t = 1.5)]
         seconds: f64,
@@ -139,10 +143,19 @@ fn main() -> ExitCode {
             sizes,
             threads,
             kernels,
+            precisions,
             seconds,
             copy_mib,
             particles,
-        } => bench_cmd(&sizes, &threads, &kernels, seconds, copy_mib, particles),
+        } => bench_cmd(
+            &sizes,
+            &threads,
+            &kernels,
+            &precisions,
+            seconds,
+            copy_mib,
+            particles,
+        ),
         Command::Friction {
             friction,
             agrid,
@@ -655,10 +668,15 @@ fn bench_cmd(
     sizes: &[usize],
     threads: &[usize],
     kernels: &[String],
+    precisions: &[String],
     seconds: f64,
     copy_mib: usize,
     particles: usize,
 ) -> Result<()> {
+    let precisions: Vec<Precision> = precisions
+        .iter()
+        .map(|p| Precision::parse(p, "--precision"))
+        .collect::<Result<_>>()?;
     let kernels: Vec<Kernel> = kernels
         .iter()
         .map(|k| match k.as_str() {
@@ -697,12 +715,22 @@ fn bench_cmd(
         variant.name(),
         avail.join(", ")
     );
-    println!("bytes moved per node update: {BYTES_PER_NODE} (19 f64 read + 19 written)");
+    for &p in &precisions {
+        println!(
+            "bytes moved per node update: {} (19 {} read + 19 written)",
+            bench::bytes_per_node(p),
+            p.name()
+        );
+    }
     let mut bound = Vec::new();
     for &t in threads {
         let bw = bench::copy_bandwidth(t, copy_mib, 5);
         let b = bw * 1e9 / BYTES_PER_NODE / 1e6;
-        println!("copy bandwidth, {t} thread(s): {bw:.1} GB/s -> bound {b:.1} MLUPS");
+        println!(
+            "copy bandwidth, {t} thread(s): {bw:.1} GB/s -> bound {b:.1} MLUPS (f64), {:.1} \
+             MLUPS (f32)",
+            2.0 * b
+        );
         bound.push((t, b));
     }
     println!(
@@ -711,17 +739,28 @@ fn bench_cmd(
     );
     for &s in sizes {
         for &(t, b) in &bound {
-            for &k in &kernels {
-                let m = bench::mlups(s, t, k, seconds)?;
-                println!(
-                    "{:>6} {:>8} {:>22} {:>9.1} {:>9.1} {:>9.2}",
-                    format!("{s}^3"),
-                    t,
-                    k.name(),
-                    m,
-                    m * BYTES_PER_NODE / 1e3,
-                    m / b
+            for &p in &precisions {
+                // The bound scales with the bytes a node update moves.
+                let (bytes, bp) = (
+                    bench::bytes_per_node(p),
+                    b * BYTES_PER_NODE / bench::bytes_per_node(p),
                 );
+                for &k in &kernels {
+                    let m = bench::mlups_in(s, t, k, p, seconds)?;
+                    let name = match p {
+                        Precision::F64 => k.name(),
+                        Precision::F32 => format!("{}-f32", k.name()),
+                    };
+                    println!(
+                        "{:>6} {:>8} {:>22} {:>9.1} {:>9.1} {:>9.2}",
+                        format!("{s}^3"),
+                        t,
+                        name,
+                        m,
+                        m * bytes / 1e3,
+                        m / bp
+                    );
+                }
             }
         }
     }

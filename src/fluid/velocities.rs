@@ -14,7 +14,7 @@ use rayon::prelude::*;
 #[cfg(target_arch = "x86_64")]
 use super::simd::Lanes256;
 use super::simd::{KernelVariant, LaneVec, Lanes, Real, LANES};
-use super::Fluid;
+use super::{Fluid, Grid};
 use crate::lattice::d3q19::{C, OPP, Q};
 
 /// Row scratch of the velocity pass, one per thread.
@@ -195,19 +195,24 @@ impl Fluid {
         let row = y + ny * z;
         let solids = self.links.row_solids(row);
         let plain = self.links.row_links(row).is_empty() && solids.is_empty();
-        // Plain rows are read in place (the x ghosts hold the periodic images), as in the step.
-        let (rows, off) = if plain {
-            self.plain_rows(y, z)
-        } else {
-            self.gather_row(&self.f, y, z, &mut s.n);
-            let b = &s.n;
-            (std::array::from_fn(|i| &b[i * nx..(i + 1) * nx]), [0; Q])
+        // Plain rows of an f64 grid are read in place (the x ghosts hold the periodic images),
+        // as in the step; f32 rows are converted into the row buffer (same values).
+        let (rows, off) = match &self.f {
+            Grid::F64(f) if plain => self.plain_rows(f, y, z),
+            _ => {
+                self.gather_row(&self.f, y, z, &mut s.n);
+                let b = &s.n;
+                (std::array::from_fn(|i| &b[i * nx..(i + 1) * nx]), [0; Q])
+            }
         };
         // Start the memory traffic of the next row while this one computes (as the step does).
         if y + 1 < ny {
             for i in 0..Q {
                 let s = self.source_row_start(i, y + 1, z);
-                super::prefetch_row(&self.f[s..s + self.sx]);
+                match &self.f {
+                    Grid::F64(f) => super::prefetch_row(&f[s..s + self.sx]),
+                    Grid::F32(f) => super::prefetch_row(&f[s..s + self.sx]),
+                }
             }
         }
         let last = self.last_force_field.as_deref().map(|ff| {
@@ -283,12 +288,12 @@ impl Fluid {
                 self.block.wrap(1, y, -cy),
                 self.block.wrap(2, z, -cz),
             );
-            *ni = self.f[self.idx(xs, ys, zs, i)];
+            *ni = self.f.get(self.idx(xs, ys, zs, i), self.rest(i));
         }
         for l in self.links.row_links(y + ny * z) {
             if l.x as usize == x {
                 let i = l.i as usize;
-                n[i] = self.f[self.idx(x, y, z, OPP[i])] + l.delta;
+                n[i] = self.f.get(self.idx(x, y, z, OPP[i]), self.rest(OPP[i])) + l.delta;
             }
         }
         let (mut rho, mut j) = (0.0, [0.0; 3]);

@@ -1,43 +1,17 @@
 //! The compiled kernel variants (portable, AVX2+FMA, AVX-512; chosen at run time, forced by
 //! `Fluid::set_kernel` or `FLUCTLB_KERNEL`) give bitwise the same fluid.
 
-use fluctlb::fluid::boundaries::Face;
-use fluctlb::fluid::simd::KernelVariant;
-use fluctlb::fluid::{Fluid, FluidParams};
-use fluctlb::rng::NoiseKind;
+mod common;
 
-/// Populations of every node after `steps` steps of a fluid with noise, a body force, node
-/// forces, a moving wall and solid nodes, run with kernel `k`. nx = 19: two batches of eight
-/// nodes and a scalar remainder per row.
+use fluctlb::fluid::simd::KernelVariant;
+use fluctlb::rng::NoiseKind;
+use fluctlb::Precision;
+
+/// Populations of every node after `steps` steps of the busy fluid of `common` (noise, a body
+/// force, node forces, a moving wall and solid nodes), run with kernel `k`.
 fn run(k: KernelVariant, noise: NoiseKind, kt: f64, steps: u64) -> Vec<u64> {
-    let shape = [19, 10, 9];
-    let mut f = Fluid::new(FluidParams {
-        shape,
-        kt,
-        noise,
-        seed: 12345,
-        viscosity: 0.13,
-        bulk_viscosity: Some(0.3),
-        force_density: [2e-5, -1e-5, 0.0],
-        ..Default::default()
-    })
-    .unwrap();
-    f.set_kernel(k).unwrap();
-    assert_eq!(f.kernel(), k);
-    f.add_wall(Face::ZLo, [0.02, 0.0, 0.0]).unwrap();
-    let [nx, ny, nz] = shape;
-    let mask = (0..nx * ny * nz)
-        .map(|i| {
-            let (x, y, z) = (i % nx, (i / nx) % ny, i / (nx * ny));
-            (x + 2 * y + 3 * z) % 23 == 0 && z > 1
-        })
-        .collect();
-    f.set_solid(mask).unwrap();
-    for s in 0..steps {
-        f.add_node_force(3, 4, 5, [1e-4, 2e-4 * s as f64, -1e-4]);
-        f.add_node_force(17, 0, 8, [-3e-4, 0.0, 1e-4]);
-        f.step().unwrap();
-    }
+    let f = common::busy_fluid(Precision::F64, (noise, kt), k, 0, steps);
+    let [nx, ny, nz] = f.shape();
     let mut out = Vec::new();
     for z in 0..nz {
         for y in 0..ny {

@@ -32,6 +32,8 @@ class Fluid:
     def shape(self) -> tuple[int, int, int]: ...
     @property
     def steps_done(self) -> int: ...
+    @property
+    def precision(self) -> str: ...  # "f64" or "f32"
     # density, velocity, pressure_tensor, populations: read-only copies (writes raise)
     @property
     def density(self) -> npt.NDArray[np.float64]: ...  # (nx, ny, nz)

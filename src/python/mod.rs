@@ -309,6 +309,12 @@ impl PyFluid {
         Ok(self.lock()?.steps_done())
     }
 
+    /// Storage precision of the populations, "f64" or "f32".
+    #[getter]
+    fn precision(&self) -> PyResult<&'static str> {
+        Ok(self.lock()?.precision().name())
+    }
+
     /// Mass density, (nx, ny, nz); a read-only copy.
     #[getter]
     fn density<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {

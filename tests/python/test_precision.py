@@ -8,7 +8,13 @@ import pytest
 
 
 def test_f32_fluid_runs_and_matches_f64_closely(tmp_path):
-    kw = dict(shape=(8, 6, 5), viscosity=0.1, kT=1e-4, seed=7, force_density=(1e-5, 0, 0))
+    kw = {
+        "shape": (8, 6, 5),
+        "viscosity": 0.1,
+        "kT": 1e-4,
+        "seed": 7,
+        "force_density": (1e-5, 0, 0),
+    }
     f64 = fluctlb.Fluid(**kw)
     f32 = fluctlb.Fluid(**kw, precision="f32")
     assert (f64.precision, f32.precision) == ("f64", "f32")
@@ -20,7 +26,9 @@ def test_f32_fluid_runs_and_matches_f64_closely(tmp_path):
     dv = np.abs(f32.velocity - f64.velocity).max()
     assert 0 < dv < 1e-6, dv
     # The mean momentum gained from the body force is the same (mass drift only at f32 round-off).
-    assert np.allclose(f32.velocity[..., 0].mean(), f64.velocity[..., 0].mean(), rtol=1e-4)
+    assert np.allclose(
+        f32.velocity[..., 0].mean(), f64.velocity[..., 0].mean(), rtol=1e-4
+    )
     path = tmp_path / "f32.ckpt"
     f32.save(path)
     again = fluctlb.Fluid(**kw, precision="f32")

@@ -4,7 +4,8 @@
 #   make bench  MLUPS table against the measured copy-bandwidth bound
 #   make bench-peers  fluctlb bench against lbmpy 2.0's generated kernels, interleaved in one run
 #               (own environment target/peers-venv; QUICK=1: 32^3, 1 thread, 0.5 s; not in make test)
-#   make lint   rustfmt, clippy and rustdoc (warnings are errors), ruff, C header drift
+#   make lint   rustfmt, clippy and rustdoc (warnings are errors), ruff, clang-format, C header drift
+#   make check  the fast inner loop: rustfmt, clippy, the unit tests (no Python, no hosts)
 #   make plugin the LAMMPS plugin (fix lb/fluct), installed into .venv
 #   make openmm-force  the compiled part of fluctlb.openmm.LBForce, installed into .venv
 
@@ -14,7 +15,7 @@ VENV  := .venv
 PY    := $(VENV)/bin/python
 
 .PHONY: all build run run-fluid test test-rust test-long python plugin openmm-force header header-check \
-	bench-lammps bench-openmm bench-peers raspberry-temperature test-python lint smoke bench clean
+	bench-lammps bench-openmm bench-peers raspberry-temperature test-python lint check format-cxx smoke bench clean
 
 all: build
 
@@ -71,8 +72,11 @@ header-check: $(CBINDGEN)
 	diff -u include/fluctlb.h target/fluctlb.h || \
 		(echo "include/fluctlb.h is out of date: run make header"; exit 1)
 
-test-python: python build
-	$(VENV)/bin/python -m pytest -q tests/python
+# The host tests need the plugin and the OpenMM force: they are dependencies (so `make -j test`
+# cannot run the tests before they exist), and FLUCTLB_REQUIRE_HOSTS=1 turns the skip of a test
+# whose host is missing into a failure (tests/python/_hosts.py).
+test-python: python build plugin openmm-force
+	FLUCTLB_REQUIRE_HOSTS=1 $(VENV)/bin/python -m pytest -q tests/python
 
 # The flagship pipeline in seconds: CLI with particles, vacf.csv, the plot.
 smoke: build $(VENV)/.installed
@@ -90,10 +94,22 @@ test-long: build
 lint: $(VENV)/.installed header-check
 	$(VENV)/bin/ruff check examples python tests/python
 	$(VENV)/bin/ruff format --check examples python tests/python
+	$(VENV)/bin/clang-format --dry-run --Werror $(CXX_SOURCES)
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --release --locked --all-targets -- -D warnings
 	$(CARGO) clippy --release --locked --lib --features python -- -D warnings
 	RUSTDOCFLAGS="-D warnings" $(CARGO) doc --release --locked --no-deps
+
+# The C++ host glue, formatted by .clang-format (`make format-cxx` rewrites it).
+CXX_SOURCES := $(wildcard lammps_fix/*.cpp lammps_fix/*.h openmm_force/*.cpp)
+format-cxx: $(VENV)/.installed
+	$(VENV)/bin/clang-format -i $(CXX_SOURCES)
+
+# The fast inner loop while editing the engine: format check, clippy, the library's unit tests.
+check:
+	$(CARGO) fmt --all -- --check
+	$(CARGO) clippy --release --locked --all-targets -- -D warnings
+	$(CARGO) test --release --locked --lib
 
 bench: build
 	$(BIN) bench --size 32 --size 64 --size 128 --threads 1 --threads 2

@@ -49,10 +49,14 @@ static const double LOAD_WARN_SHARED = 0.15;
 // Energy unit of each unit style, for messages about kT.
 static const char *energy_unit(const char *style)
 {
-  static const char *names[][2] = {{"lj", "epsilon"},       {"real", "kcal/mol"},
-                                   {"metal", "eV"},         {"si", "J"},
-                                   {"cgs", "erg"},          {"electron", "Hartree"},
-                                   {"micro", "pg um^2/us^2"}, {"nano", "ag nm^2/ns^2"}};
+  static const char *names[][2] = {{"lj", "epsilon"},
+                                   {"real", "kcal/mol"},
+                                   {"metal", "eV"},
+                                   {"si", "J"},
+                                   {"cgs", "erg"},
+                                   {"electron", "Hartree"},
+                                   {"micro", "pg um^2/us^2"},
+                                   {"nano", "ag nm^2/ns^2"}};
   for (auto &n : names)
     if (std::strcmp(style, n[0]) == 0) return n[1];
   return "energy units";
@@ -90,8 +94,7 @@ FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
     return v;
   };
   auto need = [&](int i, int n, const char *kw) {
-    if (i + n >= narg)
-      error->all(FLERR, "Fix lb/fluct: {} needs {} value(s)", kw, n);
+    if (i + n >= narg) error->all(FLERR, "Fix lb/fluct: {} needs {} value(s)", kw, n);
   };
 
   double agrid = NAN;
@@ -137,8 +140,7 @@ FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
       if (std::strcmp(arg[i + 1], "gaussian") == 0) p.noise = 0;
       else if (std::strcmp(arg[i + 1], "uniform") == 0) p.noise = 1;
       else
-        error->all(FLERR, "Fix lb/fluct: noise must be gaussian or uniform, got '{}'",
-                   arg[i + 1]);
+        error->all(FLERR, "Fix lb/fluct: noise must be gaussian or uniform, got '{}'", arg[i + 1]);
       i += 2;
     } else if (std::strcmp(kw, "force_density") == 0) {
       need(i, 3, kw);
@@ -160,7 +162,8 @@ FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
       }
       for (auto &o : walls)
         if (o.face == w.face)
-          error->all(FLERR, "Fix lb/fluct: wall {} given twice: give each face once", FACES[w.face]);
+          error->all(FLERR, "Fix lb/fluct: wall {} given twice: give each face once",
+                     FACES[w.face]);
       walls.push_back(w);
     } else if (std::strcmp(kw, "output") == 0) {
       need(i, 2, kw);
@@ -173,8 +176,8 @@ FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
       need(i, 2, kw);
       long long t = integer(kw, arg[i + 1]);
       if (t < 1 || t > atom->ntypes)
-        error->all(FLERR, "Fix lb/fluct: friction_type type must be 1..{}, got '{}'",
-                   atom->ntypes, arg[i + 1]);
+        error->all(FLERR, "Fix lb/fluct: friction_type type must be 1..{}, got '{}'", atom->ntypes,
+                   arg[i + 1]);
       type_friction.resize(atom->ntypes + 1, 0.0);
       type_friction[t] = number(kw, arg[i + 2]);
       if (type_friction[t] == 0.0)
@@ -190,8 +193,9 @@ FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
       need(i, 1, kw);
       if (std::strcmp(arg[i + 1], "yes") == 0) want_friction = true;
       else if (std::strcmp(arg[i + 1], "no") == 0) want_friction = false;
-      else error->all(FLERR, "Fix lb/fluct: effective_friction must be yes or no, got '{}'",
-                      arg[i + 1]);
+      else
+        error->all(FLERR, "Fix lb/fluct: effective_friction must be yes or no, got '{}'",
+                   arg[i + 1]);
       i += 2;
     } else {
       error->all(FLERR, "Fix lb/fluct: unknown keyword '{}'", kw);
@@ -208,8 +212,8 @@ FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
   for (auto &w : walls) wall_axis[w.face / 2] = true;
   for (int a = 0; a < 3; a++) {
     if (wall_axis[a] && domain->periodicity[a])
-      error->all(FLERR, "Fix lb/fluct: a wall along {} needs a non-periodic {} boundary",
-                 "xyz"[a], "xyz"[a]);
+      error->all(FLERR, "Fix lb/fluct: a wall along {} needs a non-periodic {} boundary", "xyz"[a],
+                 "xyz"[a]);
     if (!wall_axis[a] && !domain->periodicity[a])
       error->all(FLERR, "Fix lb/fluct: the non-periodic {} boundary needs wall {}lo or {}hi",
                  "xyz"[a], "xyz"[a], "xyz"[a]);
@@ -265,8 +269,9 @@ FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
       solvent = nullptr;
       error->one(FLERR, "Fix lb/fluct: cannot open output file {}", output_file);
     }
-    std::fprintf(out, "step,fluid_kT,fluid_px,fluid_py,fluid_pz,total_px,total_py,total_pz,"
-                      "fluid_mass\n");
+    std::fprintf(out,
+                 "step,fluid_kT,fluid_px,fluid_py,fluid_pz,total_px,total_py,total_pz,"
+                 "fluid_mass\n");
   }
   if (want_friction) {
     // g and Γ_eff of a point atom for these parameters (engine measurement, ~1–5 s), in the
@@ -278,10 +283,11 @@ FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
     friction_g = o[0];
     friction_box = o[4];
     if (comm->me == 0)
-      utils::logmesg(lmp, "Fix lb/fluct: effective friction of a point atom: g = {:.4g} "
-                          "({:.4g} to {:.4g} over the lattice cell), Gamma_eff = {:.6g} in an "
-                          "infinite box, {:.6g} in this box (f_ID[10]; 1/Gamma_eff = "
-                          "1/friction + 1/(g viscosity agrid) - 2.837/(6 pi viscosity L))\n",
+      utils::logmesg(lmp,
+                     "Fix lb/fluct: effective friction of a point atom: g = {:.4g} "
+                     "({:.4g} to {:.4g} over the lattice cell), Gamma_eff = {:.6g} in an "
+                     "infinite box, {:.6g} in this box (f_ID[10]; 1/Gamma_eff = "
+                     "1/friction + 1/(g viscosity agrid) - 2.837/(6 pi viscosity L))\n",
                      o[0], o[1], o[2], o[3], o[4]);
   }
   if (comm->me == 0) {
@@ -438,9 +444,9 @@ void FixLbFluct::init()
                "Fix lb/fluct: the box changed from ({} {} {})-({} {} {}) when the fluid was "
                "made to ({} {} {})-({} {} {}); the fluid grid cannot follow: unfix and define "
                "the fix again for a new fluid",
-               box_lo[0], box_lo[1], box_lo[2], box_hi[0], box_hi[1], box_hi[2],
-               domain->boxlo[0], domain->boxlo[1], domain->boxlo[2], domain->boxhi[0],
-               domain->boxhi[1], domain->boxhi[2]);
+               box_lo[0], box_lo[1], box_lo[2], box_hi[0], box_hi[1], box_hi[2], domain->boxlo[0],
+               domain->boxlo[1], domain->boxlo[2], domain->boxhi[0], domain->boxhi[1],
+               domain->boxhi[2]);
   if (update->dt == params.dt) return;
   // A `timestep` command after the fix: rebuild the fluid before the first step.
   if (host_step > 0)
@@ -468,9 +474,9 @@ void FixLbFluct::check_masses()
     seen[t] = 1;
     double r = g * dt / m;
     if (!(r < 2.0)) {
-      std::string who = atom->rmass ? fmt::format("atom {} (type {}, per-atom mass {})",
-                                                  (long long) atom->tag[i], t, m)
-                                     : fmt::format("atom type {} (mass {})", t, m);
+      std::string who = atom->rmass
+          ? fmt::format("atom {} (type {}, per-atom mass {})", (long long) atom->tag[i], t, m)
+          : fmt::format("atom type {} (mass {})", t, m);
       error->one(FLERR,
                  "Fix lb/fluct: {} has friction*dt/mass = {} * {} / {} = {:.4g}, must be below "
                  "2: its velocity update is unstable (lost atoms or a supersonic flow a few "
@@ -489,8 +495,10 @@ void FixLbFluct::set_threads()
   check(fluctlb_solvent_set_threads(solvent, want), "threads");
   threads_now = want;
   if (comm->me == 0)
-    utils::logmesg(lmp, "Fix lb/fluct: the fluid runs on {} thread(s) (LAMMPS's OpenMP threads "
-                        "per rank)\n", want);
+    utils::logmesg(lmp,
+                   "Fix lb/fluct: the fluid runs on {} thread(s) (LAMMPS's OpenMP threads "
+                   "per rank)\n",
+                   want);
 }
 
 // Many atoms sharing a node: each may pass Γτ/(ρa³) < 2 while the node's load
@@ -506,10 +514,10 @@ void FixLbFluct::check_node_load()
   if (load <= warn_at) return;
   double at[3];
   for (int a = 0; a < 3; a++) at[a] = domain->boxlo[a] + (node[a] + 0.5) * params.agrid;
-  std::string where = fmt::format(
-      "{} coupled atoms share the fluid node ({} {} {}) at ({} {} {}): their load "
-      "sum_i w_i*friction_i*tau/(density*agrid^3) = {:.3g} (w_i: trilinear weights)",
-      count, node[0], node[1], node[2], at[0], at[1], at[2], load);
+  std::string where =
+      fmt::format("{} coupled atoms share the fluid node ({} {} {}) at ({} {} {}): their load "
+                  "sum_i w_i*friction_i*tau/(density*agrid^3) = {:.3g} (w_i: trilinear weights)",
+                  count, node[0], node[1], node[2], at[0], at[1], at[2], load);
   if (load > LOAD_REFUSE)
     error->all(FLERR,
                "Fix lb/fluct: {} > {}: the explicit coupling is unstable there (the run blows "
@@ -518,8 +526,10 @@ void FixLbFluct::check_node_load()
   // Measured (README): heavy atoms on one node blow up from 1.8 at Boltzmann number 0.09
   // (density dips raise the load per node mass), from 1.95 at 0.017.
   if (!load_warned && comm->me == 0)
-    error->warning(FLERR, "Fix lb/fluct: {} > {}: temperatures near that node will deviate "
-                          "from kT{}{}", where, warn_at,
+    error->warning(FLERR,
+                   "Fix lb/fluct: {} > {}: temperatures near that node will deviate "
+                   "from kT{}{}",
+                   where, warn_at,
                    count > 1 ? " (a body coupled this densely, e.g. a raspberry colloid, runs "
                                "cold: measured -2 to -3 % at a load of 0.15, -7 % at 1.2; "
                                "README, \"Dense raspberries\")"
@@ -576,8 +586,7 @@ void FixLbFluct::setup_pre_force(int /*vflag*/)
   gather();
   if (atom->tag_enable == 0) error->all(FLERR, "Fix lb/fluct needs atom IDs (atom_modify id yes)");
   check_node_load();
-  check(fluctlb_solvent_last_forces(solvent, ids.size(), ids.data(), fs.data()),
-        "setup");
+  check(fluctlb_solvent_last_forces(solvent, ids.size(), ids.data(), fs.data()), "setup");
   add_forces();
 }
 
@@ -585,8 +594,8 @@ void FixLbFluct::post_force(int /*vflag*/)
 {
   gather();
   vector_step = -1;
-  check(fluctlb_solvent_forces(solvent, host_step, ids.size(), xs.data(), vs.data(),
-                               ids.data(), per_type ? fr.data() : nullptr, fs.data()),
+  check(fluctlb_solvent_forces(solvent, host_step, ids.size(), xs.data(), vs.data(), ids.data(),
+                               per_type ? fr.data() : nullptr, fs.data()),
         "post_force");
   host_step++;
   add_forces();

@@ -50,17 +50,17 @@ class FixLbFluct : public Fix {
   std::vector<double> fr;               // friction of the gathered atoms
   bool per_type = false;
   double vector[8] = {0, 0, 0, 0, 0, 0, 0, 0};
-  std::string id_temp;                 // internal `compute temp` of the fix's group (f_ID[9])
+  std::string id_temp;    // internal `compute temp` of the fix's group (f_ID[9])
   class Compute *temperature = nullptr;
-  bool want_friction = false;          // `effective_friction yes`
+  bool want_friction = false;                     // `effective_friction yes`
   double friction_g = 0.0, friction_box = 0.0;    // f_ID[11], f_ID[10] (0 unless asked)
-  bigint vector_step = -1;    // timestep at which vector was computed
-  std::string kt_arg;         // kT as the user wrote it (for messages)
-  uint32_t threads_arg = 0;   // `threads N` (0: not given, follow LAMMPS's thread count)
+  bigint vector_step = -1;                        // timestep at which vector was computed
+  std::string kt_arg;                             // kT as the user wrote it (for messages)
+  uint32_t threads_arg = 0;    // `threads N` (0: not given, follow LAMMPS's thread count)
   bool threads_given = false;
   uint32_t threads_now = 0;    // what the engine was last told
   bool load_warned = false;
-  double energy = 0.0;         // work of the coupling forces on the atoms so far (energy units)
+  double energy = 0.0;            // work of the coupling forces on the atoms so far (energy units)
   double energy_onestep = 0.0;    // that of the last step, per dt
 
   void create();

@@ -10,7 +10,7 @@ static Fix *lb_fluct_creator(LAMMPS *lmp, int argc, char **argv)
 }
 
 extern "C" __attribute__((visibility("default"))) void lammpsplugin_init(void *lmp, void *handle,
-                                                                       void *regfunc)
+                                                                         void *regfunc)
 {
   lammpsplugin_t plugin;
   auto register_plugin = (lammpsplugin_regfunc) regfunc;

@@ -82,7 +82,10 @@ class LBForce : public Force {
   std::string spec;
 };
 
-bool isLBForce(const Force &f) { return dynamic_cast<const LBForce *>(&f) != nullptr; }
+bool isLBForce(const Force &f)
+{
+  return dynamic_cast<const LBForce *>(&f) != nullptr;
+}
 
 class LBForceImpl : public CustomCPPForceImpl {
  public:
@@ -113,17 +116,20 @@ class LBForceImpl : public CustomCPPForceImpl {
           dynamic_cast<const MonteCarloFlexibleBarostat *>(&f) ||
           dynamic_cast<const MonteCarloMembraneBarostat *>(&f))
         throw OpenMMException("LBForce cannot be combined with a barostat: the lattice Boltzmann "
-                              "grid needs a fixed box" + at);
+                              "grid needs a fixed box" +
+                              at);
       if (dynamic_cast<const CMMotionRemover *>(&f))
         throw OpenMMException(
             "LBForce cannot be combined with a CMMotionRemover: removing the particles' "
             "centre-of-mass motion takes momentum out of fluid + particles, whose sum the "
             "coupling conserves (the chain stops diffusing); build the System with "
-            "ForceField.createSystem(..., removeCMMotion=False) or remove the force" + at);
+            "ForceField.createSystem(..., removeCMMotion=False) or remove the force" +
+            at);
       if (dynamic_cast<const AndersenThermostat *>(&f))
         throw OpenMMException(
             "LBForce cannot be combined with an AndersenThermostat: the LB fluid is the "
-            "thermostat, and velocity resampling destroys the momentum it carries" + at);
+            "thermostat, and velocity resampling destroys the momentum it carries" +
+            at);
       if (isLBForce(f)) lbforces++;
     }
     if (lbforces > 1)
@@ -187,7 +193,10 @@ class LBForceImpl : public CustomCPPForceImpl {
   }
 };
 
-ForceImpl *LBForce::createImpl() const { return new LBForceImpl(*this); }
+ForceImpl *LBForce::createImpl() const
+{
+  return new LBForceImpl(*this);
+}
 
 class LBForceProxy : public SerializationProxy {
  public:
@@ -203,9 +212,9 @@ class LBForceProxy : public SerializationProxy {
   void *deserialize(const SerializationNode &node) const override
   {
     if (node.getIntProperty("version") != 2)
-      throw OpenMMException(
-          "FluctlbLBForce: unsupported version " + std::to_string(node.getIntProperty("version")) +
-          " (version 1 held only a process-local key: rebuild the LBForce)");
+      throw OpenMMException("FluctlbLBForce: unsupported version " +
+                            std::to_string(node.getIntProperty("version")) +
+                            " (version 1 held only a process-local key: rebuild the LBForce)");
     const std::string spec = node.getStringProperty("spec");
     uint64_t key = 0;
     if (node.hasProperty("pykey")) {
@@ -226,8 +235,9 @@ class LBForceProxy : public SerializationProxy {
 }    // namespace
 
 // Called once by fluctlb.openmm with the engine's callbacks; registers the XML proxy.
-extern "C" __attribute__((visibility("default"))) void fluctlb_openmm_init(
-    void *acquire, void *release, void *attach, void *detach, void *compute, void *create)
+extern "C" __attribute__((visibility("default"))) void
+fluctlb_openmm_init(void *acquire, void *release, void *attach, void *detach, void *compute,
+                    void *create)
 {
   static bool registered = false;
   cb.acquire = reinterpret_cast<decltype(cb.acquire)>(acquire);

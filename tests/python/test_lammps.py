@@ -10,12 +10,15 @@ from pathlib import Path
 import fluctlb
 import numpy as np
 import pytest
+from _hosts import import_or_skip, skip_unless
 
-fl = pytest.importorskip("fluctlb.lammps")
+fl = import_or_skip("fluctlb.lammps")
 VENV_BIN = Path(sys.executable).parent
 
-if not os.path.exists(os.path.join(fl.plugin_dir(), fl.PLUGIN_NAME)):
-    pytest.skip("the LAMMPS plugin is not built (make plugin)", allow_module_level=True)
+skip_unless(
+    os.path.exists(os.path.join(fl.plugin_dir(), fl.PLUGIN_NAME)),
+    "the LAMMPS plugin is not built (make plugin)",
+)
 
 
 def new_lammps():

@@ -10,11 +10,13 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import pytest
+from _hosts import import_or_skip, skip_unless
 
-fl = pytest.importorskip("fluctlb.lammps")
-if not os.path.exists(os.path.join(fl.plugin_dir(), fl.PLUGIN_NAME)):
-    pytest.skip("the LAMMPS plugin is not built (make plugin)", allow_module_level=True)
+fl = import_or_skip("fluctlb.lammps")
+skip_unless(
+    os.path.exists(os.path.join(fl.plugin_dir(), fl.PLUGIN_NAME)),
+    "the LAMMPS plugin is not built (make plugin)",
+)
 
 SCRIPT = Path(__file__).parents[2] / "examples" / "lammps" / "raspberry_temperature.py"
 

@@ -8,6 +8,7 @@ import time
 import fluctlb
 import numpy as np
 import pytest
+from _hosts import import_or_skip
 
 
 def particles(n=6, seed=0):
@@ -208,7 +209,7 @@ def test_out_of_range_integers_are_parameter_errors(make, message):
 
 
 def test_lbforce_seed_and_temperature_errors_name_the_parameter():
-    openmm_mod = pytest.importorskip("fluctlb.openmm")
+    openmm_mod = import_or_skip("fluctlb.openmm")
     lb = {
         "agrid": 0.5,
         "tau": 0.01,

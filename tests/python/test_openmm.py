@@ -13,8 +13,9 @@ import warnings
 import fluctlb
 import numpy as np
 import pytest
+from _hosts import import_or_skip, skip_unless
 
-openmm = pytest.importorskip("openmm")
+openmm = import_or_skip("openmm")
 from fluctlb.openmm import (
     KB,
     LBCheckpointReporter,
@@ -25,11 +26,10 @@ from fluctlb.openmm import (
 )
 from openmm import app, unit
 
-if not os.path.exists(library_path()):
-    pytest.skip(
-        "the compiled OpenMM force is not built (make openmm-force)",
-        allow_module_level=True,
-    )
+skip_unless(
+    os.path.exists(library_path()),
+    "the compiled OpenMM force is not built (make openmm-force)",
+)
 
 # Water-like LB in OpenMM units: agrid 0.5 nm, tau 0.01 ps (5 steps of 2 fs), rho 600 amu/nm^3,
 # eta 600 amu/(nm ps) (1 mPa s); Gamma tau/(rho a^3) = 750 * 0.01 / 75 = 0.1.

@@ -1,7 +1,7 @@
 //! Small statistics and measurement helpers shared by the CLI, the examples and the physics
 //! tests: shear-wave projection, least-squares fits, block-averaged standard errors.
 
-use crate::fluid::Fluid;
+use crate::fluid::{Fluid, FluidParams};
 
 /// Least-squares straight line y = a + b x; returns (a, b).
 pub fn linear_fit(x: &[f64], y: &[f64]) -> (f64, f64) {
@@ -63,6 +63,29 @@ pub fn viscosity_from_decay(times: &[f64], amps: &[f64], k: f64) -> f64 {
         .unzip();
     let (_, slope) = linear_fit(&t, &l);
     -slope / (k * k)
+}
+
+/// Kinematic viscosity (MD units) measured from a shear wave of `mode` along z in a fluid of
+/// `params` (k_BT = 0 for a clean fit): amplitude 10⁻³ (MD velocity units), 1.5 e-folds of the
+/// input ν, fitted by [`viscosity_from_decay`] after the first 20 steps, in which the
+/// non-equilibrium stress builds up from the equilibrium start (DL09 §5.3).
+pub fn shear_wave_decay_viscosity(params: FluidParams, mode: usize) -> crate::Result<f64> {
+    let mut fl = Fluid::new(params)?;
+    set_shear_wave(&mut fl, 1e-3, mode)?;
+    let nz = fl.shape()[2] as f64;
+    let (nu, units) = (fl.lattice().nu, fl.lattice().units);
+    let k_lattice = std::f64::consts::TAU * mode as f64 / nz;
+    let steps = (1.5 / (nu * k_lattice * k_lattice)) as u64;
+    let (mut t, mut a) = (Vec::new(), Vec::new());
+    for s in 1..=steps {
+        fl.step()?;
+        if s >= 20 {
+            t.push(s as f64 * units.tau);
+            a.push(shear_wave_amplitude(&fl, mode));
+        }
+    }
+    let k = k_lattice / units.agrid;
+    Ok(viscosity_from_decay(&t, &a, k))
 }
 
 /// Hasimoto's leading finite-size coefficient for a simple cubic array (seed eq. 53).

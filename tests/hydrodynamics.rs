@@ -13,25 +13,16 @@ use fluctlb::{Face, Fluid, FluidParams, GhostModes};
 fn shear_wave_decay_gives_the_viscosity() {
     for ghosts in [GhostModes::Zero, GhostModes::Trt] {
         for nu in [0.05, 1.0 / 6.0, 0.25] {
-            let mut fl = Fluid::new(FluidParams {
-                shape: [8, 1, 64],
-                viscosity: nu,
-                ghost_modes: ghosts,
-                ..Default::default()
-            })
+            let measured = analysis::shear_wave_decay_viscosity(
+                FluidParams {
+                    shape: [8, 1, 64],
+                    viscosity: nu,
+                    ghost_modes: ghosts,
+                    ..Default::default()
+                },
+                1,
+            )
             .unwrap();
-            analysis::set_shear_wave(&mut fl, 1e-3, 1).unwrap();
-            let k = std::f64::consts::TAU / 64.0;
-            let (mut t, mut a) = (Vec::new(), Vec::new());
-            let steps = (1.5 / (nu * k * k)) as u64;
-            for s in 1..=steps {
-                fl.step().unwrap();
-                if s >= 20 {
-                    t.push(s as f64);
-                    a.push(analysis::shear_wave_amplitude(&fl, 1));
-                }
-            }
-            let measured = analysis::viscosity_from_decay(&t, &a, k);
             let rel = measured / nu - 1.0;
             println!(
                 "shear wave {ghosts:?} nu={nu:.4}: measured {measured:.6} ({:+.3} %)",

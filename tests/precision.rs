@@ -153,25 +153,13 @@ fn f32_equipartition() {
 fn f32_shear_wave_viscosity() {
     let nu = 1.0 / 6.0;
     let measure = |precision| {
-        let mut fl = Fluid::new(FluidParams {
+        let p = FluidParams {
             shape: [8, 1, 64],
             viscosity: nu,
             precision,
             ..Default::default()
-        })
-        .unwrap();
-        analysis::set_shear_wave(&mut fl, 1e-3, 1).unwrap();
-        let k = std::f64::consts::TAU / 64.0;
-        let (mut t, mut a) = (Vec::new(), Vec::new());
-        let steps = (1.5 / (nu * k * k)) as u64;
-        for s in 1..=steps {
-            fl.step().unwrap();
-            if s >= 20 {
-                t.push(s as f64);
-                a.push(analysis::shear_wave_amplitude(&fl, 1));
-            }
-        }
-        analysis::viscosity_from_decay(&t, &a, k)
+        };
+        analysis::shear_wave_decay_viscosity(p, 1).unwrap()
     };
     let (v32, v64) = (measure(Precision::F32), measure(Precision::F64));
     println!(

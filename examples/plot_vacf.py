@@ -1,5 +1,5 @@
 """Log-log plot of the tracer VACF written by `fluctlb run examples/tracers.toml` (vacf.csv),
-with the hydrodynamic long-time tail (kT/12rho)[pi (D + nu) t]^(-3/2) (seed Fig. 1)."""
+with the hydrodynamic long-time tail (kT/12rho)[pi (D + nu) t]^(-3/2) (D09 Fig. 1)."""
 
 import sys
 from pathlib import Path

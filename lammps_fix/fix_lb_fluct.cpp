@@ -7,7 +7,7 @@
 //
 // The engine works in the consistent units of the unit style (energy = mass*length^2/time^2):
 // kT is divided by mvv2e, forces are converted with ftm2v. Coupling happens in post_force with
-// the half-step velocities of velocity Verlet (physics.md section 7); the engine keys each call
+// the half-step velocities of velocity Verlet (docs/physics.md §7); the engine keys each call
 // by a step counter so the fluid takes momentum and steps once per MD step.
 
 #include "fix_lb_fluct.h"

@@ -88,7 +88,7 @@ pub fn shear_wave_decay_viscosity(params: FluidParams, mode: usize) -> crate::Re
     Ok(viscosity_from_decay(&t, &a, k))
 }
 
-/// Hasimoto's leading finite-size coefficient for a simple cubic array (seed eq. 53).
+/// Hasimoto's leading finite-size coefficient for a simple cubic array (D09 eq. 53).
 pub const HASIMOTO: f64 = 2.837297;
 
 /// Steady mobility v_rel/F of one particle dragged by a force `force` along x through the
@@ -146,7 +146,7 @@ pub fn drag_mobility(
     Ok(sum / n_avg as f64 / force)
 }
 
-/// g of 1/Γ_eff(L) = 1/Γ + 1/(g η a) − 2.837297/(6πηL) from a measured mobility (seed eq. 51).
+/// g of 1/Γ_eff(L) = 1/Γ + 1/(g η a) − 2.837297/(6πηL) from a measured mobility (D09 eq. 51).
 pub fn fitted_g(mobility: f64, friction: f64, eta: f64, agrid: f64, box_l: f64) -> f64 {
     let inv = mobility - 1.0 / friction + HASIMOTO / (6.0 * std::f64::consts::PI * eta * box_l);
     1.0 / (eta * agrid * inv)

@@ -1,7 +1,7 @@
 //! MD units ↔ lattice units, and viscosity ↔ relaxation parameters. The only place where
 //! unit conversions happen.
 //!
-//! Lattice units set a = τ_LB = 1 and keep the mass unit (physics.md, preamble): position ÷ a,
+//! Lattice units set a = τ_LB = 1 and keep the mass unit (docs/physics.md §1): position ÷ a,
 //! time ÷ τ, velocity × τ/a, force × τ²/a, energy × τ²/a², mass density × a³.
 
 /// The two scales that define lattice units: grid spacing `agrid` (a) and LB time step `tau` (τ).
@@ -62,7 +62,7 @@ impl LatticeUnits {
     }
 }
 
-/// Shear relaxation parameter from the lattice kinematic viscosity (seed eq. 49):
+/// Shear relaxation parameter from the lattice kinematic viscosity (D09 eq. 49):
 /// ν = (1+γ_s) / (6 (1−γ_s)) ⇔ γ_s = (6ν − 1)/(6ν + 1).
 pub fn gamma_shear(nu_l: f64) -> f64 {
     (6.0 * nu_l - 1.0) / (6.0 * nu_l + 1.0)
@@ -73,7 +73,7 @@ pub fn nu_from_gamma_shear(g: f64) -> f64 {
     (1.0 + g) / (6.0 * (1.0 - g))
 }
 
-/// Bulk relaxation parameter from the lattice kinematic bulk viscosity (seed eq. 50):
+/// Bulk relaxation parameter from the lattice kinematic bulk viscosity (D09 eq. 50):
 /// ν_b = (1+γ_b) / (9 (1−γ_b)) ⇔ γ_b = (9ν_b − 1)/(9ν_b + 1).
 pub fn gamma_bulk(nub_l: f64) -> f64 {
     (9.0 * nub_l - 1.0) / (9.0 * nub_l + 1.0)
@@ -85,7 +85,7 @@ pub fn nub_from_gamma_bulk(g: f64) -> f64 {
 }
 
 /// Odd-ghost relaxation parameter of the two-relaxation-time "magic" choice: with relaxation
-/// rates λ = 1 − γ, Λ = (1/λ_e − ½)(1/λ_o − ½) (Ginzburg, d'Humières & Kuzmin 2008). With the
+/// rates λ = 1 − γ, Λ = (1/λ_e − ½)(1/λ_o − ½) (Ginzburg, Verhaeghe & d'Humières 2008). With the
 /// even rate λ_e = 1 − γ_s, 1/λ_e − ½ = 3ν and so 1/λ_o = ½ + Λ/(3ν).
 pub fn gamma_odd_trt(nu_l: f64, magic: f64) -> f64 {
     1.0 - 1.0 / (0.5 + magic / (3.0 * nu_l))

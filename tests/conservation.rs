@@ -24,7 +24,7 @@ fn rel_err(a: f64, b: f64, scale: f64) -> f64 {
 
 /// Periodic box with noise and a body force: mass exactly constant, momentum grows by exactly
 /// the applied force each step, P(t) = P(0) + t·V·f (reported momentum includes f/2 at both
-/// ends, physics.md §4). Checked every step for 200 steps, both noise kinds, lanes + remainder
+/// ends, docs/physics.md §4). Checked every step for 200 steps, both noise kinds, lanes + remainder
 /// (nx = 13).
 #[test]
 fn periodic_mass_and_momentum_with_noise_and_force() {
@@ -102,7 +102,7 @@ fn node_force_adds_its_momentum() {
     fluid.step().unwrap();
     let before = fluid.total_momentum();
     fluid.add_node_force(3, 4, 5, [1e-3, 2e-3, -1e-3]);
-    // Reported momentum counts half of the pending force (physics.md §4).
+    // Reported momentum counts half of the pending force (docs/physics.md §4).
     let mid = fluid.total_momentum();
     fluid.step().unwrap();
     let after = fluid.total_momentum();

@@ -1,4 +1,4 @@
-//! The particle–fluid coupling (AD99; physics.md §7): exact kernel properties, adjointness of
+//! The particle–fluid coupling (AD99; docs/physics.md §7): exact kernel properties, adjointness of
 //! interpolation and spreading, momentum conservation and the particle temperature for
 //! k = τ/Δt = 1, 2, 5.
 
@@ -224,7 +224,7 @@ fn friction_and_time_step_checks() {
     assert_eq!(c(0.2, 0.04).unwrap().steps_per_lb(), 5);
 }
 
-/// Particle temperature m⟨v_α²⟩ = k_BT from full-step velocities (physics.md §7), within 2 %,
+/// Particle temperature m⟨v_α²⟩ = k_BT from full-step velocities (docs/physics.md §7), within 2 %,
 /// for k = 1, 2, 5, with Γτ/(ρa³) = 0.1 (below the 0.3 warning). 300 particles; samples every
 /// 2τ (the velocity relaxes in m/Γ = 2τ), 400 samples after 100τ of equilibration; the test
 /// also requires the block standard error to be below 0.5 %.

@@ -1,4 +1,4 @@
-//! Statistical mechanics of the fluctuating fluid (DSL07; physics.md §8). Every check compares a
+//! Statistical mechanics of the fluctuating fluid (DSL07; docs/physics.md §8). Every check compares a
 //! time average with its prediction, with a tolerance of 4 standard errors; the standard error
 //! comes from 20 block averages of the sampled series, and each test also requires that error to
 //! be small enough (below the accuracy the issue asks for) so the test can fail.

@@ -1,4 +1,4 @@
-//! Friction of a point particle in the LB fluid (AD99; seed eq. 51; physics.md §7).
+//! Friction of a point particle in the LB fluid (AD99; D09 eq. 51; docs/physics.md §7).
 //!
 //! * Bare friction: at the first step after a kick the force is −Γ (v − u(R)) exactly.
 //! * Effective friction of a dragged particle in a periodic box of edge L:

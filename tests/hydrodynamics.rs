@@ -1,5 +1,5 @@
 //! Deterministic hydrodynamics (k_BT = 0): the LB solves Navier–Stokes with the viscosities
-//! of seed eqs. 49–50, and the walls are where they should be.
+//! of D09 eqs. 49–50, and the walls are where they should be.
 
 use fluctlb::analysis::{self, linear_fit};
 use fluctlb::lattice::d3q19::CS2;

@@ -1,4 +1,4 @@
-//! Stability detection (physics.md §5): thermal fluctuations above the speed of sound are not
+//! Stability detection (docs/physics.md §5): thermal fluctuations above the speed of sound are not
 //! instabilities, genuine divergences are caught and named, and Boltzmann numbers that cannot
 //! run are refused up front.
 

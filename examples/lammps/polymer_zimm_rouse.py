@@ -4,7 +4,7 @@ against the same chain with Langevin friction (fix langevin, no hydrodynamic int
 Both use the same bead friction: the effective friction of a point particle in the LB fluid,
 1/ζ = 1/Γ + 1/(g η a) with g measured for these parameters by fluctlb.effective_friction
 (position-averaged over the lattice cell; README, "Effective friction"). Rouse predicts
-D = kT/(N ζ); hydrodynamics add the Kirkwood term (Dünweg & Ladd 2009, eq. 150; seed eq. 51 for
+D = kT/(N ζ); hydrodynamics add the Kirkwood term (Dünweg & Ladd 2009, eq. 150; D09 eq. 51 for
 the periodic box):
     D_K = kT/(N ζ) + kT/(6π η N²) Σ_{i≠j} <1/r_ij> − 2.837 kT/(6π η L).
 Run from a shell with the venv active: python examples/lammps/polymer_zimm_rouse.py [--steps N]

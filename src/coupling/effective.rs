@@ -1,6 +1,6 @@
 //! The effective friction of a point particle: what a user needs to predict D = kT/Γ_eff.
 //!
-//! The coupled particle's mobility is the bare one plus the fluid's (AD99; seed eq. 51):
+//! The coupled particle's mobility is the bare one plus the fluid's (AD99; D09 eq. 51):
 //! 1/Γ_eff(L) = 1/Γ + 1/(g η a) − 2.837297/(6πηL), with g a number of order 10 that depends on
 //! the lattice viscosity, Γτ/(ρa³), τ/Δt and, for a point particle, on where in the lattice cell
 //! the particle sits (trilinear weights: larger mobility at a cell centre than on a node line).

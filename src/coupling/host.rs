@@ -183,7 +183,7 @@ impl HostCoupling {
     /// ½ for velocity Verlet after a full step (LAMMPS, the native MD: the first half kick of
     /// the next step), 1 for leapfrog (OpenMM) when the forces of the current step were
     /// computed but not yet applied, 0 when they were. The fluid part is Σ(j + f/2) plus half
-    /// the momentum queued for its next step (physics.md §4).
+    /// the momentum queued for its next step (docs/physics.md §4).
     pub fn total_momentum(
         &self,
         fluid: &Fluid,

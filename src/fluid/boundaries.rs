@@ -1,4 +1,4 @@
-//! No-slip walls by halfway bounce-back (Ladd 1994; DL09 §6; physics.md §6).
+//! No-slip walls by halfway bounce-back (Ladd 1994; DL09 §6; docs/physics.md §6).
 //!
 //! A population that would stream from a solid node (or across a wall face) into fluid node x
 //! in direction i is instead the population that left x towards the wall, reflected:

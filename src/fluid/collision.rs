@@ -1,11 +1,11 @@
-//! The fluctuating collision in mode space (DSL07; DL09 §4–5; physics.md §3–5) for one node.
+//! The fluctuating collision in mode space (DSL07; DL09 §4–5; docs/physics.md §3–5) for one node.
 //!
-//! 1. m = M n; ρ = m₀, j = m₁..₃, hydrodynamic velocity u = (j + f/2)/ρ (physics.md §4).
+//! 1. m = M n; ρ = m₀, j = m₁..₃, hydrodynamic velocity u = (j + f/2)/ρ (docs/physics.md §4).
 //! 2. Stress modes relax towards their equilibrium (built from ρu), m* = m^eq + γ (m − m^eq)
 //!    with γ_b for the bulk mode and γ_s for the five shear modes; ghosts relax to zero.
 //! 3. Every non-conserved mode k = 4..18 gets thermal noise √(μ ρ b_k (1 − γ_k²)) r_k,
 //!    μ = k_BT/c_s² (DSL07 eq. 41 on unnormalised modes).
-//! 4. Forcing (Guo et al. 2002 in mode space, physics.md §4): j += f and the stress modes get
+//! 4. Forcing (Guo et al. 2002 in mode space, docs/physics.md §4): j += f and the stress modes get
 //!    C_αβ = ½(1+γ_s)(u_α f_β + u_β f_α) + ⅓(γ_b − γ_s) δ_αβ (u·f), so tr C = (1+γ_b) u·f.
 //! 5. n* = M⁻¹ m*.
 
@@ -161,7 +161,7 @@ mod tests {
         }
     }
 
-    /// physics.md §4 written out independently: with u = (j + f/2)/ρ (ρ ≠ 1, so that
+    /// docs/physics.md §4 written out independently: with u = (j + f/2)/ρ (ρ ≠ 1, so that
     /// j + f/(2ρ) or j/ρ + f/2 would fail), Π^eq = ρuu and
     /// C = ½(1+γ_s)(uf + fu) + ⅓(γ_b − γ_s)(u·f) I, the post-collision stress modes are
     /// m^eq + γ(m − m^eq) + proj(C) and the ghosts γ m.

@@ -1,6 +1,6 @@
 //! Populations ↔ modes for D3Q19, factored by opposite pairs.
 //!
-//! Forward m_k = Σ_i e_ki n_i; back n_i = w_i Σ_k e_ki m_k / b_k (physics.md §2). Modes even in
+//! Forward m_k = Σ_i e_ki n_i; back n_i = w_i Σ_k e_ki m_k / b_k (docs/physics.md §2). Modes even in
 //! c (0, 4–9, 16–18) see only the pair sums s = n_i + n_opp, the odd ones (1–3, 10–15) only the
 //! differences d = n_i − n_opp, which cuts the work to about a fifth of the dense 19×19 product.
 //! Both are checked against the dense basis of `lattice::d3q19` in the tests.

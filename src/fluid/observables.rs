@@ -1,6 +1,6 @@
 //! Observables of the fluid, in MD units unless said otherwise. All use the pre-collision
 //! populations n(x, t) and the hydrodynamic velocity u = (j + f/2)/ρ with f the force of the
-//! coming step (physics.md §4: reported momentum includes +f/2).
+//! coming step (docs/physics.md §4: reported momentum includes +f/2).
 //!
 //! Fields are returned in C order with shape (nx, ny, nz[, ...]) — x slowest — as numpy users
 //! expect; solid nodes report density 0 and velocity 0.
@@ -210,7 +210,7 @@ impl Fluid {
     }
 
     /// Mean squared non-equilibrium part of every mode over fluid nodes, with the prediction
-    /// ⟨δm_k²⟩ = μ ρ b_k (physics.md §8), lattice units.
+    /// ⟨δm_k²⟩ = μ ρ b_k (docs/physics.md §8), lattice units.
     pub fn mode_variances(&self) -> ModeVariances {
         let mut s = [0.0; Q];
         let mut rho_sum = 0.0;

@@ -13,7 +13,7 @@ pub enum GhostModes {
     Zero,
     /// Two-relaxation-time "magic" choice: even ghosts with γ_s, odd ghosts from Λ = 3/16, which
     /// puts halfway bounce-back walls exactly halfway (Poiseuille exact) at the price of worse
-    /// shear-wave dispersion (physics.md §3).
+    /// shear-wave dispersion (docs/physics.md §3).
     Trt,
 }
 
@@ -151,7 +151,7 @@ pub struct LatticeParams {
     pub kt: f64,
     /// Relaxation parameter γ_k of every mode (0 for the conserved ones, never used).
     pub gamma: [f64; Q],
-    /// Noise amplitude per √ρ: √(μ b_k (1 − γ_k²)) with μ = k_B T / c_s² (DSL07; physics.md §5).
+    /// Noise amplitude per √ρ: √(μ b_k (1 − γ_k²)) with μ = k_B T / c_s² (DSL07; docs/physics.md §5).
     pub noise_amp: [f64; Q],
     /// Uniform body force, lattice momentum per node per step.
     pub force: [f64; 3],
@@ -235,7 +235,7 @@ impl FluidParams {
                  [0.01, 10]: gamma_s = {gs:.4} is close to -1 or 1 and the fluid is badly resolved"
             ));
         }
-        // Relative density fluctuation per node √(kT/(ρ c_s²)) = Bo (seed eq. 21). Thermal runs
+        // Relative density fluctuation per node √(kT/(ρ c_s²)) = Bo (D09 eq. 21). Thermal runs
         // end when a rare node reaches density ≤ 0; measured on 16³ (ν = 0.12 and 1/6, 6 seeds):
         // Bo 0.16 runs 3000 steps, 0.18 mostly, 0.2 diverges after 90–1600 steps, 0.25 after
         // 3–21 (8³: 6–92), 0.3 after 1–3. Refused where even small boxes last only a few steps.

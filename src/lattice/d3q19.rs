@@ -2,9 +2,9 @@
 //!
 //! Directions follow ESPResSo 4.2 (`lb.cpp`): rest, the six nearest neighbours, then the twelve
 //! next-nearest ones, with every opposite pair adjacent (odd index `i`, opposite `i + 1`).
-//! Weights are 1/3, 1/18, 1/36 (seed eq. 26–35, DL09 §3), c_s² = 1/3.
+//! Weights are 1/3, 1/18, 1/36 (D09 eq. 26–35, DL09 §3), c_s² = 1/3.
 //!
-//! The mode basis is the one of DL09 table 1 / ESPResSo 4.2 (physics.md §2), orthogonal with
+//! The mode basis is the one of DL09 table 1 / ESPResSo 4.2 (docs/physics.md §2), orthogonal with
 //! respect to the weights: Σ_i w_i e_ki e_li = b_k δ_kl.
 
 /// Number of velocities.
@@ -63,7 +63,7 @@ const W0: f64 = 1.0 / 3.0;
 const W1: f64 = 1.0 / 18.0;
 const W2: f64 = 1.0 / 36.0;
 
-/// Weights w_i (seed eq. 26: a^{c_i}).
+/// Weights w_i (D09 eq. 26: a^{c_i}).
 pub const W: [f64; Q] = [
     W0, W1, W1, W1, W1, W1, W1, W2, W2, W2, W2, W2, W2, W2, W2, W2, W2, W2, W2,
 ];
@@ -73,7 +73,7 @@ pub const OPP: [usize; Q] = [
     0, 2, 1, 4, 3, 6, 5, 8, 7, 10, 9, 12, 11, 14, 13, 16, 15, 18, 17,
 ];
 
-/// Normalisation of the modes, b_k = Σ_i w_i e_ki² (physics.md §2).
+/// Normalisation of the modes, b_k = Σ_i w_i e_ki² (docs/physics.md §2).
 pub const B: [f64; Q] = [
     1.0,
     1.0 / 3.0,

@@ -1,6 +1,6 @@
 //! The grid: a block of a global periodic lattice, its indexing and periodic wrap.
 //!
-//! Nodes sit at (i + ½)·a (physics.md §1), so halfway bounce-back walls on the box faces lie at
+//! Nodes sit at (i + ½)·a (docs/physics.md §1), so halfway bounce-back walls on the box faces lie at
 //! integer multiples of a. A [`Block`] knows its place in the global lattice (`offset`), so the
 //! random numbers, which are keyed by the *global* node index, do not change when the lattice is
 //! later split over MPI ranks. Today a run has one block that covers the whole lattice; its

@@ -1,5 +1,5 @@
 //! Native molecular dynamics driving the coupled fluid: particles as a structure of arrays,
-//! velocity Verlet with the solvent forces between the two half kicks (physics.md §7).
+//! velocity Verlet with the solvent forces between the two half kicks (docs/physics.md §7).
 //!
 //! One MD step: v ← v + Δt/2m·F; x ← x + Δt v (periodic wrap, unwrapped copy kept for the
 //! MSD); F ← F_conservative + F_external + F_solvent(x, v(t+Δt/2)); v ← v + Δt/2m·F; with the

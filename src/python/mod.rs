@@ -511,7 +511,7 @@ fn shaped<'py>(
 
 use numpy::PyReadonlyArrayDyn;
 
-/// Friction + noise coupling of point particles to a `Fluid` (physics.md §7).
+/// Friction + noise coupling of point particles to a `Fluid` (docs/physics.md §7).
 #[pyclass(name = "Coupling", module = "fluctlb._native", frozen)]
 pub struct PyCoupling {
     fluid: Py<PyFluid>,

@@ -16,6 +16,17 @@ use super::{Coupling, CouplingParams, Particles};
 use crate::error::{Error, Result};
 use crate::fluid::Fluid;
 
+/// The step bookkeeping of a host coupling.
+pub(crate) struct HostState {
+    pub k: u64,
+    pub md_step: u64,
+    pub substep: u64,
+    pub last_step: Option<u64>,
+    pub closed: bool,
+    pub ids: Vec<u64>,
+    pub forces: Vec<[f64; 3]>,
+}
+
 /// A [`Coupling`] with the step bookkeeping of a host MD code.
 #[derive(Clone, Debug)]
 pub struct HostCoupling {
@@ -145,9 +156,9 @@ impl HostCoupling {
         self.repeat(ids, out)
     }
 
-    pub(crate) fn state(&self) -> crate::io::state::HostState {
+    pub(crate) fn state(&self) -> HostState {
         let (md_step, substep) = self.coupling.counters();
-        crate::io::state::HostState {
+        HostState {
             k: self.coupling.steps_per_lb(),
             md_step,
             substep,
@@ -158,10 +169,7 @@ impl HostCoupling {
         }
     }
 
-    pub(crate) fn set_state(
-        &mut self,
-        s: crate::io::state::HostState,
-    ) -> std::result::Result<(), String> {
+    pub(crate) fn set_state(&mut self, s: HostState) -> std::result::Result<(), String> {
         if s.k != self.coupling.steps_per_lb() {
             return Err(format!(
                 "tau/dt = {}, this run has {}",

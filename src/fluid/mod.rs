@@ -25,6 +25,7 @@ pub mod modes;
 pub mod observables;
 pub mod params;
 pub mod simd;
+mod state;
 mod velocities;
 
 use rayon::prelude::*;
@@ -37,6 +38,7 @@ use boundaries::{Face, LinkTable, Source, Walls};
 use collision::{collide, Relaxation, NOISY};
 pub use params::{FluidParams, GhostModes, LatticeParams, Precision};
 use simd::{KernelVariant, LaneVec, Lanes, Store, LANES};
+pub(crate) use state::FluidState;
 
 /// A fluctuating lattice Boltzmann fluid on one block of a periodic lattice.
 pub struct Fluid {
@@ -693,89 +695,6 @@ impl Fluid {
     pub fn pending_momentum_at(&self, x: usize, y: usize, z: usize) -> [f64; 3] {
         let f = self.node_force(x, y, z);
         std::array::from_fn(|a| self.lp.units.momentum_from_lattice(f[a] - self.lp.force[a]))
-    }
-
-    /// The dynamic state, for [`crate::io::state`], node-major in global node order
-    /// x + nx (y + ny z): 19 post-collision populations per node, 3 force components per node.
-    pub(crate) fn state(&self) -> crate::io::state::FluidState {
-        let [nx, ny, nz] = self.block.shape;
-        let nodes = nx * ny * nz;
-        let mut populations = vec![0.0; Q * nodes];
-        let sx = self.sx;
-        // The stored values exactly: n for f64, δ for f32 (so that a restart is bitwise).
-        for row in 0..self.f.len() / (Q * sx) {
-            for i in 0..Q {
-                for x in 0..nx {
-                    populations[(row * nx + x) * Q + i] =
-                        self.f.raw(row * Q * sx + i * sx + XPAD + x);
-                }
-            }
-        }
-        let fields = |ff: &Option<Vec<f64>>| {
-            ff.as_ref().map(|ff| {
-                let mut out = vec![0.0; 3 * nodes];
-                for z in 0..nz {
-                    for a in 0..3 {
-                        for y in 0..ny {
-                            for x in 0..nx {
-                                out[((z * ny + y) * nx + x) * 3 + a] =
-                                    ff[((z * 3 + a) * ny + y) * nx + x];
-                            }
-                        }
-                    }
-                }
-                out
-            })
-        };
-        crate::io::state::FluidState {
-            shape: self.block.shape,
-            steps: self.steps_done,
-            boundary_momentum: self.boundary_momentum,
-            populations,
-            force_field: fields(&self.force_field),
-            last_force_field: fields(&self.last_force_field),
-        }
-    }
-
-    /// Restore a state taken by [`Fluid::state`] from a fluid of the same shape.
-    pub(crate) fn set_state(&mut self, s: crate::io::state::FluidState) {
-        debug_assert_eq!(s.shape, self.block.shape);
-        let [nx, ny, nz] = self.block.shape;
-        let sx = self.sx;
-        let mut f = std::mem::take(&mut self.f);
-        for row in 0..f.len() / (Q * sx) {
-            for i in 0..Q {
-                for x in 0..nx {
-                    f.set_raw(
-                        row * Q * sx + i * sx + XPAD + x,
-                        s.populations[(row * nx + x) * Q + i],
-                    );
-                }
-            }
-        }
-        self.fill_ghosts(&mut f);
-        self.f = f;
-        let fields = |ff: Option<Vec<f64>>| {
-            ff.map(|ff| {
-                let mut out = vec![0.0; ff.len()];
-                for z in 0..nz {
-                    for a in 0..3 {
-                        for y in 0..ny {
-                            for x in 0..nx {
-                                out[((z * 3 + a) * ny + y) * nx + x] =
-                                    ff[((z * ny + y) * nx + x) * 3 + a];
-                            }
-                        }
-                    }
-                }
-                out
-            })
-        };
-        self.force_field = fields(s.force_field);
-        self.last_force_field = fields(s.last_force_field);
-        self.steps_done = s.steps;
-        self.boundary_momentum = s.boundary_momentum;
-        self.velocity_epoch += 1;
     }
 
     /// Advance by one LB step. On an instability the step is done but an [`Error::Unstable`]

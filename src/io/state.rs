@@ -21,9 +21,10 @@ use std::fs::File;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+use crate::coupling::host::HostState;
 use crate::coupling::HostCoupling;
 use crate::error::{Error, Result};
-use crate::fluid::{Fluid, GhostModes, Precision};
+use crate::fluid::{Fluid, FluidState, GhostModes, Precision};
 use crate::rng::NoiseKind;
 
 const MAGIC: &[u8; 8] = b"FLUCTLBS";
@@ -39,28 +40,6 @@ fn io_error(path: &Path) -> impl Fn(std::io::Error) -> Error + '_ {
         path: path.display().to_string(),
         source,
     }
-}
-
-/// The dynamic state of a fluid, as moved in and out by [`save`] and [`load`]; arrays in
-/// global node order (see the module docs).
-pub(crate) struct FluidState {
-    pub shape: [usize; 3],
-    pub steps: u64,
-    pub boundary_momentum: [f64; 3],
-    pub populations: Vec<f64>,
-    pub force_field: Option<Vec<f64>>,
-    pub last_force_field: Option<Vec<f64>>,
-}
-
-/// The step bookkeeping of a host coupling.
-pub(crate) struct HostState {
-    pub k: u64,
-    pub md_step: u64,
-    pub substep: u64,
-    pub last_step: Option<u64>,
-    pub closed: bool,
-    pub ids: Vec<u64>,
-    pub forces: Vec<[f64; 3]>,
 }
 
 /// FNV-1a, 64 bit.

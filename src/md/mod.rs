@@ -9,6 +9,7 @@
 
 pub mod forces;
 pub mod observables;
+mod setup;
 
 use crate::coupling::{Coupling, CouplingParams, Particles};
 use crate::error::{Error, Result};

@@ -1,0 +1,101 @@
+//! The fluid's dynamic state in a layout-independent form (global node order), taken and
+//! restored for checkpoints; the checkpoint format (`io::state`) only serialises it.
+
+use super::{Fluid, XPAD};
+use crate::lattice::d3q19::Q;
+
+/// The dynamic state of a fluid, as saved and restored in checkpoints; arrays in
+/// global node order x + nx (y + ny z), node-major.
+pub(crate) struct FluidState {
+    pub shape: [usize; 3],
+    pub steps: u64,
+    pub boundary_momentum: [f64; 3],
+    pub populations: Vec<f64>,
+    pub force_field: Option<Vec<f64>>,
+    pub last_force_field: Option<Vec<f64>>,
+}
+
+impl Fluid {
+    /// The dynamic state, node-major in global node order
+    /// x + nx (y + ny z): 19 post-collision populations per node, 3 force components per node.
+    pub(crate) fn state(&self) -> FluidState {
+        let [nx, ny, nz] = self.block.shape;
+        let nodes = nx * ny * nz;
+        let mut populations = vec![0.0; Q * nodes];
+        let sx = self.sx;
+        // The stored values exactly: n for f64, δ for f32 (so that a restart is bitwise).
+        for row in 0..self.f.len() / (Q * sx) {
+            for i in 0..Q {
+                for x in 0..nx {
+                    populations[(row * nx + x) * Q + i] =
+                        self.f.raw(row * Q * sx + i * sx + XPAD + x);
+                }
+            }
+        }
+        let fields = |ff: &Option<Vec<f64>>| {
+            ff.as_ref().map(|ff| {
+                let mut out = vec![0.0; 3 * nodes];
+                for z in 0..nz {
+                    for a in 0..3 {
+                        for y in 0..ny {
+                            for x in 0..nx {
+                                out[((z * ny + y) * nx + x) * 3 + a] =
+                                    ff[((z * 3 + a) * ny + y) * nx + x];
+                            }
+                        }
+                    }
+                }
+                out
+            })
+        };
+        FluidState {
+            shape: self.block.shape,
+            steps: self.steps_done,
+            boundary_momentum: self.boundary_momentum,
+            populations,
+            force_field: fields(&self.force_field),
+            last_force_field: fields(&self.last_force_field),
+        }
+    }
+
+    /// Restore a state taken by [`Fluid::state`] from a fluid of the same shape.
+    pub(crate) fn set_state(&mut self, s: FluidState) {
+        debug_assert_eq!(s.shape, self.block.shape);
+        let [nx, ny, nz] = self.block.shape;
+        let sx = self.sx;
+        let mut f = std::mem::take(&mut self.f);
+        for row in 0..f.len() / (Q * sx) {
+            for i in 0..Q {
+                for x in 0..nx {
+                    f.set_raw(
+                        row * Q * sx + i * sx + XPAD + x,
+                        s.populations[(row * nx + x) * Q + i],
+                    );
+                }
+            }
+        }
+        self.fill_ghosts(&mut f);
+        self.f = f;
+        let fields = |ff: Option<Vec<f64>>| {
+            ff.map(|ff| {
+                let mut out = vec![0.0; ff.len()];
+                for z in 0..nz {
+                    for a in 0..3 {
+                        for y in 0..ny {
+                            for x in 0..nx {
+                                out[((z * 3 + a) * ny + y) * nx + x] =
+                                    ff[((z * ny + y) * nx + x) * 3 + a];
+                            }
+                        }
+                    }
+                }
+                out
+            })
+        };
+        self.force_field = fields(s.force_field);
+        self.last_force_field = fields(s.last_force_field);
+        self.steps_done = s.steps;
+        self.boundary_momentum = s.boundary_momentum;
+        self.velocity_epoch += 1;
+    }
+}

@@ -390,3 +390,96 @@ fn a_killed_or_failed_save_leaves_the_previous_checkpoint() {
     assert!(e.contains("I/O error"), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+fn system_fluid() -> FluidParams {
+    FluidParams {
+        shape: [8, 6, 6],
+        seed: 9,
+        ..base()
+    }
+}
+
+/// A native MD system (FENE chain with WCA in a thermal fluid, τ/Δt = 2) on an 8×6×6 fluid.
+fn chain_system(n: usize, mass: f64) -> fluctlb::System {
+    use fluctlb::md::forces::{BondKind, PairPotential};
+    let fluid = fluid(system_fluid());
+    let mut s = fluctlb::System::new(
+        fluid,
+        CouplingParams {
+            friction: 2.0,
+            dt: 0.01,
+            seed: 9,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let r: Vec<[f64; 3]> = (0..n).map(|i| [1.0 + 0.97 * i as f64, 3.0, 3.0]).collect();
+    s.add_particles(0, mass, &r, &vec![[0.0; 3]; n]).unwrap();
+    let bonds: Vec<(usize, usize)> = (1..n).map(|i| (i - 1, i)).collect();
+    s.add_bonds(&bonds, BondKind::Fene { k: 30.0, r0: 1.5 })
+        .unwrap();
+    s.set_pair(PairPotential::wca(1.0, 1.0)).unwrap();
+    s
+}
+
+/// Positions, velocities, populations and counters, for bitwise comparison.
+fn snapshot(s: &fluctlb::System) -> (Vec<[f64; 3]>, Vec<[f64; 3]>, Vec<[f64; 19]>, u64) {
+    let f = s.fluid().unwrap();
+    let pops = (0..8)
+        .flat_map(|x| (0..6).flat_map(move |y| (0..6).map(move |z| (x, y, z))))
+        .map(|(x, y, z)| f.populations_at(x, y, z))
+        .collect();
+    (
+        s.positions.clone(),
+        s.velocities.clone(),
+        pops,
+        s.steps_done(),
+    )
+}
+
+/// `System::save` / `load`: a system rebuilt the same way and loaded continues bitwise (odd step
+/// count: the state holds an LB step half done); a system with other particles, or a fluid-only
+/// checkpoint, is refused, changing nothing.
+#[test]
+fn system_checkpoint_continues_bitwise() {
+    let dir = std::env::temp_dir().join(format!("fluctlb-system-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("system.state");
+    let mut a = chain_system(6, 1.0);
+    a.run(15).unwrap();
+    a.save(&path).unwrap();
+    a.run(20).unwrap();
+    let want = snapshot(&a);
+
+    let mut b = chain_system(6, 1.0);
+    b.load(&path).unwrap();
+    assert_eq!(b.steps_done(), 15);
+    b.run(20).unwrap();
+    assert!(snapshot(&b) == want, "the restored run differs");
+    assert_eq!(b.total_momentum(), a.total_momentum());
+
+    for (mut other, expect) in [
+        (chain_system(5, 1.0), "6 particles, this system has 5"),
+        (
+            chain_system(6, 2.0),
+            "mass 1; this system's has id 0, type 0, mass 2",
+        ),
+    ] {
+        let before = snapshot(&other);
+        let e = other.load(&path).unwrap_err().to_string();
+        assert!(e.contains(expect), "{e}");
+        assert!(
+            snapshot(&other) == before,
+            "a refused load changed the system"
+        );
+    }
+    // A fluid checkpoint has no particles; a system checkpoint's fluid loads into a fluid.
+    let fluid_only = dir.join("fluid.state");
+    state::save(&fluid_only, a.fluid().unwrap(), None).unwrap();
+    let e = b.load(&fluid_only).unwrap_err().to_string();
+    assert!(e.contains("holds no particle state"), "{e}");
+    let mut f = fluid(system_fluid());
+    state::load(&path, &mut f, None).unwrap();
+    assert_eq!(f.steps_done(), 7);
+    std::fs::remove_dir_all(&dir).unwrap();
+}

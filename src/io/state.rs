@@ -9,7 +9,11 @@
 //! f64 × 3 force density; u8 ghost modes, u8 noise; per face u8 flag + f64 × 3 velocity; u64
 //! solid-node count and FNV-1a hash of the mask), u64 steps, f64 × 3 boundary momentum, the
 //! populations (u64 count + f64 × 19·nodes), two optional force fields (u8 flag, u64 count +
-//! f64 × 3·nodes), an optional host part, and a FNV-1a 64 checksum of everything before it.
+//! f64 × 3·nodes), a part tag (u8: 0 none; 1 a host coupling: u64 τ/Δt, MD step, substep, u8
+//! has-last-step, u8 closed, u64 last step, u64 n, u64 × n ids, f64 × 3n forces; 2 a native MD
+//! system: u64 τ/Δt, MD step, substep, steps, f64 × 3 wall momentum, u64 n, u64 × n ids, u64 × n
+//! types, f64 × n masses, f64 × 3n each of positions, unwrapped positions, velocities, forces
+//! and solvent forces), and a FNV-1a 64 checksum of everything before it.
 //! Version 3, written for fluids of f32 precision only (f64 fluids still write version 2, byte
 //! for byte as before), adds a u8 precision (1 = f32) after the noise byte; its populations are
 //! the stored f32 deviations δ_i = n_i − w_i ρ₀ (exact in f64), so that a restart is bitwise.
@@ -40,6 +44,42 @@ fn io_error(path: &Path) -> impl Fn(std::io::Error) -> Error + '_ {
         path: path.display().to_string(),
         source,
     }
+}
+
+/// The state of a native MD system ([`crate::System`]) besides its fluid: its counters and
+/// particle arrays (the force field, bonds and external forces are configuration, rebuilt by
+/// the user like the fluid's parameters).
+pub(crate) struct ParticleRecord {
+    /// τ/Δt, the MD step and its substep in the LB step (the coupling's counters).
+    pub k: u64,
+    pub md_step: u64,
+    pub substep: u64,
+    /// MD steps done and the momentum the reflecting walls took up.
+    pub steps: u64,
+    pub wall_momentum: [f64; 3],
+    pub ids: Vec<u64>,
+    pub types: Vec<u64>,
+    pub mass: Vec<f64>,
+    pub positions: Vec<[f64; 3]>,
+    pub unwrapped: Vec<[f64; 3]>,
+    pub velocities: Vec<[f64; 3]>,
+    pub forces: Vec<[f64; 3]>,
+    pub solvent_forces: Vec<[f64; 3]>,
+}
+
+/// What follows the fluid in a state file (u8 tag: 0 nothing, 1 a host coupling's step
+/// bookkeeping, 2 a native MD system).
+enum Part<'a> {
+    None,
+    Host(&'a HostCoupling),
+    Particles(&'a ParticleRecord),
+}
+
+/// The part read back, checked but not yet applied.
+enum ReadPart {
+    None,
+    Host(HostState),
+    Particles(ParticleRecord),
 }
 
 /// FNV-1a, 64 bit.
@@ -265,6 +305,18 @@ impl R<'_> {
             .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")))
             .collect())
     }
+    /// A particle count whose `words_each` u64 words per particle (and more) must still follow.
+    fn count(&mut self, words_each: u64) -> Result<usize> {
+        let n = self.u64()?;
+        if n > (self.b.len() - self.pos) as u64 / (8 * words_each) {
+            return Err(bad(self.path, format!("{n} particles in a shorter record")));
+        }
+        Ok(n as usize)
+    }
+    fn vec3s(&mut self, n: usize) -> Result<Vec<[f64; 3]>> {
+        let flat = self.f64s(3 * n)?;
+        Ok(flat.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())
+    }
     fn opt_f64s(&mut self, expect: usize) -> Result<Option<Vec<f64>>> {
         match self.u8()? {
             0 => Ok(None),
@@ -350,6 +402,15 @@ pub fn save_interrupted(
 
 /// The state as bytes (for a host's own restart file: LAMMPS `write_restart`).
 pub fn to_bytes(fluid: &Fluid, host: Option<&HostCoupling>) -> Result<Vec<u8>> {
+    Ok(write_state(fluid, host.map_or(Part::None, Part::Host)))
+}
+
+/// Write the state of a native MD system: its `fluid` and the particle record, atomically.
+pub(crate) fn save_particles(path: &Path, fluid: &Fluid, rec: &ParticleRecord) -> Result<()> {
+    write_atomic(path, &write_state(fluid, Part::Particles(rec)), None)
+}
+
+fn write_state(fluid: &Fluid, part: Part) -> Vec<u8> {
     let mut w = W::default();
     let s = fluid.state();
     let h = Header::of(fluid);
@@ -397,9 +458,9 @@ pub fn to_bytes(fluid: &Fluid, host: Option<&HostCoupling>) -> Result<Vec<u8>> {
     w.f64s(&s.populations);
     w.opt_f64s(s.force_field.as_deref());
     w.opt_f64s(s.last_force_field.as_deref());
-    match host {
-        None => w.bytes(&[0]),
-        Some(h) => {
+    match part {
+        Part::None => w.bytes(&[0]),
+        Part::Host(h) => {
             let hs = h.state();
             w.bytes(&[1]);
             for v in [hs.k, hs.md_step, hs.substep] {
@@ -414,12 +475,36 @@ pub fn to_bytes(fluid: &Fluid, host: Option<&HostCoupling>) -> Result<Vec<u8>> {
             let flat: Vec<f64> = hs.forces.iter().flatten().copied().collect();
             w.f64s(&flat);
         }
+        Part::Particles(p) => {
+            w.bytes(&[2]);
+            for v in [p.k, p.md_step, p.substep, p.steps] {
+                w.u64(v);
+            }
+            for v in p.wall_momentum {
+                w.f64(v);
+            }
+            w.u64(p.ids.len() as u64);
+            for v in p.ids.iter().chain(&p.types) {
+                w.u64(*v);
+            }
+            w.f64s(&p.mass);
+            for a in [
+                &p.positions,
+                &p.unwrapped,
+                &p.velocities,
+                &p.forces,
+                &p.solvent_forces,
+            ] {
+                let flat: Vec<f64> = a.iter().flatten().copied().collect();
+                w.f64s(&flat);
+            }
+        }
     }
     let total = (w.0.len() + 8) as u64;
     w.0[12..20].copy_from_slice(&total.to_le_bytes());
     let sum = fnv1a(&w.0);
     w.u64(sum);
-    Ok(w.0)
+    w.0
 }
 
 /// Restore a state from bytes of [`to_bytes`]; as [`load`].
@@ -513,6 +598,42 @@ fn load_from(
     fluid: &mut Fluid,
     host: Option<&mut HostCoupling>,
 ) -> Result<()> {
+    let (state, part) = read_state(b, path, fluid)?;
+    // Everything is read and checked; now apply.
+    match (host, part) {
+        (Some(h), ReadPart::Host(hs)) => h.set_state(hs).map_err(|e| bad(path, e))?,
+        (Some(_), _) => return Err(bad(path, "it holds no coupling state".into())),
+        (None, _) => {}
+    }
+    fluid.set_state(state);
+    Ok(())
+}
+
+/// Restore a state of [`save_particles`] into `fluid` and return its particle record, once
+/// `fits` (the system's own check that the record belongs to it) accepted it; refused, with
+/// nothing changed, as [`load`].
+pub(crate) fn load_particles(
+    path: &Path,
+    fluid: &mut Fluid,
+    fits: impl FnOnce(&ParticleRecord) -> std::result::Result<(), String>,
+) -> Result<ParticleRecord> {
+    let bytes = std::fs::read(path).map_err(io_error(path))?;
+    let (state, part) = read_state(&bytes, path, fluid)?;
+    let ReadPart::Particles(rec) = part else {
+        return Err(bad(
+            path,
+            "it holds no particle state (written by Fluid.save or a host coupling, not by \
+             System.save)"
+                .into(),
+        ));
+    };
+    fits(&rec).map_err(|e| bad(path, e))?;
+    fluid.set_state(state);
+    Ok(rec)
+}
+
+/// Parse and check a state file for `fluid`, changing nothing.
+fn read_state(b: &[u8], path: &Path, fluid: &Fluid) -> Result<(FluidState, ReadPart)> {
     verify(b, path)?;
     let mut r = R {
         b: &b[..b.len() - 8],
@@ -563,35 +684,51 @@ fn load_from(
     let populations = r.f64s(19 * nodes)?;
     let force_field = r.opt_f64s(3 * nodes)?;
     let last_force_field = r.opt_f64s(3 * nodes)?;
-    let host_state = if r.u8()? != 0 {
-        let (k, md_step, substep) = (r.u64()?, r.u64()?, r.u64()?);
-        let (has_last, closed) = (r.u8()?, r.u8()?);
-        let last = r.u64()?;
-        let n = r.u64()?;
-        if n > (r.b.len() - r.pos) as u64 / 8 {
-            return Err(bad(path, format!("{n} particles in a shorter record")));
+    let part = match r.u8()? {
+        0 => ReadPart::None,
+        1 => {
+            let (k, md_step, substep) = (r.u64()?, r.u64()?, r.u64()?);
+            let (has_last, closed) = (r.u8()?, r.u8()?);
+            let last = r.u64()?;
+            let n = r.count(1)?;
+            let ids = (0..n).map(|_| r.u64()).collect::<Result<Vec<_>>>()?;
+            let forces = r.vec3s(n)?;
+            counters_ok(path, k, md_step, substep)?;
+            ReadPart::Host(HostState {
+                k,
+                md_step,
+                substep,
+                last_step: (has_last != 0).then_some(last),
+                closed: closed != 0,
+                ids,
+                forces,
+            })
         }
-        let ids = (0..n).map(|_| r.u64()).collect::<Result<Vec<_>>>()?;
-        let flat = r.f64s(3 * n as usize)?;
-        if k == 0 || substep >= k || substep > md_step {
-            return Err(bad(
-                path,
-                format!(
-                    "inconsistent counters: MD step {md_step}, substep {substep} of tau/dt = {k}"
-                ),
-            ));
+        2 => {
+            let [k, md_step, substep, steps] = [r.u64()?, r.u64()?, r.u64()?, r.u64()?];
+            let wall_momentum = [r.f64()?, r.f64()?, r.f64()?];
+            let n = r.count(2)?;
+            let ids = (0..n).map(|_| r.u64()).collect::<Result<Vec<_>>>()?;
+            let types = (0..n).map(|_| r.u64()).collect::<Result<Vec<_>>>()?;
+            let mass = r.f64s(n)?;
+            counters_ok(path, k, md_step, substep)?;
+            ReadPart::Particles(ParticleRecord {
+                k,
+                md_step,
+                substep,
+                steps,
+                wall_momentum,
+                ids,
+                types,
+                mass,
+                positions: r.vec3s(n)?,
+                unwrapped: r.vec3s(n)?,
+                velocities: r.vec3s(n)?,
+                forces: r.vec3s(n)?,
+                solvent_forces: r.vec3s(n)?,
+            })
         }
-        Some(HostState {
-            k,
-            md_step,
-            substep,
-            last_step: (has_last != 0).then_some(last),
-            closed: closed != 0,
-            ids,
-            forces: flat.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
-        })
-    } else {
-        None
+        tag => return Err(bad(path, format!("an unknown part tag {tag}"))),
     };
     if r.pos != r.b.len() {
         return Err(bad(
@@ -599,19 +736,24 @@ fn load_from(
             format!("{} unread bytes before the checksum", r.b.len() - r.pos),
         ));
     }
-    // Everything is read and checked; now apply.
-    match (host, host_state) {
-        (Some(h), Some(hs)) => h.set_state(hs).map_err(|e| bad(path, e))?,
-        (Some(_), None) => return Err(bad(path, "it holds no coupling state".into())),
-        (None, _) => {}
-    }
-    fluid.set_state(FluidState {
+    let state = FluidState {
         shape: fluid.shape(),
         steps,
         boundary_momentum,
         populations,
         force_field,
         last_force_field,
-    });
+    };
+    Ok((state, part))
+}
+
+/// The coupling counters of a part: τ/Δt ≥ 1, the substep below it and within the MD steps.
+fn counters_ok(path: &Path, k: u64, md_step: u64, substep: u64) -> Result<()> {
+    if k == 0 || substep >= k || substep > md_step {
+        return Err(bad(
+            path,
+            format!("inconsistent counters: MD step {md_step}, substep {substep} of tau/dt = {k}"),
+        ));
+    }
     Ok(())
 }

@@ -7,6 +7,7 @@
 //! k = τ/Δt steps. The Langevin solvent (F = −Γv + ξ, no hydrodynamics, same noise keys) is
 //! the comparison users ask for (Rouse vs Zimm).
 
+mod checkpoint;
 pub mod forces;
 pub mod observables;
 mod setup;

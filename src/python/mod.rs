@@ -955,6 +955,21 @@ impl PySystem {
     fn fluid(&self, py: Python<'_>) -> Py<PyFluid> {
         self.fluid.clone_ref(py)
     }
+
+    /// Write a checkpoint of the system (fluid, coupling counters, particles) to `path`,
+    /// atomically.
+    fn save(&self, py: Python<'_>, path: std::path::PathBuf) -> PyResult<()> {
+        self.with_fluid(|s| py.detach(|| s.save(&path)))?
+            .map_err(to_pyerr)
+    }
+
+    /// Restore a checkpoint of `save` into this system, built the same way (fluid parameters,
+    /// walls, mask, tau/dt, particles with the same ids, types and masses); refused, changing
+    /// nothing, otherwise. Live views of positions etc. stay valid.
+    fn load(&self, py: Python<'_>, path: std::path::PathBuf) -> PyResult<()> {
+        self.with_fluid(|s| py.detach(|| s.load(&path)))?
+            .map_err(to_pyerr)
+    }
 }
 
 /// A read-only numpy array viewing one of the system's particle arrays; it keeps the System

@@ -84,3 +84,47 @@ def test_bad_system_parameters_leave_the_fluid_intact():
     with pytest.raises(fluctlb.ParameterError, match="friction = 9"):
         fluctlb.System(f, dt=1.0, friction=9.0)
     assert f.shape == (6, 6, 6)
+
+
+def test_checkpoint_continues_bitwise_and_refuses_other_systems(tmp_path):
+    """System.save / load: a system rebuilt the same way continues bitwise (dt = 0.5, tau = 1:
+    15 MD steps leave an LB step half done); views taken before the load show the loaded
+    state; another particle count, a fluid-only or a damaged file is refused, changing
+    nothing."""
+    path = tmp_path / "run.state"
+    f1, s1 = tracers(60)
+    s1.run(15)
+    s1.save(path)
+    at_save = s1.positions.copy()
+    s1.run(20)
+    want = (s1.positions.copy(), s1.velocities.copy(), f1.populations.copy())
+
+    f2, s2 = tracers(60)
+    view = s2.positions
+    s2.load(path)
+    assert np.array_equal(
+        view, at_save
+    )  # the view taken before the load shows its state
+    s2.run(20)
+    assert np.array_equal(s2.positions, want[0])
+    assert np.array_equal(s2.velocities, want[1])
+    assert np.array_equal(f2.populations, want[2])
+    assert s2.total_momentum() == s1.total_momentum()
+
+    _f3, s3 = tracers(59)
+    before = s3.positions.copy()
+    with pytest.raises(
+        fluctlb.ParameterError, match="60 particles, this system has 59"
+    ):
+        s3.load(path)
+    assert np.array_equal(s3.positions, before)
+    fluid_only = tmp_path / "fluid.state"
+    f1.save(fluid_only)
+    with pytest.raises(fluctlb.ParameterError, match="holds no particle state"):
+        s2.load(fluid_only)
+    damaged = bytearray(path.read_bytes())
+    damaged[200] ^= 1
+    (tmp_path / "bad.state").write_bytes(bytes(damaged))
+    with pytest.raises(fluctlb.ParameterError, match="corrupted: checksum"):
+        s2.load(tmp_path / "bad.state")
+    assert np.array_equal(s2.positions, want[0])

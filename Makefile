@@ -4,7 +4,8 @@
 #   make bench  MLUPS table against the measured copy-bandwidth bound
 #   make bench-peers  fluctlb bench against lbmpy 2.0's generated kernels, interleaved in one run
 #               (own environment target/peers-venv; QUICK=1: 32^3, 1 thread, 0.5 s; not in make test)
-#   make lint   rustfmt, clippy and rustdoc (warnings are errors), ruff, clang-format, C header drift
+#   make lint   rustfmt, clippy and rustdoc (warnings are errors), ruff, clang-format, the .pyi
+#               stub against the built module (mypy.stubtest), C header drift
 #   make check  the fast inner loop: rustfmt, clippy, the unit tests (no Python, no hosts)
 #   make plugin the LAMMPS plugin (fix lb/fluct), installed into .venv
 #   make openmm-force  the compiled part of fluctlb.openmm.LBForce, installed into .venv
@@ -91,10 +92,11 @@ test-rust:
 test-long: build
 	$(CARGO) test --release --locked -- --ignored
 
-lint: $(VENV)/.installed header-check
+lint: $(VENV)/.installed header-check python
 	$(VENV)/bin/ruff check examples python tests/python
 	$(VENV)/bin/ruff format --check examples python tests/python
 	$(VENV)/bin/clang-format --dry-run --Werror $(CXX_SOURCES)
+	MYPY_CACHE_DIR=target/mypy-cache $(VENV)/bin/python -m mypy.stubtest fluctlb._native
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --release --locked --all-targets -- -D warnings
 	$(CARGO) clippy --release --locked --lib --features python -- -D warnings

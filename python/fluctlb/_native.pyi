@@ -1,18 +1,33 @@
 """Type stub of the native module fluctlb._native (pyo3). Units: MD units throughout."""
 
 import os
+from typing import Any, final
 
 import numpy as np
 import numpy.typing as npt
+from typing_extensions import Self
+
+__all__ = [
+    "D3Q19_VELOCITIES",
+    "D3Q19_WEIGHTS",
+    "Coupling",
+    "Fluid",
+    "HostCoupling",
+    "System",
+    "effective_friction",
+    "openmm_callbacks",
+    "openmm_register",
+]
 
 D3Q19_VELOCITIES: npt.NDArray[
     np.float64
 ]  # (19, 3), the direction order of `populations`
 D3Q19_WEIGHTS: npt.NDArray[np.float64]  # (19,)
 
+@final
 class Fluid:
-    def __init__(
-        self,
+    def __new__(
+        cls,
         shape: tuple[int, int, int],
         agrid: float = 1.0,
         tau: float = 1.0,
@@ -20,13 +35,13 @@ class Fluid:
         viscosity: float = 1.0 / 6.0,
         bulk_viscosity: float | None = None,
         kT: float = 0.0,
-        seed: int = 0,
-        force_density: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        seed: int = ...,  # 0
+        force_density: tuple[float, float, float] = ...,  # (0, 0, 0)
         ghost_modes: str = "zero",
         noise: str = "gaussian",
-        threads: int = 0,
+        threads: int = ...,  # 0: all cores
         precision: str = "f64",  # or "f32": f32 storage of n_i - w_i rho, f64 arithmetic
-    ) -> None: ...
+    ) -> Self: ...
     def step(self, n: int = 1, progress: bool = False) -> None: ...
     @property
     def shape(self) -> tuple[int, int, int]: ...
@@ -59,20 +74,23 @@ class Fluid:
     def boundary_momentum(self) -> tuple[float, float, float]: ...
     def kinetic_temperature(self) -> float: ...
     def add_wall(
-        self, face: str, velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self,
+        face: str,
+        velocity: tuple[float, float, float] = ...,  # (0, 0, 0): a wall at rest
     ) -> None: ...
     def set_solid(self, mask: npt.NDArray[np.bool_]) -> None: ...
 
+@final
 class Coupling:
-    def __init__(
-        self,
+    def __new__(
+        cls,
         fluid: Fluid,
         friction: float,
         dt: float,
         kT: float | None = None,
-        seed: int = 0,
+        seed: int = ...,
         noise: str = "gaussian",
-    ) -> None: ...
+    ) -> Self: ...
     def forces(
         self,
         positions: npt.NDArray[np.float64],
@@ -87,16 +105,17 @@ class Coupling:
     @property
     def warnings(self) -> list[str]: ...
 
+@final
 class System:
-    def __init__(
-        self,
+    def __new__(
+        cls,
         fluid: Fluid,
         dt: float,
         friction: float,
         kT: float | None = None,
-        seed: int = 0,
+        seed: int = ...,
         noise: str = "gaussian",
-    ) -> None: ...
+    ) -> Self: ...
     def add_particles(
         self,
         positions: npt.NDArray[np.float64],
@@ -137,7 +156,7 @@ def effective_friction(
     agrid: float = 1.0,
     tau: float = 1.0,
     density: float = 1.0,
-    viscosity: float = 1 / 6,
+    viscosity: float = ...,  # 1/6
     dt: float | None = None,
     bulk_viscosity: float | None = None,
     ghost_modes: str = "zero",
@@ -145,3 +164,56 @@ def effective_friction(
     box_nodes: int = 8,
     per_axis: int = 4,
 ) -> dict[str, float]: ...
+
+@final
+class HostCoupling:
+    """The engine object behind ``fluctlb.openmm.LBForce`` (made by it, not by users)."""
+
+    def __new__(
+        cls,
+        probe: Fluid,
+        factory: Any,
+        friction: float,
+        kT: float | None = None,
+        seed: int = ...,
+        noise: str = "gaussian",
+        particles: list[int] | None = None,
+        particle_friction: list[float] | None = None,
+        allow_default_box: bool = False,
+    ) -> Self: ...
+    @staticmethod
+    def from_key(key: int) -> HostCoupling: ...
+    def attach(
+        self, dt: float, box_l: tuple[float, float, float], masses: npt.ArrayLike
+    ) -> None: ...
+    def detach(self) -> None: ...
+    def compute(
+        self,
+        step: int,
+        positions: npt.ArrayLike,
+        velocities: npt.ArrayLike,
+        box_l: tuple[float, float, float],
+    ) -> npt.NDArray[np.float64]: ...
+    def continue_at(self, step: int) -> None: ...
+    def reset(self) -> None: ...
+    def save_state(self, path: str | os.PathLike[str]) -> None: ...
+    def load_state(self, path: str | os.PathLike[str]) -> None: ...
+    def total_momentum(
+        self,
+        masses: npt.ArrayLike,
+        velocities: npt.ArrayLike,
+        owed_kick: float = 0.0,
+    ) -> tuple[float, float, float]: ...
+    @property
+    def fluid(self) -> Fluid | None: ...
+    @property
+    def last_step(self) -> int | None: ...
+    @property
+    def md_steps(self) -> int: ...
+    @property
+    def spec(self) -> str: ...
+    @property
+    def warnings(self) -> list[str]: ...
+
+def openmm_register(obj: HostCoupling) -> int: ...
+def openmm_callbacks() -> tuple[int, int, int, int, int, int]: ...

@@ -313,6 +313,9 @@ impl R<'_> {
         }
         Ok(n as usize)
     }
+    fn u64s(&mut self, n: usize) -> Result<Vec<u64>> {
+        (0..n).map(|_| self.u64()).collect()
+    }
     fn vec3s(&mut self, n: usize) -> Result<Vec<[f64; 3]>> {
         let flat = self.f64s(3 * n)?;
         Ok(flat.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())
@@ -691,7 +694,7 @@ fn read_state(b: &[u8], path: &Path, fluid: &Fluid) -> Result<(FluidState, ReadP
             let (has_last, closed) = (r.u8()?, r.u8()?);
             let last = r.u64()?;
             let n = r.count(1)?;
-            let ids = (0..n).map(|_| r.u64()).collect::<Result<Vec<_>>>()?;
+            let ids = r.u64s(n)?;
             let forces = r.vec3s(n)?;
             counters_ok(path, k, md_step, substep)?;
             ReadPart::Host(HostState {
@@ -708,8 +711,8 @@ fn read_state(b: &[u8], path: &Path, fluid: &Fluid) -> Result<(FluidState, ReadP
             let [k, md_step, substep, steps] = [r.u64()?, r.u64()?, r.u64()?, r.u64()?];
             let wall_momentum = [r.f64()?, r.f64()?, r.f64()?];
             let n = r.count(2)?;
-            let ids = (0..n).map(|_| r.u64()).collect::<Result<Vec<_>>>()?;
-            let types = (0..n).map(|_| r.u64()).collect::<Result<Vec<_>>>()?;
+            let ids = r.u64s(n)?;
+            let types = r.u64s(n)?;
             let mass = r.f64s(n)?;
             counters_ok(path, k, md_step, substep)?;
             ReadPart::Particles(ParticleRecord {

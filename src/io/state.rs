@@ -20,6 +20,9 @@
 //! A state is refused by a fluid of the other precision.
 //! Populations are post-collision, node-major in global node order x + nx (y + ny z)
 //! (19 per node); force fields node-major too (3 per node). Files are written atomically.
+//! Post- rather than pre-collision: the pre-collision form is a streaming of the stored values
+//! that is not invertible bitwise at a moving wall ((n* + δ) − δ ≠ n* in floating point), so a
+//! run restarted from it would not continue bitwise. Both are layout- and decomposition-free.
 
 use std::fs::File;
 use std::io::Write;

@@ -482,7 +482,10 @@ fn system_checkpoint_continues_bitwise() {
     state::load(&path, &mut f, None).unwrap();
     assert_eq!(f.steps_done(), 7);
     let lv = fluctlb::System::langevin([4.0; 3], 0.01, 1.0, 1.0, 1).unwrap();
-    let e = lv.save(&dir.join("langevin.state")).unwrap_err().to_string();
+    let e = lv
+        .save(&dir.join("langevin.state"))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("Langevin solvent"), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -1,5 +1,7 @@
-//! The TOML run configuration of `fluctlb run`. Keys mirror [`FluidParams`]; unknown keys are
-//! refused, and every range error names the key as `section.key`.
+//! The TOML run configuration of `fluctlb run`. Keys mirror [`FluidParams`], with its defaults
+//! (every `[fluid]` key is optional: a 16³ lattice in lattice units, ρ = 1, η = 1/6, athermal, as
+//! in Python and the C ABI); unknown keys are refused, and every range error names the key as
+//! `section.key`.
 //!
 //! ```toml
 //! [fluid]
@@ -132,30 +134,44 @@ fn bond_length() -> f64 {
     0.97
 }
 
+/// `[fluid]`: the keys of [`FluidParams`], with its defaults (the same as Python's `Fluid` and
+/// the C ABI's `fluctlb_params_default`); enums by name.
 #[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct FluidSection {
     pub shape: [usize; 3],
-    #[serde(default = "one")]
     pub agrid: f64,
-    #[serde(default = "one")]
     pub tau: f64,
-    #[serde(default = "one")]
     pub density: f64,
     pub viscosity: f64,
     pub bulk_viscosity: Option<f64>,
-    #[serde(rename = "kT", default)]
+    #[serde(rename = "kT")]
     pub kt: f64,
-    #[serde(default)]
     pub seed: u64,
-    #[serde(default)]
     pub force_density: [f64; 3],
-    #[serde(default = "zero_ghosts")]
     pub ghost_modes: String,
-    #[serde(default = "gaussian")]
     pub noise: String,
-    #[serde(default = "f64_name")]
     pub precision: String,
+}
+
+impl Default for FluidSection {
+    fn default() -> Self {
+        let d = FluidParams::default();
+        FluidSection {
+            shape: d.shape,
+            agrid: d.agrid,
+            tau: d.tau,
+            density: d.density,
+            viscosity: d.viscosity,
+            bulk_viscosity: d.bulk_viscosity,
+            kt: d.kt,
+            seed: d.seed,
+            force_density: d.force_density,
+            ghost_modes: d.ghost_modes.name().into(),
+            noise: d.noise.name().into(),
+            precision: d.precision.name().into(),
+        }
+    }
 }
 
 #[derive(Debug, Deserialize)]
@@ -216,15 +232,6 @@ fn thousand() -> u64 {
 }
 fn ten() -> u64 {
     10
-}
-fn zero_ghosts() -> String {
-    "zero".into()
-}
-fn gaussian() -> String {
-    "gaussian".into()
-}
-fn f64_name() -> String {
-    "f64".into()
 }
 
 impl Config {
@@ -313,6 +320,12 @@ impl Config {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn fluid_defaults_are_those_of_fluid_params() {
+        let c = Config::parse("[fluid]\n").unwrap();
+        assert_eq!(c.fluid_params().unwrap(), FluidParams::default());
+    }
 
     #[test]
     fn unknown_key_is_named() {

@@ -77,6 +77,57 @@ pub fn try_filled<T: Clone>(
     Ok(v)
 }
 
+/// Size in bytes of one instance of the largest (last-level) data cache of this CPU, from
+/// CPUID (x86-64: leaf 4 on Intel, 0x8000001D on AMD; both list the caches with the same
+/// fields); `None` where it does not say. Read once.
+pub fn last_level_cache_bytes() -> Option<usize> {
+    static LLC: std::sync::OnceLock<Option<usize>> = std::sync::OnceLock::new();
+    *LLC.get_or_init(detect_last_level_cache)
+}
+
+#[cfg(target_arch = "x86_64")]
+// CPUID is a safe intrinsic from Rust 1.94, unsafe before (rust-version is older).
+#[allow(unused_unsafe)]
+fn detect_last_level_cache() -> Option<usize> {
+    use std::arch::x86_64::{__cpuid, __cpuid_count};
+    // SAFETY: CPUID is part of x86-64; a leaf is read only if the CPU reports it.
+    let (max_basic, max_ext) = unsafe { (__cpuid(0).eax, __cpuid(0x8000_0000).eax) };
+    // The cache of the highest level listed by one of the two leaves (empty: none listed).
+    let largest = |leaf: u32| -> Option<usize> {
+        let mut best: Option<(u32, usize)> = None;
+        for sub in 0..16 {
+            // SAFETY: as above.
+            let r = unsafe { __cpuid_count(leaf, sub) };
+            let kind = r.eax & 0x1f;
+            if kind == 0 {
+                break;
+            }
+            // Type 1 = data, 3 = unified (2 = instruction).
+            if kind == 2 {
+                continue;
+            }
+            let level = (r.eax >> 5) & 0x7;
+            let ways = ((r.ebx >> 22) & 0x3ff) as usize + 1;
+            let parts = ((r.ebx >> 12) & 0x3ff) as usize + 1;
+            let line = (r.ebx & 0xfff) as usize + 1;
+            let sets = r.ecx as usize + 1;
+            if best.is_none_or(|(l, _)| level > l) {
+                best = Some((level, ways * parts * line * sets));
+            }
+        }
+        best.map(|(_, b)| b)
+    };
+    (max_ext >= 0x8000_001D)
+        .then(|| largest(0x8000_001D))
+        .flatten()
+        .or_else(|| (max_basic >= 4).then(|| largest(4)).flatten())
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn detect_last_level_cache() -> Option<usize> {
+    None
+}
+
 /// One cache line.
 #[derive(Clone, Copy)]
 #[repr(C, align(64))]
@@ -159,6 +210,14 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("n = huge") && e.contains("needs 18.4 EB"), "{e}");
+    }
+
+    #[test]
+    fn last_level_cache_is_plausible() {
+        // Where the CPU reports one: between 256 KiB and 4 GiB (any cache of this century).
+        if let Some(b) = last_level_cache_bytes() {
+            assert!((256 << 10..=4 << 30).contains(&b), "{b} B");
+        }
     }
 
     #[test]

@@ -434,6 +434,84 @@ fn sparse_node_velocities_equal_the_full_pass() {
     assert_eq!(sparse, full);
 }
 
+/// A step that follows a full velocity pass computes the next step's node velocities inside
+/// its slabs of planes (one per thread); with the pass that completes them they must be
+/// bitwise those of a separate pass over the same populations — for any thread count (and so
+/// slab split), both precisions, every kernel variant, next to moving walls and a solid,
+/// with body force, noise and the last step's per-node forces.
+#[test]
+fn fused_node_velocities_equal_the_separate_pass() {
+    use fluctlb::fluid::simd::KernelVariant;
+    use fluctlb::{Face, Precision};
+    let shape = [12, 10, 14];
+    let [nx, ny, nz] = shape;
+    let make = |precision: Precision, threads: usize, k: KernelVariant| {
+        let mut f = Fluid::new(FluidParams {
+            shape,
+            kt: 1e-4,
+            seed: 5,
+            force_density: [1e-6, 0.0, 0.0],
+            precision,
+            ..Default::default()
+        })
+        .unwrap();
+        f.set_kernel(k).unwrap();
+        f.set_threads(threads).unwrap();
+        f.add_wall(Face::ZLo, [0.0; 3]).unwrap();
+        f.add_wall(Face::ZHi, [0.01, 0.0, 0.0]).unwrap();
+        let mask = (0..nx * ny * nz)
+            .map(|k| {
+                let (x, y, z) = (k % nx, (k / nx) % ny, k / (nx * ny));
+                (x as f64 - 5.5).powi(2) + (y as f64 - 4.5).powi(2) + (z as f64 - 7.0).powi(2) < 4.0
+            })
+            .collect();
+        f.set_solid(mask).unwrap();
+        f
+    };
+    // The per-node forces of step s (every plane, so that f_last matters everywhere).
+    let push = |f: &mut Fluid, s: usize| {
+        for k in 0..200 {
+            let (x, y, z) = ((3 * k + s) % nx, (7 * k) % ny, 1 + (k + 2 * s) % (nz - 2));
+            let w = 1e-4 * (1.0 + (k % 5) as f64);
+            f.add_node_force(x, y, z, [w, -0.5 * w, 0.25 * w]);
+        }
+    };
+    let steps = 4;
+    let variants: Vec<KernelVariant> = KernelVariant::ALL
+        .into_iter()
+        .filter(|k| k.available())
+        .collect();
+    for precision in [Precision::F64, Precision::F32] {
+        // The separate pass: the velocities are asked for once, after the last step only.
+        let separate: Vec<Vec<[f64; 3]>> = (1..=steps)
+            .map(|n| {
+                let mut f = make(precision, 1, KernelVariant::Portable);
+                for s in 0..n {
+                    push(&mut f, s);
+                    f.step().unwrap();
+                }
+                f.node_velocities().to_vec()
+            })
+            .collect();
+        for &k in &variants {
+            for threads in [1, 2, 3, 5] {
+                // Asked for after every step: from the second step on, fused.
+                let mut f = make(precision, threads, k);
+                for s in 0..steps {
+                    push(&mut f, s);
+                    f.step().unwrap();
+                    let fused = f.node_velocities();
+                    assert!(fused.iter().flatten().any(|&u| u != 0.0));
+                    assert!(
+                        fused == &separate[s][..],
+                        "{precision:?}, {k:?}, {threads} threads, step {s}"
+                    );
+                }
+            }
+        }
+    }
+}
+
 /// The deposit of −FΔt does not depend on the order of the particles nor on the thread count,
 /// bitwise: the same forces (matched by id), the same queued force field, the same momentum
 /// handed to the walls and, after the LB step, the same populations — dense and sparse node

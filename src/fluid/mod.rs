@@ -37,6 +37,7 @@ use boundaries::{Face, LinkTable, Source, Walls};
 use collision::{collide, Relaxation, NOISY};
 pub use params::{FluidParams, GhostModes, LatticeParams, Precision};
 use simd::{KernelVariant, LaneVec, Lanes, Store, LANES};
+use velocities::{VelocityScratch, VelocitySource};
 
 /// A fluctuating lattice Boltzmann fluid on one block of a periodic lattice.
 pub struct Fluid {
@@ -62,6 +63,9 @@ pub struct Fluid {
     /// `velocity_full` equals it, and for node k if `velocity_stamp[k]` does.
     velocity_epoch: u64,
     velocity_full: u64,
+    /// (epoch, slab): the last step computed the velocities of the planes inside its slabs of
+    /// `slab` planes (see [`Fluid::step`]); valid while the epoch is `velocity_epoch`.
+    velocity_fused: Option<(u64, usize)>,
     velocity_stamp: Vec<u64>,
     velocity_todo: Vec<usize>,
     velocity_vals: Vec<[f64; 3]>,
@@ -78,6 +82,8 @@ pub struct Fluid {
     stability: StabilityMonitor,
     /// Compiled version of the row kernel, chosen at creation (see [`simd::KernelVariant`]).
     kernel: KernelVariant,
+    /// Whether the step writes its grid with streaming stores (see [`streaming_stores`]).
+    stream_stores: bool,
 }
 
 /// Offset of node x = 0 in a stored direction row; the periodic images (ghosts) of x = nx − 1
@@ -333,6 +339,7 @@ impl Fluid {
             velocity_cache: None,
             velocity_epoch: 1,
             velocity_full: 0,
+            velocity_fused: None,
             velocity_stamp: Vec::new(),
             velocity_todo: Vec::new(),
             velocity_vals: Vec::new(),
@@ -343,6 +350,7 @@ impl Fluid {
             warnings: Vec::new(),
             stability: StabilityMonitor::default(),
             kernel,
+            stream_stores: streaming_stores(len * bytes),
         };
         warnings.extend(fluid.check_flow()?);
         fluid.warnings = warnings;
@@ -786,17 +794,27 @@ impl Fluid {
     /// supersonic (a deterministic flow above Mach 1), (b) its ρu² exceeds ρ̄c_s² +
     /// 100 k_BT (no thermal fluctuation: ρu²/k_BT is χ²₃), or (c) the peak ρu² grew in each of
     /// the last 8 steps, by 8× in all (a growing mode; thermal peaks are stationary).
+    ///
+    /// If [`Fluid::node_velocities`] was called after the last step (the particle coupling
+    /// does, once per LB step), this step also computes most of them for the populations it
+    /// writes, while those are in cache: each thread steps one slab of planes and computes the
+    /// velocities of the planes inside it once their neighbours are written; the next
+    /// [`Fluid::node_velocities`] does the slabs' first and last planes. Same values.
     pub fn step(&mut self) -> Result<()> {
-        let stats = match self.pool.take() {
+        // The coupling asked for all node velocities after the last step: it will after this
+        // one.
+        let fuse = self.velocity_full == self.velocity_epoch;
+        let (stats, fused) = match self.pool.take() {
             Some(pool) => {
-                let s = pool.install(|| self.step_kernel());
+                let s = pool.install(|| self.step_kernel(fuse));
                 self.pool = Some(pool);
                 s
             }
-            None => self.step_kernel(),
+            None => self.step_kernel(fuse),
         };
         std::mem::swap(&mut self.f, &mut self.f_next);
         self.velocity_epoch += 1;
+        self.velocity_fused = fused.map(|slab| (self.velocity_epoch, slab));
         self.add_boundary_momentum(stats.wall);
         if let Some(ff) = self.force_field.take() {
             let mut old = self.last_force_field.replace(ff).unwrap_or_default();
@@ -956,13 +974,20 @@ impl Fluid {
     /// direction): periodic pull, then bounced links patched, solid nodes set to rest.
     fn gather_row(&self, src: &Grid, y: usize, z: usize, buf: &mut [f64]) {
         match src {
-            Grid::F64(g) => self.gather_row_in(g, y, z, buf),
-            Grid::F32(g) => self.gather_row_in(g, y, z, buf),
+            Grid::F64(g) => self.gather_row_in((g, 0), y, z, buf),
+            Grid::F32(g) => self.gather_row_in((g, 0), y, z, buf),
         }
     }
 
-    /// [`Fluid::gather_row`] from a grid of storage type S.
-    fn gather_row_in<S: Store>(&self, src: &[S], y: usize, z: usize, buf: &mut [f64]) {
+    /// [`Fluid::gather_row`] from a grid of storage type S, or the part of one: `(src, base)`
+    /// holds the stored values from index `base` of the grid on.
+    fn gather_row_in<S: Store>(
+        &self,
+        (src, base): (&[S], usize),
+        y: usize,
+        z: usize,
+        buf: &mut [f64],
+    ) {
         let [nx, ny, _] = self.block.shape;
         let row = y + ny * z;
         for i in 0..Q {
@@ -970,7 +995,7 @@ impl Fluid {
             let ys = self.block.wrap(1, y, -cy);
             let zs = self.block.wrap(2, z, -cz);
             // The x ghosts hold the periodic images: one plain copy per direction.
-            let s0 = ((zs * ny + ys) * Q + i) * self.sx + XPAD - cx as usize;
+            let s0 = ((zs * ny + ys) * Q + i) * self.sx + XPAD - cx as usize - base;
             S::get_row(
                 &src[s0..s0 + nx],
                 self.rest(i),
@@ -979,7 +1004,8 @@ impl Fluid {
         }
         for l in self.links.row_links(row) {
             let (x, i) = (l.x as usize, l.i as usize);
-            buf[i * nx + x] = S::get(src[self.idx(x, y, z, OPP[i])], self.rest(OPP[i])) + l.delta;
+            let k = self.idx(x, y, z, OPP[i]) - base;
+            buf[i * nx + x] = S::get(src[k], self.rest(OPP[i])) + l.delta;
         }
         for &x in self.links.row_solids(row) {
             for i in 0..Q {
@@ -1029,6 +1055,20 @@ impl Fluid {
         ((zs * ny + ys) * Q + i) * self.sx
     }
 
+    /// [`Fluid::source_row_start`] of every direction, the wraps worked out once.
+    #[inline(always)]
+    fn source_row_starts(&self, y: usize, z: usize) -> [usize; Q] {
+        let [_, ny, _] = self.block.shape;
+        let b = &self.block;
+        // Source coordinate y − c_y for c_y = −1, 0, 1 (and the same in z).
+        let ys = [b.wrap(1, y, 1), y, b.wrap(1, y, -1)];
+        let zs = [b.wrap(2, z, 1), z, b.wrap(2, z, -1)];
+        per_direction!(|i: usize| {
+            let [_, cy, cz] = C[i];
+            ((zs[(cz + 1) as usize] * ny + ys[(cy + 1) as usize]) * Q + i) * self.sx
+        })
+    }
+
     /// Inputs of a row with no wall link: n_i(x) = rows[i][x + off[i]], read in place from
     /// the stored rows (the x ghosts hold the periodic images): every batch is one plain load.
     fn plain_rows<'g, S: Store>(
@@ -1045,98 +1085,184 @@ impl Fluid {
         (rows, C.map(|c| (XPAD as i32 - c[0]) as usize))
     }
 
-    fn step_kernel(&mut self) -> StepStats {
+    /// The step's kernel on the current thread pool; with `fuse`, also the node velocities
+    /// of the new populations inside slabs of planes, one slab per thread (`Some(slab)`: the
+    /// planes per slab; `None` if the slabs are too thin to have an inside).
+    fn step_kernel(&mut self, fuse: bool) -> (StepStats, Option<usize>) {
+        let [_, _, nz] = self.block.shape;
+        let slab = Some(nz.div_ceil(rayon::current_num_threads())).filter(|&s| fuse && s >= 3);
+        let mut v = slab.map(|_| {
+            let mut v = std::mem::take(&mut self.velocity_cache).unwrap_or_default();
+            v.resize(self.block.len(), [0.0; 3]);
+            v
+        });
+        let vel = slab.zip(v.as_deref_mut());
         let mut next = std::mem::take(&mut self.f_next);
         let stats = match (&self.f, &mut next) {
-            (Grid::F64(f), Grid::F64(n)) => self.step_rows(f, n),
-            (Grid::F32(f), Grid::F32(n)) => self.step_rows(f, n),
+            (Grid::F64(f), Grid::F64(n)) => self.step_rows(f, n, vel),
+            (Grid::F32(f), Grid::F32(n)) => self.step_rows(f, n, vel),
             _ => unreachable!("both grids have the fluid's precision"),
         };
         self.f_next = next;
-        stats
+        if v.is_some() {
+            self.velocity_cache = v;
+        }
+        (stats, slab)
     }
 
-    /// One step from grid `f` into grid `next`, both of storage type S.
-    fn step_rows<S: Store>(&self, f: &[S], next: &mut [S]) -> StepStats {
+    /// One step from grid `f` into grid `next`, both of storage type S. With `vel = (slab,
+    /// v)`, the planes are stepped in slabs of `slab` consecutive planes, one task each, and
+    /// each task computes the node velocities ([`Fluid::node_velocities`]) of the planes
+    /// inside its slab into `v` once their source planes (the plane and its two neighbours,
+    /// all in the slab) are written, while they are in cache; the slabs' first and last
+    /// planes are left to [`Fluid::node_velocities`].
+    fn step_rows<S: Store>(
+        &self,
+        f: &[S],
+        next: &mut [S],
+        vel: Option<(usize, &mut [[f64; 3]])>,
+    ) -> StepStats {
         let [nx, ny, _] = self.block.shape;
         let sx = self.sx;
         let plane = self.plane_len();
         let thermal = self.lp.kt > 0.0;
         let this = self;
-        let stats = next
-            .par_chunks_mut(plane)
-            .enumerate()
-            .map_init(
-                || RowScratch::<S>::new(nx, sx),
-                |scratch, (z, out)| {
-                    let mut st = StepStats::START;
-                    for y in 0..ny {
-                        let row = y + ny * z;
-                        let plain = this.links.row_links(row).is_empty()
-                            && this.links.row_solids(row).is_empty();
-                        let RowScratch {
-                            n,
-                            noise,
-                            zero_force,
-                            diag,
-                            out: obuf,
-                        } = scratch;
-                        let frow: [&[f64]; 3] = match &this.force_field {
-                            Some(ff) => std::array::from_fn(|a| {
-                                let o = ((z * 3 + a) * ny + y) * nx;
-                                &ff[o..o + nx]
-                            }),
-                            None => std::array::from_fn(|a| &zero_force[a * nx..(a + 1) * nx]),
-                        };
-                        let row_out = &mut obuf[..];
-                        // Rows touching a wall or solid are gathered (as f64 n_i) and patched
-                        // first.
-                        let s = if plain {
-                            let (rows, off) = this.plain_rows(f, y, z);
-                            this.prefetch_next(f, y, z);
-                            let mut rowio = RowIo {
-                                rows,
-                                off,
-                                noise,
-                                force: frow,
-                            };
-                            row_kernel(this, thermal, [y, z], &mut rowio, row_out, diag)
-                        } else {
-                            this.gather_row_in(f, y, z, n);
-                            this.prefetch_next(f, y, z);
-                            let b = &*n;
-                            let mut rowio = RowIo {
-                                rows: per_direction!(|i: usize| &b[i * nx..(i + 1) * nx]),
-                                off: [0; Q],
-                                noise,
-                                force: frow,
-                            };
-                            row_kernel(this, thermal, [y, z], &mut rowio, row_out, diag)
-                        };
-                        st = st.merge(s);
-                        for r in row_out.chunks_exact_mut(sx) {
-                            fill_row_ghosts(r, nx);
-                        }
-                        stream_copy(&mut out[y * Q * sx..(y + 1) * Q * sx], row_out);
-                        // Bounce-back in the coming stream: n*_opp leaves towards the wall and
-                        // comes back as n_i = n*_opp + δ, so the fluid gains c_i (2 n*_opp + δ)
-                        // and the wall the opposite (counted now; the reported fluid momentum
-                        // is that of the coming pre-collision populations).
-                        for l in this.links.row_links(row) {
-                            let (x, i) = (l.x as usize, l.i as usize);
-                            let stored = row_out[OPP[i] * sx + XPAD + x];
-                            let q = 2.0 * S::get(stored, this.rest(OPP[i])) + l.delta;
-                            for a in 0..3 {
-                                st.wall[a] -= C[i][a] as f64 * q;
+        let stats: Vec<StepStats> = match vel {
+            None => next
+                .par_chunks_mut(plane)
+                .enumerate()
+                .map_init(
+                    || RowScratch::<S>::new(nx, sx),
+                    |scratch, (z, out)| {
+                        this.step_plane(f, z, out, scratch, thermal, this.stream_stores)
+                    },
+                )
+                .collect(),
+            Some((slab, v)) => {
+                // The force of this step is the velocities' f_last (see `step`).
+                let last = this
+                    .force_field
+                    .as_deref()
+                    .or(this.last_force_field.as_deref());
+                let per_slab: Vec<Vec<StepStats>> = next
+                    .par_chunks_mut(slab * plane)
+                    .zip(v.par_chunks_mut(slab * nx * ny))
+                    .enumerate()
+                    .map_init(
+                        || (RowScratch::<S>::new(nx, sx), VelocityScratch::new(nx)),
+                        |(scratch, vs), (k, (out, v))| {
+                            let z0 = k * slab;
+                            let planes = out.len() / plane;
+                            let mut st = Vec::with_capacity(planes);
+                            for dz in 0..planes {
+                                let o = &mut out[dz * plane..(dz + 1) * plane];
+                                // Plain stores: the velocities read the plane back at once.
+                                st.push(this.step_plane(f, z0 + dz, o, scratch, thermal, false));
+                                if dz >= 2 {
+                                    let u = &mut v[(dz - 1) * nx * ny..dz * nx * ny];
+                                    let src = VelocitySource {
+                                        f: &out[..],
+                                        base: z0 * plane,
+                                        last,
+                                        prefetch: false,
+                                    };
+                                    this.velocity_plane_in(src, z0 + dz - 1, vs, u);
+                                }
                             }
-                        }
-                    }
-                    st
-                },
-            )
-            .collect::<Vec<_>>();
+                            st
+                        },
+                    )
+                    .collect();
+                per_slab.into_iter().flatten().collect()
+            }
+        };
         // In plane order, so that the sums are the same for any thread count.
         stats.into_iter().fold(StepStats::START, StepStats::merge)
+    }
+
+    /// Step plane z of grid `f` into `out` (that plane of the next grid), with streaming
+    /// stores if `stream`.
+    #[inline(always)]
+    fn step_plane<S: Store>(
+        &self,
+        f: &[S],
+        z: usize,
+        out: &mut [S],
+        scratch: &mut RowScratch<S>,
+        thermal: bool,
+        stream: bool,
+    ) -> StepStats {
+        let [nx, ny, _] = self.block.shape;
+        let sx = self.sx;
+        let this = self;
+        let mut st = StepStats::START;
+        for y in 0..ny {
+            let row = y + ny * z;
+            let plain =
+                this.links.row_links(row).is_empty() && this.links.row_solids(row).is_empty();
+            let RowScratch {
+                n,
+                noise,
+                zero_force,
+                diag,
+                out: obuf,
+            } = scratch;
+            let frow: [&[f64]; 3] = match &this.force_field {
+                Some(ff) => std::array::from_fn(|a| {
+                    let o = ((z * 3 + a) * ny + y) * nx;
+                    &ff[o..o + nx]
+                }),
+                None => std::array::from_fn(|a| &zero_force[a * nx..(a + 1) * nx]),
+            };
+            let row_out = &mut obuf[..];
+            // Rows touching a wall or solid are gathered (as f64 n_i) and patched
+            // first.
+            let s = if plain {
+                let (rows, off) = this.plain_rows(f, y, z);
+                this.prefetch_next(f, y, z);
+                let mut rowio = RowIo {
+                    rows,
+                    off,
+                    noise,
+                    force: frow,
+                };
+                row_kernel(this, thermal, [y, z], &mut rowio, row_out, diag)
+            } else {
+                this.gather_row_in((f, 0), y, z, n);
+                this.prefetch_next(f, y, z);
+                let b = &*n;
+                let mut rowio = RowIo {
+                    rows: per_direction!(|i: usize| &b[i * nx..(i + 1) * nx]),
+                    off: [0; Q],
+                    noise,
+                    force: frow,
+                };
+                row_kernel(this, thermal, [y, z], &mut rowio, row_out, diag)
+            };
+            st = st.merge(s);
+            for r in row_out.chunks_exact_mut(sx) {
+                fill_row_ghosts(r, nx);
+            }
+            let dst = &mut out[y * Q * sx..(y + 1) * Q * sx];
+            if stream {
+                stream_copy(dst, row_out);
+            } else {
+                dst.copy_from_slice(row_out);
+            }
+            // Bounce-back in the coming stream: n*_opp leaves towards the wall and
+            // comes back as n_i = n*_opp + δ, so the fluid gains c_i (2 n*_opp + δ)
+            // and the wall the opposite (counted now; the reported fluid momentum
+            // is that of the coming pre-collision populations).
+            for l in this.links.row_links(row) {
+                let (x, i) = (l.x as usize, l.i as usize);
+                let stored = row_out[OPP[i] * sx + XPAD + x];
+                let q = 2.0 * S::get(stored, this.rest(OPP[i])) + l.delta;
+                for a in 0..3 {
+                    st.wall[a] -= C[i][a] as f64 * q;
+                }
+            }
+        }
+        st
     }
 
     /// Start the memory traffic of the row after (y, z) while this one computes.
@@ -1149,6 +1275,19 @@ impl Fluid {
             }
         }
     }
+}
+
+/// Whether a step that writes a grid of `grid_bytes` does so with streaming (non-temporal)
+/// stores ([`stream_copy`]): only if the two grids (read and written) do not fit in one
+/// instance of the last-level cache, and never in a step that computes the node velocities
+/// ([`Fluid::step`]), which reads its output back at once. Streaming stores save the read
+/// for ownership of the lines written but leave them in DRAM, where the next reader (the next
+/// step, the velocity pass) has to fetch them. Measured on a 2-core Zen 3 (32 MiB L3, 6.2 MB
+/// per grid at 32³, 45 MB at 64³; ms per step, best of 30 alternating segments on a loaded
+/// machine): 32³, 1 thread, step alone 4.52 streaming vs 4.36 plain, the velocity pass after
+/// it 0.98 vs 0.75; 64³, step alone 32.7 vs 34.3 (1 thread), 17.0 vs 20.4 (2 threads).
+fn streaming_stores(grid_bytes: usize) -> bool {
+    memory::last_level_cache_bytes().is_none_or(|llc| 2 * grid_bytes > llc)
 }
 
 /// Copy `src` to `dst` (same length, both 16-byte aligned, as rows of an aligned grid are)

@@ -235,6 +235,8 @@ pub trait Store: crate::lattice::memory::Pod {
     fn put(n: f64, rest: f64) -> Self;
     /// [`Store::get`] of a row of values into `dst` (same length).
     fn get_row(src: &[Self], rest: f64, dst: &mut [f64]);
+    /// The values as n_i, if they are stored as such (f64): then read in place.
+    fn as_f64(s: &[Self]) -> Option<&[f64]>;
     /// [`Store::get`] of `WIDTH` consecutive values.
     ///
     /// # Safety
@@ -259,6 +261,10 @@ impl Store for f64 {
     #[inline(always)]
     fn get_row(src: &[f64], _rest: f64, dst: &mut [f64]) {
         dst.copy_from_slice(src);
+    }
+    #[inline(always)]
+    fn as_f64(s: &[f64]) -> Option<&[f64]> {
+        Some(s)
     }
     #[inline(always)]
     unsafe fn load<L: LaneVec>(p: *const f64, _rest: f64) -> L {
@@ -287,6 +293,10 @@ impl Store for f32 {
         for (d, &v) in dst.iter_mut().zip(src) {
             *d = rest + v as f64;
         }
+    }
+    #[inline(always)]
+    fn as_f64(_: &[f32]) -> Option<&[f64]> {
+        None
     }
     #[inline(always)]
     unsafe fn load<L: LaneVec>(p: *const f32, rest: f64) -> L {

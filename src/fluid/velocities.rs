@@ -7,20 +7,61 @@
 //! a time (vector adds, no gathers). Every variant performs the same IEEE operations in the same
 //! order: ρ = Σ_i n_i and j = Σ_i c_i n_i in direction order (a term with c_iα = 0 adds an exact
 //! zero and is skipped; ±n_i adds exactly c_iα n_i), so the values are bitwise the same for any
-//! variant, any thread count, and the sparse pass.
+//! variant, any thread count, and the sparse pass. A step that follows a full pass computes
+//! the planes inside its slabs itself, from the grid it is writing ([`Fluid::step`]); the
+//! pass then does the rest.
 
 use rayon::prelude::*;
 
 #[cfg(target_arch = "x86_64")]
 use super::simd::Lanes256;
-use super::simd::{KernelVariant, LaneVec, Lanes, Real, LANES};
-use super::{Fluid, Grid};
+use super::simd::{KernelVariant, LaneVec, Lanes, Real, Store, LANES};
+use super::{Fluid, Grid, XPAD};
 use crate::lattice::d3q19::{C, OPP, Q};
 
 /// Row scratch of the velocity pass, one per thread.
-struct VelocityScratch {
+pub(super) struct VelocityScratch {
     /// Gathered populations of a row next to a wall (direction-major, nx each).
     n: Vec<f64>,
+}
+
+impl VelocityScratch {
+    pub(super) fn new(nx: usize) -> Self {
+        VelocityScratch {
+            n: vec![0.0; Q * nx],
+        }
+    }
+}
+
+/// What a velocity pass reads: the stored populations `f` of a grid from index `base` on (at
+/// least those of the planes computed and their neighbours), the per-node force `last` of the
+/// step that wrote them, and whether to ask for each next row ahead (`prefetch`; not worth
+/// it when the step has just written them).
+#[derive(Clone, Copy)]
+pub(super) struct VelocitySource<'a, S> {
+    pub(super) f: &'a [S],
+    pub(super) base: usize,
+    pub(super) last: Option<&'a [f64]>,
+    pub(super) prefetch: bool,
+}
+
+impl<'a, S> VelocitySource<'a, S> {
+    /// A whole grid, read after the step.
+    fn grid(f: &'a [S], last: Option<&'a [f64]>) -> Self {
+        VelocitySource {
+            f,
+            base: 0,
+            last,
+            prefetch: true,
+        }
+    }
+}
+
+/// Whether plane z lies inside a slab of `slab` planes (not its first or last plane): a step
+/// that fuses the velocity pass computes those ([`Fluid::step`]).
+fn inside_slab(z: usize, slab: usize, nz: usize) -> bool {
+    let z0 = z - z % slab;
+    z > z0 && z + 1 < (z0 + slab).min(nz)
 }
 
 /// ρ and j_x, j_y, j_z of the nodes from x (one batch `L`): n_i = rows[i][x + off[i]..].
@@ -125,6 +166,29 @@ unsafe fn row_velocities_avx2(
     row_velocities::<Lanes256>(rows, off, body, last, out)
 }
 
+/// Ask the cache hierarchy for the stored rows starting at `starts` (`len` values each), one
+/// hint per 64-byte line.
+#[inline(always)]
+fn prefetch_rows<T>(g: &[T], starts: &[usize; Q], len: usize) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let per_line = 64 / std::mem::size_of::<T>();
+        for &s in starts {
+            let row = &g[s..s + len];
+            let mut k = 0;
+            while k < len {
+                // SAFETY: a prefetch is a hint; it never faults, and k < len is in bounds.
+                unsafe {
+                    std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(
+                        row.as_ptr().add(k) as *const i8,
+                    )
+                };
+                k += per_line;
+            }
+        }
+    }
+}
+
 impl Fluid {
     /// Run `op` on the fluid's thread pool (the global one without [`Fluid::set_threads`]).
     pub(crate) fn in_pool<R: Send>(&self, op: impl FnOnce() -> R + Send) -> R {
@@ -156,7 +220,8 @@ impl Fluid {
     }
 
     /// Velocity of every local node as the particle coupling sees it, lattice units (0 on solid
-    /// nodes), computed once per LB step on first use: u = (j + (f_body + f_last)/2)/ρ, where
+    /// nodes), computed once per LB step on first use (mostly by the step itself if the last
+    /// step's were asked for, see [`Fluid::step`]): u = (j + (f_body + f_last)/2)/ρ, where
     /// f_last is the per-node force applied in the previous step. The hydrodynamic velocity
     /// proper, (j + f/2)/ρ, needs the force of the *coming* step, which the particles are still
     /// computing; the last one predicts it. Every particle of an MD step sees the same fluid,
@@ -165,23 +230,27 @@ impl Fluid {
     /// it, within 0.2 %.)
     pub fn node_velocities(&mut self) -> &[[f64; 3]] {
         if self.velocity_full != self.velocity_epoch {
-            let [nx, ny, _] = self.block.shape;
+            let [nx, ny, nz] = self.block.shape;
+            // The planes the last step computed already (see `step`), if it did.
+            let fused = match self.velocity_fused {
+                Some((e, slab)) if e == self.velocity_epoch => Some(slab),
+                _ => None,
+            };
             // Reuse the buffer of the last step: no allocation per LB step.
             let mut v = std::mem::take(&mut self.velocity_cache).unwrap_or_default();
             v.resize(self.block.len(), [0.0; 3]);
             let this = &*self;
-            let scratch = || VelocityScratch {
-                n: vec![0.0; Q * nx],
-            };
-            let fill = |s: &mut VelocityScratch, (z, plane): (usize, &mut [[f64; 3]])| {
-                for y in 0..ny {
-                    this.velocity_row(y, z, s, &mut plane[y * nx..(y + 1) * nx]);
-                }
+            let last = self.last_force_field.as_deref();
+            let fill = |s: &mut VelocityScratch, (z, plane): (usize, &mut [[f64; 3]])| match &this.f
+            {
+                Grid::F64(f) => this.velocity_plane_in(VelocitySource::grid(f, last), z, s, plane),
+                Grid::F32(f) => this.velocity_plane_in(VelocitySource::grid(f, last), z, s, plane),
             };
             this.in_pool(|| {
                 v.par_chunks_mut(nx * ny)
                     .enumerate()
-                    .for_each_init(scratch, fill)
+                    .filter(|(z, _)| !fused.is_some_and(|slab| inside_slab(*z, slab, nz)))
+                    .for_each_init(|| VelocityScratch::new(nx), fill)
             });
             self.velocity_cache = Some(v);
             self.velocity_full = self.velocity_epoch;
@@ -189,33 +258,61 @@ impl Fluid {
         self.velocity_cache.as_deref().expect("just filled")
     }
 
-    /// The coupling velocities of row (y, z) into `out`.
-    fn velocity_row(&self, y: usize, z: usize, s: &mut VelocityScratch, out: &mut [[f64; 3]]) {
+    /// The coupling velocities of plane z into `out` (nx·ny nodes) from `src`.
+    pub(super) fn velocity_plane_in<S: Store>(
+        &self,
+        src: VelocitySource<S>,
+        z: usize,
+        s: &mut VelocityScratch,
+        out: &mut [[f64; 3]],
+    ) {
+        let nx = self.block.shape[0];
+        for (y, row) in out.chunks_exact_mut(nx).enumerate() {
+            self.velocity_row_in(src, y, z, s, row);
+        }
+    }
+
+    /// The coupling velocities of row (y, z) into `out` (see [`Fluid::velocity_plane_in`]).
+    #[inline(always)]
+    fn velocity_row_in<S: Store>(
+        &self,
+        src: VelocitySource<S>,
+        y: usize,
+        z: usize,
+        s: &mut VelocityScratch,
+        out: &mut [[f64; 3]],
+    ) {
+        let VelocitySource {
+            f,
+            base,
+            last,
+            prefetch,
+        } = src;
         let [nx, ny, _] = self.block.shape;
         let row = y + ny * z;
         let solids = self.links.row_solids(row);
         let plain = self.links.row_links(row).is_empty() && solids.is_empty();
+        let sx = self.sx;
         // Plain rows of an f64 grid are read in place (the x ghosts hold the periodic images),
         // as in the step; f32 rows are converted into the row buffer (same values).
-        let (rows, off) = match &self.f {
-            Grid::F64(f) if plain => self.plain_rows(f, y, z),
+        let (rows, off) = match S::as_f64(f) {
+            Some(g) if plain => {
+                let st = self.source_row_starts(y, z).map(|k| k - base);
+                let rows = std::array::from_fn(|i| &g[st[i]..st[i] + sx]);
+                (rows, C.map(|c| (XPAD as i32 - c[0]) as usize))
+            }
             _ => {
-                self.gather_row(&self.f, y, z, &mut s.n);
+                self.gather_row_in((f, base), y, z, &mut s.n);
                 let b = &s.n;
                 (std::array::from_fn(|i| &b[i * nx..(i + 1) * nx]), [0; Q])
             }
         };
-        // Start the memory traffic of the next row while this one computes (as the step does).
-        if y + 1 < ny {
-            for i in 0..Q {
-                let s = self.source_row_start(i, y + 1, z);
-                match &self.f {
-                    Grid::F64(f) => super::prefetch_row(&f[s..s + self.sx]),
-                    Grid::F32(f) => super::prefetch_row(&f[s..s + self.sx]),
-                }
-            }
+        // Start the memory traffic of the next row while this one computes.
+        if prefetch && y + 1 < ny {
+            let st = self.source_row_starts(y + 1, z).map(|k| k - base);
+            prefetch_rows(f, &st, sx);
         }
-        let last = self.last_force_field.as_deref().map(|ff| {
+        let last = last.map(|ff| {
             std::array::from_fn(|a| {
                 let b = ((z * 3 + a) * ny + y) * nx;
                 &ff[b..b + nx]

@@ -126,14 +126,17 @@ pub fn copy_bandwidth(threads: usize, mib: usize, repeats: usize) -> f64 {
 
 /// Cost of the particle coupling: ns per particle per MD step of `Coupling::forces`
 /// (interpolation, friction, noise, spreading) for `n` random particles in a thermal `size`³
-/// fluid, and ms per LB step of the node-velocity pass the coupling needs once per LB step;
-/// each the best of three segments of `min_seconds`/3.
+/// fluid; ms per LB step of the node velocities the coupling needs once per LB step, as the
+/// time of a step followed by [`Fluid::node_velocities`] less that of a step alone (a step
+/// after a full pass computes most of the next pass itself, see [`Fluid::step`]); and ms per
+/// step alone. Each the best of three segments of `min_seconds`/3 (the two step timings in
+/// alternating segments of half that).
 pub fn coupling_cost(
     n: usize,
     size: usize,
     threads: usize,
     min_seconds: f64,
-) -> Result<(f64, f64)> {
+) -> Result<(f64, f64, f64)> {
     use crate::coupling::{Coupling, CouplingParams, Particles};
     let mut fluid = Fluid::new(FluidParams {
         shape: [size; 3],
@@ -181,21 +184,32 @@ pub fn coupling_cost(
         let ns = t0.elapsed().as_secs_f64() / (calls as f64 * n as f64) * 1e9;
         per_particle = per_particle.min(ns);
     }
-    // A fresh fluid (the calls above queued far more momentum than one MD step would). Each
-    // LB step drops the cache; only the pass itself is timed.
+    // A fresh fluid (the calls above queued far more momentum than one MD step would).
     let mut fluid = Fluid::new(fluid.params().clone())?;
     fluid.set_threads(threads)?;
-    let mut per_pass = f64::INFINITY;
+    let (mut with_pass, mut alone) = (f64::INFINITY, f64::INFINITY);
     for _ in 0..3 {
-        let (mut passes, mut in_pass, t1) = (0u64, 0.0, Instant::now());
-        while t1.elapsed().as_secs_f64() < min_seconds / 3.0 {
+        for pass in [true, false] {
+            // One step into the mode: whether a step fuses the pass depends on the last one.
             fluid.step()?;
-            let t = Instant::now();
-            std::hint::black_box(fluid.node_velocities());
-            in_pass += t.elapsed().as_secs_f64();
-            passes += 1;
+            if pass {
+                fluid.node_velocities();
+            }
+            let (mut steps, t) = (0u64, Instant::now());
+            while t.elapsed().as_secs_f64() < min_seconds / 6.0 {
+                fluid.step()?;
+                if pass {
+                    std::hint::black_box(fluid.node_velocities());
+                }
+                steps += 1;
+            }
+            let per = t.elapsed().as_secs_f64() / steps as f64;
+            if pass {
+                with_pass = with_pass.min(per);
+            } else {
+                alone = alone.min(per);
+            }
         }
-        per_pass = per_pass.min(in_pass / passes as f64);
     }
-    Ok((per_particle, per_pass * 1e3))
+    Ok((per_particle, (with_pass - alone) * 1e3, alone * 1e3))
 }

@@ -766,10 +766,11 @@ fn bench_cmd(
     }
     if particles > 0 {
         for &t in threads {
-            let (ns, ms) = bench::coupling_cost(particles, 32, t, seconds)?;
+            let (ns, ms, step) = bench::coupling_cost(particles, 32, t, seconds)?;
             println!(
                 "coupling, {particles} particles in 32^3, {t} thread(s): {ns:.1} ns per particle per MD step \
-                 + {ms:.2} ms per LB step for the node velocities"
+                 + {ms:.2} ms per LB step for the node velocities ({:.0} % of the {step:.2} ms step)",
+                100.0 * ms / step
             );
         }
     }

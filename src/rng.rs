@@ -251,6 +251,45 @@ pub fn three(kind: NoiseKind, seed: u64, stream: Stream, step: u64, index: u64) 
     }
 }
 
+/// [`three`] for `L` arbitrary indices at once: `out[k][l]` is number k of `index[l]`, bitwise
+/// (the lane maps of [`sixteen_x8_lanes`]; LLVM vectorises the lanes with the width of the
+/// enclosing kernel variant). Each index must be below 2^40.
+#[inline(always)]
+pub fn three_lanes<const L: usize>(
+    kind: NoiseKind,
+    (seed, stream, step): (u64, Stream, u64),
+    index: &[u64; L],
+) -> [[f64; L]; 3] {
+    let key = [seed as u32, (seed >> 32) as u32];
+    let ctr = [
+        [step & 0xFFFF_FFFF; L],
+        [step >> 32; L],
+        index.map(|i| i & 0xFFFF_FFFF),
+        index.map(|i| (i >> 32) | ((stream as u64) << 16)),
+    ];
+    let w = philox4x32_10_lanes(ctr, key);
+    match kind {
+        NoiseKind::Uniform => [
+            uniform_lanes(&w[0]),
+            uniform_lanes(&w[1]),
+            uniform_lanes(&w[2]),
+        ],
+        NoiseKind::Gaussian => {
+            // gaussian_pair(w0, w1) = (r0 cos1, r0 sin1); of gaussian_pair(w2, w3) the first.
+            let (r0, r2) = (radius_lanes(&w[0]), radius_lanes(&w[2]));
+            let (s1, c1) = sin_cos_lanes(&w[1]);
+            let (_, c3) = sin_cos_lanes(&w[3]);
+            let mut out = [[0.0; L]; 3];
+            for l in 0..L {
+                out[0][l] = r0[l] * c1[l];
+                out[1][l] = r0[l] * s1[l];
+                out[2][l] = r2[l] * c3[l];
+            }
+            out
+        }
+    }
+}
+
 /// [`philox4x32_10`] on `L` counters at once (same key). The 32-bit words live in 64-bit
 /// lanes, so that each 32×32→64 multiply is one `vpmuludq` and the hi/lo halves are a shift
 /// and a mask: no packing between rounds. Returns the words (< 2³²) as u64.
@@ -831,6 +870,62 @@ mod tests {
                 let r = sixteen(kind, 99, Stream::Fluid, 12, (1u64 << 32) - 3 + l as u64);
                 for k in 0..15 {
                     assert_eq!(out[k * 8 + l].to_bits(), r[k].to_bits(), "{kind:?} {k} {l}");
+                }
+            }
+        }
+    }
+
+    /// [`three_lanes`] gives [`three`] bit for bit, for scattered indices up to the 2^40 limit,
+    /// steps across 2^32, both kinds and streams, as compiled for every kernel variant.
+    #[test]
+    fn three_lanes_match_scalar() {
+        #[inline(always)]
+        fn lanes(kind: NoiseKind, key: (u64, Stream, u64), idx: &[u64; 8]) -> [[f64; 8]; 3] {
+            three_lanes(kind, key, idx)
+        }
+        /// # Safety
+        /// The CPU must support AVX2 and FMA.
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn lanes_avx2(
+            kind: NoiseKind,
+            key: (u64, Stream, u64),
+            idx: &[u64; 8],
+        ) -> [[f64; 8]; 3] {
+            lanes(kind, key, idx)
+        }
+        let mut idx: Vec<u64> = vec![0, 1, (1 << 32) - 1, 1 << 32, (1 << 40) - 1, 123_456_789_012];
+        idx.extend((0..4000u64).map(|i| (i.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 13) % (1 << 40)));
+        idx.extend(0..4000);
+        let keys = [
+            (0u64, Stream::Particle, 0u64),
+            (99, Stream::Particle, 12),
+            (u64::MAX, Stream::Particle, (1 << 32) + 5),
+            (0x0123_4567_89ab_cdef, Stream::Fluid, u64::MAX),
+        ];
+        for kind in [NoiseKind::Gaussian, NoiseKind::Uniform] {
+            for &key in &keys {
+                for c in idx.chunks(8) {
+                    let ix: [u64; 8] = std::array::from_fn(|l| c[l % c.len()]);
+                    let mut got = vec![lanes(kind, key, &ix)];
+                    #[cfg(target_arch = "x86_64")]
+                    if KernelVariant::Avx2.available() {
+                        // SAFETY: checked just above.
+                        got.push(unsafe { lanes_avx2(kind, key, &ix) });
+                    }
+                    for g in got {
+                        for l in 0..8 {
+                            let want = three(kind, key.0, key.1, key.2, ix[l]);
+                            for k in 0..3 {
+                                assert_eq!(
+                                    g[k][l].to_bits(),
+                                    want[k].to_bits(),
+                                    "{kind:?} {key:?} index {} number {k}",
+                                    ix[l]
+                                );
+                            }
+                        }
+                    }
                 }
             }
         }

@@ -23,6 +23,8 @@ use crate::rng::{self, NoiseKind, Stream};
 
 /// Particles per parallel task.
 const CHUNK: usize = 256;
+/// Particles whose noise is drawn at once (SIMD lanes).
+const LANES: usize = 8;
 
 /// One particle's stencil and the momentum it gives the fluid.
 #[derive(Clone, Copy, Debug, Default)]
@@ -39,7 +41,6 @@ pub(super) struct Spread {
     boundary_velocity: [f64; 3],
     /// −FΔt, lattice momentum.
     m: [f64; 3],
-    id: u64,
     coupled: bool,
 }
 
@@ -70,24 +71,6 @@ pub(super) struct Ctx<'a> {
     pub kernel: KernelVariant,
 }
 
-/// [`rng::three`] (the same operations), inlined so that it compiles for the kernel variant.
-#[inline(always)]
-fn noise3(kind: NoiseKind, seed: u64, step: u64, id: u64) -> [f64; 3] {
-    let w = rng::block(seed, Stream::Particle, step, id, 0);
-    match kind {
-        NoiseKind::Uniform => [
-            rng::uniform_unit(w[0]),
-            rng::uniform_unit(w[1]),
-            rng::uniform_unit(w[2]),
-        ],
-        NoiseKind::Gaussian => {
-            let (a, b) = rng::gaussian_pair(w[0], w[1]);
-            let (c, _) = rng::gaussian_pair(w[2], w[3]);
-            [a, b, c]
-        }
-    }
-}
-
 impl Ctx<'_> {
     #[inline(always)]
     fn coupled(&self, i: usize) -> bool {
@@ -104,7 +87,6 @@ impl Ctx<'_> {
         let (r, a) = (self.p.positions[i], self.agrid);
         let ax = axes(self.block, self.walls, [r[0] / a, r[1] / a, r[2] / a]);
         let nx = self.block.shape[0];
-        sp.id = self.p.ids.map_or(i as u64, |ids| ids[i]);
         if self.walls.solid.is_empty() && ax.iter().all(|x| x.wall == [None, None]) {
             // Eight fluid corners: what `stencil_of_axes` computes, without its boundary tests.
             for c in 0..8 {
@@ -127,9 +109,17 @@ impl Ctx<'_> {
         }
     }
 
-    /// F = −Γ(v − u(r)) + ξ of particle i (stencil in `sp`) into `o`, and −FΔt into `sp.m`.
+    /// F = −Γ(v − u(r)) + ξ of particle i (stencil in `sp`, unit noise `z`) into `o`, and −FΔt
+    /// into `sp.m`.
     #[inline(always)]
-    fn force_of(&self, i: usize, sp: &mut Spread, u_nodes: &[[f64; 3]], o: &mut [f64; 3]) {
+    fn force_of(
+        &self,
+        i: usize,
+        sp: &mut Spread,
+        u_nodes: &[[f64; 3]],
+        z: [f64; 3],
+        o: &mut [f64; 3],
+    ) {
         if !sp.coupled {
             *o = [0.0; 3];
             return;
@@ -147,7 +137,7 @@ impl Ctx<'_> {
         let g = self.p.friction.map_or(self.friction, |f| f[i]);
         let xi = if self.kt > 0.0 {
             let amp = (2.0 * self.kt * g / self.dt).sqrt();
-            noise3(self.noise, self.seed, self.md_step, sp.id).map(|z| amp * z)
+            z.map(|z| amp * z)
         } else {
             [0.0; 3]
         };
@@ -165,14 +155,37 @@ impl Ctx<'_> {
         out: &mut [[f64; 3]],
         u_nodes: &[[f64; 3]],
     ) {
-        for (j, s) in sp.iter_mut().enumerate() {
-            if S {
+        if S {
+            for (j, s) in sp.iter_mut().enumerate() {
                 self.stencil_of(i0 + j, s);
             }
-            if F {
-                self.force_of(i0 + j, s, u_nodes, &mut out[j]);
+        }
+        if F {
+            let groups = sp.chunks_mut(LANES).zip(out.chunks_mut(LANES));
+            for (g, (sg, og)) in groups.enumerate() {
+                let i = i0 + g * LANES;
+                let z = if self.kt > 0.0 {
+                    self.noise_of(i, sg.len())
+                } else {
+                    [[0.0; LANES]; 3]
+                };
+                for (l, (s, o)) in sg.iter_mut().zip(og).enumerate() {
+                    self.force_of(i + l, s, u_nodes, [z[0][l], z[1][l], z[2][l]], o);
+                }
             }
         }
+    }
+
+    /// The unit noise of particles i0 .. i0 + len (len ≤ [`LANES`]) at once: `[k][l]` is
+    /// [`rng::three`]'s number k for particle i0 + l's id, bitwise.
+    #[inline(always)]
+    fn noise_of(&self, i0: usize, len: usize) -> [[f64; LANES]; 3] {
+        // Lanes past the end draw for a valid id and are dropped.
+        let id: [u64; LANES] = std::array::from_fn(|l| {
+            let i = i0 + l.min(len - 1);
+            self.p.ids.map_or(i as u64, |ids| ids[i])
+        });
+        rng::three_lanes(self.noise, (self.seed, Stream::Particle, self.md_step), &id)
     }
 
     /// [`Ctx::chunk`] compiled for the fluid's kernel variant.
@@ -255,58 +268,113 @@ pub(super) fn stencil_nodes(spread: &[Spread], plane: usize, nodes: &mut Vec<usi
     }
 }
 
-/// Coupled particles bucketed by the z of their lower stencil corners, each bucket in id order.
+/// The coupled particles listed by the node planes their stencils touch (the plane of the
+/// lower corners, and that of the upper ones where it differs), each list in increasing id.
+/// Built in parallel over segments of the particles in id order: segment s lists, for each
+/// plane, its particles touching that plane, so that plane k's list in id order is the
+/// concatenation over segments of their lists for k.
 #[derive(Debug, Default)]
 pub(super) struct Buckets {
-    /// Bucket k is `items[start[k]..start[k + 1]]`.
-    start: Vec<usize>,
-    cursor: Vec<usize>,
+    /// Planes (nz) and particles per segment.
+    nz: usize,
+    seg: usize,
+    /// Segment s's list for plane k is `items[s·2·seg ..][start .. ends[s·nz + k]]`, with start
+    /// the end of plane k − 1 (0 for k = 0).
+    ends: Vec<usize>,
     items: Vec<usize>,
 }
 
 impl Buckets {
-    /// Bucket the particles of `spread`, visited in increasing id (`by_id`).
-    fn fill(&mut self, nz: usize, spread: &[Spread], by_id: impl Iterator<Item = usize> + Clone) {
-        self.start.clear();
-        self.start.resize(nz + 1, 0);
-        for i in by_id.clone() {
-            let s = &spread[i];
-            if s.coupled {
-                self.start[s.z[0] + 1] += 1;
-            }
-        }
-        for k in 0..nz {
-            self.start[k + 1] += self.start[k];
-        }
-        self.items.resize(self.start[nz], 0);
-        self.cursor.clear();
-        self.cursor.extend_from_slice(&self.start[..nz]);
-        for i in by_id {
-            let s = &spread[i];
-            if s.coupled {
-                let c = &mut self.cursor[s.z[0]];
-                self.items[*c] = i;
-                *c += 1;
-            }
-        }
+    /// Bucket the particles of `spread`, taken in increasing id (`order`, `None`: the indices).
+    /// Returns whether any coupled particle has boundary corners.
+    fn fill(&mut self, nz: usize, spread: &[Spread], order: Option<&[usize]>) -> bool {
+        let n = spread.len();
+        // At least 4 particles per plane per segment, so the lists cost O(n) to walk.
+        self.seg = (4 * nz).max(CHUNK).next_multiple_of(CHUNK);
+        self.nz = nz;
+        let segs = n.div_ceil(self.seg).max(1);
+        self.ends.resize(segs * nz, 0);
+        self.items.resize(segs * 2 * self.seg, 0);
+        let seg = self.seg;
+        let tasks = self
+            .ends
+            .par_chunks_mut(nz)
+            .zip(self.items.par_chunks_mut(2 * seg));
+        tasks
+            .enumerate()
+            .map(|(t, (ends, items))| {
+                let js = t * seg..((t + 1) * seg).min(n);
+                let at = |j: usize| order.map_or(j, |o| o[j]);
+                // Counting sort by plane: counts, starts, then the entries in id order.
+                ends.fill(0);
+                let mut walls = false;
+                for j in js.clone() {
+                    let s = &spread[at(j)];
+                    if s.coupled {
+                        ends[s.z[0]] += 1;
+                        if s.z[1] != s.z[0] {
+                            ends[s.z[1]] += 1;
+                        }
+                        walls |= s.boundary_weight != 0.0;
+                    }
+                }
+                let mut sum = 0;
+                for e in ends.iter_mut() {
+                    (*e, sum) = (sum, sum + *e);
+                }
+                for j in js {
+                    let i = at(j);
+                    let s = &spread[i];
+                    if s.coupled {
+                        items[ends[s.z[0]]] = i;
+                        ends[s.z[0]] += 1;
+                        if s.z[1] != s.z[0] {
+                            items[ends[s.z[1]]] = i;
+                            ends[s.z[1]] += 1;
+                        }
+                    }
+                }
+                walls
+            })
+            .reduce(|| false, |a, b| a | b)
     }
 
-    fn bucket(&self, k: usize) -> &[usize] {
-        &self.items[self.start[k]..self.start[k + 1]]
+    /// The particles touching plane k, in increasing id (segment by segment).
+    fn plane(&self, k: usize) -> impl Iterator<Item = usize> + '_ {
+        let (nz, seg) = (self.nz, self.seg);
+        self.ends.chunks(nz).enumerate().flat_map(move |(t, ends)| {
+            let start = if k == 0 { 0 } else { ends[k - 1] };
+            self.items[t * 2 * seg..][start..ends[k]].iter().copied()
+        })
     }
 }
 
-/// Add particle `s`'s share of node plane k (x, y, z components of the force field there),
-/// corners in order.
+/// Add particle `s`'s share of node plane k (x, y, z components of the force field there,
+/// each `plane` long), corners in order.
 #[inline(always)]
 fn add_to_plane(s: &Spread, k: usize, fx: &mut [f64], fy: &mut [f64], fz: &mut [f64]) {
     for h in 0..2 {
-        if s.z[h] == k {
-            for c in 4 * h..4 * h + 4 {
-                let (w, q) = (s.weights[c], s.xy[c & 3]);
-                fx[q] += w * s.m[0];
-                fy[q] += w * s.m[1];
-                fz[q] += w * s.m[2];
+        if s.z[h] != k {
+            continue;
+        }
+        // Row by row (corners 4h + 2r, 4h + 2r + 1); per node the corners' order.
+        for r in 0..2 {
+            let c = 4 * h + 2 * r;
+            let (w0, w1) = (s.weights[c], s.weights[c + 1]);
+            let (q0, q1) = (s.xy[2 * r], s.xy[2 * r + 1]);
+            if q1 == q0 + 1 {
+                // Two neighbouring nodes: one bounds check, and a pair of lanes.
+                for (f, m) in [(&mut *fx, s.m[0]), (&mut *fy, s.m[1]), (&mut *fz, s.m[2])] {
+                    let p = &mut f[q0..q0 + 2];
+                    p[0] += w0 * m;
+                    p[1] += w1 * m;
+                }
+            } else {
+                for (w, q) in [(w0, q0), (w1, q1)] {
+                    fx[q] += w * s.m[0];
+                    fy[q] += w * s.m[1];
+                    fz[q] += w * s.m[2];
+                }
             }
         }
     }
@@ -325,49 +393,30 @@ pub(super) fn deposit(
 ) -> [f64; 3] {
     let [nx, ny, nz] = shape;
     let plane = nx * ny;
-    match by_id {
-        Some(order) => buckets.fill(nz, spread, order.iter().copied()),
-        None => buckets.fill(nz, spread, 0..spread.len()),
-    }
+    let any_walls = buckets.fill(nz, spread, by_id);
     let buckets = &*buckets;
     ff.par_chunks_mut(3 * plane)
         .enumerate()
         .for_each(|(k, ffk)| {
             let (fx, f) = ffk.split_at_mut(plane);
             let (fy, fz) = f.split_at_mut(plane);
-            let mut add = |s: &Spread| add_to_plane(s, k, fx, fy, fz);
-            let lower = buckets.bucket(k);
-            let below = if nz == 1 { 0 } else { (k + nz - 1) % nz };
-            let upper = if below == k {
-                &[][..]
-            } else {
-                buckets.bucket(below)
-            };
-            // Merge the two id-ordered lists (ids are unique).
-            let (mut a, mut b) = (0, 0);
-            while a < lower.len() || b < upper.len() {
-                let take_lower = b == upper.len()
-                    || (a < lower.len() && spread[lower[a]].id < spread[upper[b]].id);
-                if take_lower {
-                    add(&spread[lower[a]]);
-                    a += 1;
-                } else {
-                    add(&spread[upper[b]]);
-                    b += 1;
-                }
+            for i in buckets.plane(k) {
+                add_to_plane(&spread[i], k, fx, fy, fz);
             }
         });
     let mut to_walls = [0.0; 3];
-    let mut wall_share = |s: &Spread| {
-        if s.coupled && s.boundary_weight != 0.0 {
-            for (t, m) in to_walls.iter_mut().zip(s.m) {
-                *t += s.boundary_weight * m;
+    if any_walls {
+        let mut wall_share = |s: &Spread| {
+            if s.coupled && s.boundary_weight != 0.0 {
+                for (t, m) in to_walls.iter_mut().zip(s.m) {
+                    *t += s.boundary_weight * m;
+                }
             }
+        };
+        match by_id {
+            Some(order) => order.iter().for_each(|&i| wall_share(&spread[i])),
+            None => spread.iter().for_each(wall_share),
         }
-    };
-    match by_id {
-        Some(order) => order.iter().for_each(|&i| wall_share(&spread[i])),
-        None => spread.iter().for_each(wall_share),
     }
     to_walls
 }
@@ -436,14 +485,79 @@ mod tests {
         }
     }
 
+    /// The chunk's lane-wise noise is [`rng::three`] of each particle's id, bitwise: default
+    /// and explicit ids (up to the 2^40 limit), chunks not a multiple of the lanes long, both
+    /// kinds, as compiled portably and for AVX2.
     #[test]
-    fn noise_is_that_of_rng_three() {
+    fn chunk_noise_is_that_of_rng_three() {
+        #[inline(always)]
+        fn noise_portable(ctx: &Ctx, i0: usize, z: &mut [[f64; 3]]) {
+            for (g, zg) in z.chunks_mut(LANES).enumerate() {
+                let w = ctx.noise_of(i0 + g * LANES, zg.len());
+                for (l, zl) in zg.iter_mut().enumerate() {
+                    *zl = [w[0][l], w[1][l], w[2][l]];
+                }
+            }
+        }
+        /// # Safety
+        /// The CPU must support AVX2 and FMA.
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn noise_avx2(ctx: &Ctx, i0: usize, z: &mut [[f64; 3]]) {
+            noise_portable(ctx, i0, z)
+        }
+        let block = Block::whole([4, 4, 4]).unwrap();
+        let walls = Walls::default();
+        let n = 2 * CHUNK + 13;
+        let pos = vec![[0.0; 3]; n];
+        let ids: Vec<u64> = (0..n as u64)
+            .map(|i| (i.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 7) % (1 << 40))
+            .chain([(1 << 40) - 1])
+            .skip(1)
+            .collect();
         for kind in [NoiseKind::Gaussian, NoiseKind::Uniform] {
-            for id in (0..2000u64).chain([(1 << 40) - 1, 123_456_789_012]) {
-                let (seed, step) = (id.wrapping_mul(0x9E37_79B9), id / 3);
-                let want = rng::three(kind, seed, Stream::Particle, step, id);
-                let got = noise3(kind, seed, step, id);
-                assert_eq!(got.map(f64::to_bits), want.map(f64::to_bits), "id {id}");
+            for ids in [None, Some(&ids[..])] {
+                let ctx = Ctx {
+                    block: &block,
+                    walls: &walls,
+                    p: Particles {
+                        positions: &pos,
+                        velocities: &pos,
+                        ids,
+                        friction: None,
+                        coupled: None,
+                    },
+                    agrid: 1.0,
+                    u_scale: 1.0,
+                    p_scale: 1.0,
+                    dt: 1.0,
+                    kt: 1.0,
+                    friction: 1.0,
+                    noise: kind,
+                    seed: 0xDEAD_BEEF_0123,
+                    md_step: (1 << 32) + 7,
+                    kernel: KernelVariant::Portable,
+                };
+                for (i0, len) in [(0, CHUNK), (CHUNK, CHUNK), (2 * CHUNK, 13), (5, 3)] {
+                    let mut got = vec![vec![[0.0; 3]; len]];
+                    noise_portable(&ctx, i0, &mut got[0]);
+                    #[cfg(target_arch = "x86_64")]
+                    if KernelVariant::Avx2.available() {
+                        let mut z = vec![[0.0; 3]; len];
+                        // SAFETY: checked just above.
+                        unsafe { noise_avx2(&ctx, i0, &mut z) };
+                        got.push(z);
+                    }
+                    for z in got {
+                        for (j, zj) in z.iter().enumerate() {
+                            let i = i0 + j;
+                            let id = ids.map_or(i as u64, |ids| ids[i]);
+                            let want =
+                                rng::three(kind, ctx.seed, Stream::Particle, ctx.md_step, id);
+                            assert_eq!(zj.map(f64::to_bits), want.map(f64::to_bits), "id {id}");
+                        }
+                    }
+                }
             }
         }
     }

@@ -146,34 +146,48 @@ impl Ctx<'_> {
         sp.m = o.map(|f| -f * self.dt * self.p_scale);
     }
 
-    /// Particles i0.. of one chunk: stencils if `S`, forces if `F`.
+    /// Particles i0.. of one chunk: stencils (and their nodes into `o.nodes`, if not empty) if
+    /// `S`, forces (and the planes of the deposit) if `F`. Returns whether a coupled particle
+    /// of the chunk has boundary corners (if `F`).
     #[inline(always)]
     fn chunk<const S: bool, const F: bool>(
         &self,
         i0: usize,
-        sp: &mut [Spread],
-        out: &mut [[f64; 3]],
+        o: ChunkOut,
         u_nodes: &[[f64; 3]],
-    ) {
+    ) -> bool {
+        let plane = self.block.shape[0] * self.block.shape[1];
         if S {
-            for (j, s) in sp.iter_mut().enumerate() {
+            for (j, s) in o.spread.iter_mut().enumerate() {
                 self.stencil_of(i0 + j, s);
             }
+            for (s, nodes) in o.spread.iter().zip(o.nodes.chunks_exact_mut(8)) {
+                // Uncoupled particles ask for node 0 (harmless: a valid node).
+                for (c, k) in nodes.iter_mut().enumerate() {
+                    *k = if s.coupled { s.node(c, plane) } else { 0 };
+                }
+            }
         }
+        let mut walls = false;
         if F {
-            let groups = sp.chunks_mut(LANES).zip(out.chunks_mut(LANES));
-            for (g, (sg, og)) in groups.enumerate() {
+            let groups = o.spread.chunks_mut(LANES).zip(o.forces.chunks_mut(LANES));
+            for (g, (sg, fg)) in groups.enumerate() {
                 let i = i0 + g * LANES;
                 let z = if self.kt > 0.0 {
                     self.noise_of(i, sg.len())
                 } else {
                     [[0.0; LANES]; 3]
                 };
-                for (l, (s, o)) in sg.iter_mut().zip(og).enumerate() {
-                    self.force_of(i + l, s, u_nodes, [z[0][l], z[1][l], z[2][l]], o);
+                for (l, (s, f)) in sg.iter_mut().zip(fg).enumerate() {
+                    self.force_of(i + l, s, u_nodes, [z[0][l], z[1][l], z[2][l]], f);
                 }
             }
+            for (s, pl) in o.spread.iter().zip(o.planes.iter_mut()) {
+                *pl = if s.coupled { s.z } else { [UNCOUPLED; 2] };
+                walls |= s.coupled & (s.boundary_weight != 0.0);
+            }
         }
+        walls
     }
 
     /// The unit noise of particles i0 .. i0 + len (len ≤ [`LANES`]) at once: `[k][l]` is
@@ -192,58 +206,91 @@ impl Ctx<'_> {
     fn run_chunk<const S: bool, const F: bool>(
         &self,
         i0: usize,
-        sp: &mut [Spread],
-        out: &mut [[f64; 3]],
+        o: ChunkOut,
         u_nodes: &[[f64; 3]],
-    ) {
+    ) -> bool {
         match self.kernel {
             #[cfg(target_arch = "x86_64")]
             KernelVariant::Avx2 | KernelVariant::Avx512 => {
                 // SAFETY: a fluid's kernel variant is one this CPU supports (checked when set),
                 // and both x86-64 variants include AVX2 and FMA.
-                unsafe { chunk_avx2::<S, F>(self, i0, sp, out, u_nodes) }
+                unsafe { chunk_avx2::<S, F>(self, i0, o, u_nodes) }
             }
-            _ => chunk_portable::<S, F>(self, i0, sp, out, u_nodes),
+            _ => chunk_portable::<S, F>(self, i0, o, u_nodes),
         }
     }
 
-    /// The stencils of all particles (in parallel).
-    pub fn stencils(&self, spread: &mut [Spread]) {
-        spread
+    /// The stencils of all particles, and their nodes into `nodes` (8 per particle, node 0 for
+    /// uncoupled ones), in parallel.
+    pub fn stencils(&self, spread: &mut [Spread], nodes: &mut [usize]) {
+        let tasks = spread
             .par_chunks_mut(CHUNK)
-            .enumerate()
-            .for_each(|(k, s)| self.run_chunk::<true, false>(k * CHUNK, s, &mut [], &[]));
+            .zip(nodes.par_chunks_mut(8 * CHUNK));
+        tasks.enumerate().for_each(|(k, (spread, nodes))| {
+            let o = ChunkOut {
+                spread,
+                nodes,
+                forces: &mut [],
+                planes: &mut [],
+            };
+            self.run_chunk::<true, false>(k * CHUNK, o, &[]);
+        });
     }
 
     /// The forces of all particles into `out`, computing their stencils first if `with_stencils`
-    /// (else [`Ctx::stencils`] did), from the node velocities `u_nodes` (in parallel).
+    /// (else [`Ctx::stencils`] did), from the node velocities `u_nodes`, and the planes of the
+    /// deposit into `planes` (in parallel). Returns whether any coupled particle has boundary
+    /// corners.
     pub fn forces(
         &self,
         spread: &mut [Spread],
         out: &mut [[f64; 3]],
+        planes: &mut [[usize; 2]],
         u_nodes: &[[f64; 3]],
         with_stencils: bool,
-    ) {
+    ) -> bool {
         let tasks = out.par_chunks_mut(CHUNK).zip(spread.par_chunks_mut(CHUNK));
-        tasks.enumerate().for_each(|(k, (o, s))| {
-            if with_stencils {
-                self.run_chunk::<true, true>(k * CHUNK, s, o, u_nodes)
-            } else {
-                self.run_chunk::<false, true>(k * CHUNK, s, o, u_nodes)
-            }
-        });
+        let tasks = tasks.zip(planes.par_chunks_mut(CHUNK));
+        tasks
+            .enumerate()
+            .map(|(k, ((forces, spread), planes))| {
+                let o = ChunkOut {
+                    spread,
+                    nodes: &mut [],
+                    forces,
+                    planes,
+                };
+                if with_stencils {
+                    self.run_chunk::<true, true>(k * CHUNK, o, u_nodes)
+                } else {
+                    self.run_chunk::<false, true>(k * CHUNK, o, u_nodes)
+                }
+            })
+            .reduce(|| false, |a, b| a | b)
     }
 }
+
+/// What one chunk of particles writes.
+pub(super) struct ChunkOut<'b> {
+    spread: &'b mut [Spread],
+    /// 8 stencil nodes per particle (or empty).
+    nodes: &'b mut [usize],
+    forces: &'b mut [[f64; 3]],
+    /// `Spread::z` of the coupled particles, [`UNCOUPLED`] for the others.
+    planes: &'b mut [[usize; 2]],
+}
+
+/// The planes of an uncoupled particle.
+const UNCOUPLED: usize = usize::MAX;
 
 #[inline(never)]
 fn chunk_portable<const S: bool, const F: bool>(
     ctx: &Ctx,
     i0: usize,
-    sp: &mut [Spread],
-    out: &mut [[f64; 3]],
+    o: ChunkOut,
     u_nodes: &[[f64; 3]],
-) {
-    ctx.chunk::<S, F>(i0, sp, out, u_nodes)
+) -> bool {
+    ctx.chunk::<S, F>(i0, o, u_nodes)
 }
 
 /// # Safety
@@ -253,19 +300,10 @@ fn chunk_portable<const S: bool, const F: bool>(
 unsafe fn chunk_avx2<const S: bool, const F: bool>(
     ctx: &Ctx,
     i0: usize,
-    sp: &mut [Spread],
-    out: &mut [[f64; 3]],
+    o: ChunkOut,
     u_nodes: &[[f64; 3]],
-) {
-    ctx.chunk::<S, F>(i0, sp, out, u_nodes)
-}
-
-/// The local nodes of the coupled particles' stencils (8 each, listed as often as used).
-pub(super) fn stencil_nodes(spread: &[Spread], plane: usize, nodes: &mut Vec<usize>) {
-    nodes.clear();
-    for sp in spread.iter().filter(|s| s.coupled) {
-        nodes.extend((0..8).map(|c| sp.node(c, plane)));
-    }
+) -> bool {
+    ctx.chunk::<S, F>(i0, o, u_nodes)
 }
 
 /// The coupled particles listed by the node planes their stencils touch (the plane of the
@@ -279,16 +317,36 @@ pub(super) struct Buckets {
     nz: usize,
     seg: usize,
     /// Segment s's list for plane k is `items[s·2·seg ..][start .. ends[s·nz + k]]`, with start
-    /// the end of plane k − 1 (0 for k = 0).
+    /// the end of plane k − 1 (0 for k = 0); each item an [`entry`].
     ends: Vec<usize>,
     items: Vec<usize>,
 }
 
+/// Which corners of a particle lie on a plane: the lower four, the upper four, or all eight
+/// (lower and upper points on one plane: nz = 1, or next to a wall).
+const LOWER: usize = 0;
+const UPPER: usize = 1;
+const BOTH: usize = 2;
+
+/// An item of [`Buckets`]: particle index and which corners (the halves h0 .. h1, so that the
+/// deposit needs no data-dependent branch).
+#[inline(always)]
+fn entry(i: usize, halves: usize) -> usize {
+    4 * i + halves
+}
+
+/// (particle index, first half, end of halves) of an [`entry`].
+#[inline(always)]
+fn from_entry(e: usize) -> (usize, usize, usize) {
+    let h0 = e & 1;
+    (e >> 2, h0, h0 + 1 + ((e >> 1) & 1))
+}
+
 impl Buckets {
-    /// Bucket the particles of `spread`, taken in increasing id (`order`, `None`: the indices).
-    /// Returns whether any coupled particle has boundary corners.
-    fn fill(&mut self, nz: usize, spread: &[Spread], order: Option<&[usize]>) -> bool {
-        let n = spread.len();
+    /// Bucket the particles by their `planes` ([`Ctx::forces`]), taken in increasing id
+    /// (`order`, `None`: the indices).
+    fn fill(&mut self, nz: usize, planes: &[[usize; 2]], order: Option<&[usize]>) {
+        let n = planes.len();
         // At least 4 particles per plane per segment, so the lists cost O(n) to walk.
         self.seg = (4 * nz).max(CHUNK).next_multiple_of(CHUNK);
         self.nz = nz;
@@ -300,63 +358,66 @@ impl Buckets {
             .ends
             .par_chunks_mut(nz)
             .zip(self.items.par_chunks_mut(2 * seg));
-        tasks
-            .enumerate()
-            .map(|(t, (ends, items))| {
-                let js = t * seg..((t + 1) * seg).min(n);
-                let at = |j: usize| order.map_or(j, |o| o[j]);
-                // Counting sort by plane: counts, starts, then the entries in id order.
-                ends.fill(0);
-                let mut walls = false;
-                for j in js.clone() {
-                    let s = &spread[at(j)];
-                    if s.coupled {
-                        ends[s.z[0]] += 1;
-                        if s.z[1] != s.z[0] {
-                            ends[s.z[1]] += 1;
-                        }
-                        walls |= s.boundary_weight != 0.0;
+        tasks.enumerate().for_each(|(t, (ends, items))| {
+            let js = t * seg..((t + 1) * seg).min(n);
+            let at = |j: usize| order.map_or(j, |o| o[j]);
+            // Counting sort by plane: counts, starts, then the entries in id order.
+            ends.fill(0);
+            for j in js.clone() {
+                let [z0, z1] = planes[at(j)];
+                if z0 != UNCOUPLED {
+                    ends[z0] += 1;
+                    if z1 != z0 {
+                        ends[z1] += 1;
                     }
                 }
-                let mut sum = 0;
-                for e in ends.iter_mut() {
-                    (*e, sum) = (sum, sum + *e);
-                }
-                for j in js {
-                    let i = at(j);
-                    let s = &spread[i];
-                    if s.coupled {
-                        items[ends[s.z[0]]] = i;
-                        ends[s.z[0]] += 1;
-                        if s.z[1] != s.z[0] {
-                            items[ends[s.z[1]]] = i;
-                            ends[s.z[1]] += 1;
-                        }
+            }
+            let mut sum = 0;
+            for e in ends.iter_mut() {
+                (*e, sum) = (sum, sum + *e);
+            }
+            for j in js {
+                let i = at(j);
+                let [z0, z1] = planes[i];
+                if z0 != UNCOUPLED {
+                    if z1 != z0 {
+                        items[ends[z0]] = entry(i, LOWER);
+                        ends[z0] += 1;
+                        items[ends[z1]] = entry(i, UPPER);
+                        ends[z1] += 1;
+                    } else {
+                        items[ends[z0]] = entry(i, BOTH);
+                        ends[z0] += 1;
                     }
                 }
-                walls
-            })
-            .reduce(|| false, |a, b| a | b)
+            }
+        });
     }
 
-    /// The particles touching plane k, in increasing id (segment by segment).
-    fn plane(&self, k: usize) -> impl Iterator<Item = usize> + '_ {
-        let (nz, seg) = (self.nz, self.seg);
-        self.ends.chunks(nz).enumerate().flat_map(move |(t, ends)| {
-            let start = if k == 0 { 0 } else { ends[k - 1] };
-            self.items[t * 2 * seg..][start..ends[k]].iter().copied()
-        })
+    /// Segment t's particles touching plane k, in increasing id.
+    #[inline(always)]
+    fn plane(&self, t: usize, k: usize) -> &[usize] {
+        let ends = &self.ends[t * self.nz..(t + 1) * self.nz];
+        let start = if k == 0 { 0 } else { ends[k - 1] };
+        &self.items[t * 2 * self.seg..][start..ends[k]]
+    }
+
+    fn segments(&self) -> usize {
+        self.ends.len() / self.nz.max(1)
     }
 }
 
-/// Add particle `s`'s share of node plane k (x, y, z components of the force field there,
-/// each `plane` long), corners in order.
+/// Add the corners of halves h0 .. h1 of particle `s` (those on one node plane) to the x, y,
+/// z components of the force field there (each `plane` long), corners in order.
 #[inline(always)]
-fn add_to_plane(s: &Spread, k: usize, fx: &mut [f64], fy: &mut [f64], fz: &mut [f64]) {
-    for h in 0..2 {
-        if s.z[h] != k {
-            continue;
-        }
+fn add_to_plane(
+    s: &Spread,
+    (h0, h1): (usize, usize),
+    fx: &mut [f64],
+    fy: &mut [f64],
+    fz: &mut [f64],
+) {
+    for h in h0..h1 {
         // Row by row (corners 4h + 2r, 4h + 2r + 1); per node the corners' order.
         for r in 0..2 {
             let c = 4 * h + 2 * r;
@@ -382,26 +443,32 @@ fn add_to_plane(s: &Spread, k: usize, fx: &mut [f64], fy: &mut [f64], fz: &mut [
 
 /// Add every coupled particle's −FΔt (`Spread::m`, lattice momentum) with its stencil weights to
 /// the force field `ff` (layout ((z·3 + α)·ny + y)·nx + x) in the order of the module docs;
-/// `by_id` lists the particle indices in increasing id (`None`: ids are the indices). Returns
-/// the boundary corners' share, summed in id order.
+/// `planes` as [`Ctx::forces`] wrote them, `by_id` lists the particle indices in increasing id
+/// (`None`: ids are the indices). Returns the boundary corners' share, summed in id order, if
+/// `any_walls` (else there is none).
 pub(super) fn deposit(
     shape: [usize; 3],
     spread: &[Spread],
+    planes: &[[usize; 2]],
     by_id: Option<&[usize]>,
+    any_walls: bool,
     buckets: &mut Buckets,
     ff: &mut [f64],
 ) -> [f64; 3] {
     let [nx, ny, nz] = shape;
     let plane = nx * ny;
-    let any_walls = buckets.fill(nz, spread, by_id);
+    buckets.fill(nz, planes, by_id);
     let buckets = &*buckets;
     ff.par_chunks_mut(3 * plane)
         .enumerate()
         .for_each(|(k, ffk)| {
             let (fx, f) = ffk.split_at_mut(plane);
             let (fy, fz) = f.split_at_mut(plane);
-            for i in buckets.plane(k) {
-                add_to_plane(&spread[i], k, fx, fy, fz);
+            for t in 0..buckets.segments() {
+                for &e in buckets.plane(t, k) {
+                    let (i, h0, h1) = from_entry(e);
+                    add_to_plane(&spread[i], (h0, h1), fx, fy, fz);
+                }
             }
         });
     let mut to_walls = [0.0; 3];

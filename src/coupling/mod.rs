@@ -30,6 +30,8 @@ mod kernel;
 
 use std::sync::Mutex;
 
+use rayon::prelude::*;
+
 use crate::error::{Error, Result};
 use crate::fluid::Fluid;
 use crate::lattice::MAX_NODES;
@@ -131,6 +133,8 @@ struct Scratch {
     /// The stencils, used by interpolation and spreading, and the list of their nodes.
     spread: Vec<Spread>,
     needed: Vec<usize>,
+    /// The planes of each particle's stencil (`kernel::Ctx::forces`).
+    planes: Vec<[usize; 2]>,
     /// The particle ids last checked for duplicates, and their indices in increasing id.
     checked_ids: Vec<u64>,
     by_id: Vec<usize>,
@@ -178,6 +182,50 @@ fn check_friction(name: &str, g: f64, tau: f64, rho_node: f64) -> Result<Option<
              temperature will deviate from kT"
         )
     }))
+}
+
+/// Particles per task of the input scan.
+const SCAN: usize = 1024;
+
+/// Whether particles `range` pass the checks of [`Coupling::forces`]: finite positions and
+/// velocities, between the walls (`walled`: the box length of each axis with walls), ids below
+/// [`MAX_NODES`], frictions finite, > 0 and with Γτ/(ρa³) ≤ [`FRICTION_REFUSE`] (the same
+/// expressions as the checks that name the error). Without early exits, so that the loops
+/// vectorise.
+fn scan_ok(
+    p: &Particles,
+    range: std::ops::Range<usize>,
+    (tau, rho_node): (f64, f64),
+    walled: [Option<f64>; 3],
+) -> bool {
+    let finite = |x: f64| x.abs() < f64::INFINITY;
+    let mut ok = true;
+    for (r, v) in p.positions[range.clone()]
+        .iter()
+        .zip(&p.velocities[range.clone()])
+    {
+        for a in 0..3 {
+            ok &= finite(r[a]) & finite(v[a]);
+        }
+    }
+    for (a, l) in walled.iter().enumerate() {
+        if let Some(l) = *l {
+            for r in &p.positions[range.clone()] {
+                ok &= (0.0 <= r[a]) & (r[a] <= l);
+            }
+        }
+    }
+    if let Some(ids) = p.ids {
+        for &id in &ids[range.clone()] {
+            ok &= id < MAX_NODES;
+        }
+    }
+    if let Some(g) = p.friction {
+        for &g in &g[range] {
+            ok &= finite(g) & (g > 0.0) & (g * tau / rho_node <= FRICTION_REFUSE);
+        }
+    }
+    ok
 }
 
 /// Particle ids key the noise: two equal ids would get the same noise. Checked when the ids
@@ -297,6 +345,8 @@ impl Coupling {
             len_ok("coupled", c.len())?;
         }
         // Validate everything before touching the fluid: an error leaves no half-spread force.
+        // One parallel scan finds the first bad particle and whether any lies beyond a wall;
+        // the errors are then those of the checks in this order.
         let (tau, rho_node) = (self.tau, self.rho_node);
         let bad = |i: usize| {
             let (r, v) = (p.positions[i], p.velocities[i]);
@@ -305,7 +355,33 @@ impl Coupling {
                 || p.ids.is_some_and(|ids| ids[i] >= MAX_NODES)
                 || p.friction.is_some_and(|g| !g_ok(g[i]))
         };
-        if let Some(i) = (0..n).find(|&i| bad(i)) {
+        let walls = fluid.walls();
+        let shape = fluid.shape();
+        let walled: [Option<f64>; 3] =
+            std::array::from_fn(|a| walls.walled(a).then(|| shape[a] as f64 * self.agrid));
+        let (first_bad, beyond_walls) = fluid.in_pool(|| {
+            (0..n.div_ceil(SCAN))
+                .into_par_iter()
+                .map(|c| {
+                    let range = c * SCAN..((c + 1) * SCAN).min(n);
+                    if scan_ok(&p, range.clone(), (tau, rho_node), walled) {
+                        (None, false)
+                    } else {
+                        (range.clone().find(|&i| bad(i)), true)
+                    }
+                })
+                .reduce(
+                    || (None, false),
+                    |(a, wa), (b, wb)| {
+                        let first = match (a, b) {
+                            (Some(a), Some(b)) => Some(a.min(b)),
+                            (a, b) => a.or(b),
+                        };
+                        (first, wa | wb)
+                    },
+                )
+        });
+        if let Some(i) = first_bad {
             let (r, v) = (p.positions[i], p.velocities[i]);
             if r.iter().chain(v.iter()).any(|x| !x.is_finite()) {
                 return Err(Error::param(
@@ -327,40 +403,49 @@ impl Coupling {
                 check_friction(&format!("friction[{i}]"), g[i], tau, rho_node)?;
             }
         }
-        self.check_inside_walls(fluid, p.positions)?;
+        if beyond_walls {
+            self.check_inside_walls(fluid, p.positions)?;
+        }
         let mut guard = self.scratch.lock().unwrap_or_else(|e| e.into_inner());
         let sc = &mut *guard;
         if let Some(ids) = p.ids {
             check_unique_ids(sc, ids)?;
         }
-        let shape = fluid.shape();
         sc.spread.resize(n, Spread::default());
+        sc.planes.resize(n, [0; 2]);
         // Stencils, interpolation, noise and forces (order independent, so in parallel), from
         // the fluid velocity at the stencil nodes: all nodes in one pass, or for few particles
         // only those nodes (the same values either way).
-        if (8 * n) as f64 >= SPARSE_VELOCITIES * fluid.block().len() as f64 {
+        let any_walls = if (8 * n) as f64 >= SPARSE_VELOCITIES * fluid.block().len() as f64 {
             fluid.node_velocities();
             let fl: &Fluid = fluid;
             let u_nodes = fl.cached_node_velocities();
-            fl.in_pool(|| self.ctx(fl, p).forces(&mut sc.spread, out, u_nodes, true));
+            let (spread, planes) = (&mut sc.spread, &mut sc.planes);
+            fl.in_pool(|| self.ctx(fl, p).forces(spread, out, planes, u_nodes, true))
         } else {
             let fl: &Fluid = fluid;
-            fl.in_pool(|| self.ctx(fl, p).stencils(&mut sc.spread));
-            kernel::stencil_nodes(&sc.spread, shape[0] * shape[1], &mut sc.needed);
+            sc.needed.resize(8 * n, 0);
+            let (spread, needed) = (&mut sc.spread, &mut sc.needed);
+            fl.in_pool(|| self.ctx(fl, p).stencils(spread, needed));
             fluid.node_velocities_at(&sc.needed);
             let fl: &Fluid = fluid;
             let u_nodes = fl.cached_node_velocities();
-            fl.in_pool(|| self.ctx(fl, p).forces(&mut sc.spread, out, u_nodes, false));
-        }
+            let (spread, planes) = (&mut sc.spread, &mut sc.planes);
+            fl.in_pool(|| self.ctx(fl, p).forces(spread, out, planes, u_nodes, false))
+        };
         // −F Δt onto the same nodes with the same weights (lattice momentum), in an order
         // independent of the particle order and the thread count (kernel.rs); the boundary
         // corners' share goes to the walls (counted by the fluid).
         let by_id = p.ids.map(|_| sc.by_id.as_slice());
         let Scratch {
-            spread, buckets, ..
+            spread,
+            planes,
+            buckets,
+            ..
         } = sc;
-        let to_walls =
-            fluid.with_pending_force_field(|ff| kernel::deposit(shape, spread, by_id, buckets, ff));
+        let to_walls = fluid.with_pending_force_field(|ff| {
+            kernel::deposit(shape, spread, planes, by_id, any_walls, buckets, ff)
+        });
         if to_walls != [0.0; 3] {
             fluid.add_boundary_momentum(to_walls);
         }

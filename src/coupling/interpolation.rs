@@ -70,6 +70,17 @@ fn axis(r: f64, n: usize, walled: bool) -> Axis {
             wall: [None, None],
         };
     }
+    let (node, weight) = periodic_axis(s, n);
+    Axis {
+        node,
+        weight,
+        wall: [None, None],
+    }
+}
+
+/// The nodes and weights of a periodic axis of n nodes, `s` = r − ½ (lattice units).
+#[inline(always)]
+pub(super) fn periodic_axis(s: f64, n: usize) -> ([usize; 2], [f64; 2]) {
     let f = s.floor();
     let d = s - f;
     // The remainder only for positions outside the box (an integer division otherwise).
@@ -79,11 +90,7 @@ fn axis(r: f64, n: usize, walled: bool) -> Axis {
     } else {
         fi.rem_euclid(n as i64) as usize
     };
-    Axis {
-        node: [i0, if i0 + 1 == n { 0 } else { i0 + 1 }],
-        weight: [1.0 - d, d],
-        wall: [None, None],
-    }
+    ([i0, if i0 + 1 == n { 0 } else { i0 + 1 }], [1.0 - d, d])
 }
 
 /// Stencil of position `r` given in lattice units (r/a). Periodic axes wrap positions anywhere

@@ -14,7 +14,7 @@
 
 use rayon::prelude::*;
 
-use super::interpolation::{axes, stencil_of_axes};
+use super::interpolation::{axes, periodic_axis, stencil_of_axes};
 use super::Particles;
 use crate::fluid::boundaries::Walls;
 use crate::fluid::simd::KernelVariant;
@@ -69,6 +69,16 @@ pub(super) struct Ctx<'a> {
     pub seed: u64,
     pub md_step: u64,
     pub kernel: KernelVariant,
+    /// No walls and no solid nodes.
+    pub periodic: bool,
+    /// [`noise_amplitude`] of `friction`.
+    pub amplitude: f64,
+}
+
+/// √(2 k_BT Γ/Δt), the amplitude of the noise ξ.
+#[inline(always)]
+pub(super) fn noise_amplitude(kt: f64, g: f64, dt: f64) -> f64 {
+    (2.0 * kt * g / dt).sqrt()
 }
 
 impl Ctx<'_> {
@@ -85,8 +95,24 @@ impl Ctx<'_> {
             return;
         }
         let (r, a) = (self.p.positions[i], self.agrid);
+        let [nx, ny, nz] = self.block.shape;
+        if self.periodic {
+            // No walls, no solids: `axes` and `stencil_of_axes` without their boundary tests.
+            let (x, wx) = periodic_axis(r[0] / a - 0.5, nx);
+            let (y, wy) = periodic_axis(r[1] / a - 0.5, ny);
+            let (z, wz) = periodic_axis(r[2] / a - 0.5, nz);
+            for c in 0..8 {
+                sp.weights[c] = wx[c & 1] * wy[(c >> 1) & 1] * wz[c >> 2];
+            }
+            for c in 0..4 {
+                sp.xy[c] = y[c >> 1] * nx + x[c & 1];
+            }
+            sp.z = z;
+            sp.boundary_weight = 0.0;
+            sp.boundary_velocity = [0.0; 3];
+            return;
+        }
         let ax = axes(self.block, self.walls, [r[0] / a, r[1] / a, r[2] / a]);
-        let nx = self.block.shape[0];
         if self.walls.solid.is_empty() && ax.iter().all(|x| x.wall == [None, None]) {
             // Eight fluid corners: what `stencil_of_axes` computes, without its boundary tests.
             for c in 0..8 {
@@ -136,7 +162,11 @@ impl Ctx<'_> {
         let u: [f64; 3] = std::array::from_fn(|k| u[k] + sp.boundary_velocity[k]);
         let g = self.p.friction.map_or(self.friction, |f| f[i]);
         let xi = if self.kt > 0.0 {
-            let amp = (2.0 * self.kt * g / self.dt).sqrt();
+            let amp = if self.p.friction.is_some() {
+                noise_amplitude(self.kt, g, self.dt)
+            } else {
+                self.amplitude
+            };
             z.map(|z| amp * z)
         } else {
             [0.0; 3]
@@ -533,6 +563,8 @@ mod tests {
                 seed: 0,
                 md_step: 0,
                 kernel: KernelVariant::Portable,
+                periodic: (0..3).all(|a| !walls.walled(a)) && walls.solid.is_empty(),
+                amplitude: 0.0,
             };
             for (i, r) in pos.iter().enumerate() {
                 let mut sp = Spread::default();
@@ -604,6 +636,8 @@ mod tests {
                     seed: 0xDEAD_BEEF_0123,
                     md_step: (1 << 32) + 7,
                     kernel: KernelVariant::Portable,
+                    periodic: true,
+                    amplitude: 1.0,
                 };
                 for (i0, len) in [(0, CHUNK), (CHUNK, CHUNK), (2 * CHUNK, 13), (5, 3)] {
                     let mut got = vec![vec![[0.0; 3]; len]];

@@ -468,6 +468,8 @@ impl Coupling {
             seed: self.params.seed,
             md_step: self.md_step,
             kernel: fl.kernel(),
+            periodic: (0..3).all(|a| !fl.walls().walled(a)) && fl.walls().solid.is_empty(),
+            amplitude: kernel::noise_amplitude(self.kt, self.params.friction, self.params.dt),
         }
     }
 

@@ -3,14 +3,15 @@
 //! Particles are independent until the deposit: their stencils, interpolated velocities, noise
 //! and forces are computed in parallel, in chunks of [`CHUNK`], by one source compiled for the
 //! fluid's kernel variant (with AVX2/FMA the noise's fused multiply-adds and the floors are
-//! single instructions instead of libm calls; same IEEE operations, so the same bits).
+//! single instructions instead of libm calls; same IEEE operations, so the same bits). The
+//! noise is drawn [`LANES`] particles at a time ([`rng::three_lanes`], bitwise [`rng::three`]).
 //!
 //! The deposit is independent of the particle order and the thread count, bitwise: every node
 //! receives its contributions in increasing particle id (the order of the particles passed,
 //! for the default ids = index), each particle's in corner order. The coupled particles are
-//! bucketed by the z-plane of their lower stencil corners, each bucket in id order; node plane
-//! k is then written by one task, which merges, by id, bucket k (lower corners) with bucket
-//! k − 1 (upper corners), the only particles whose stencils reach it.
+//! listed, per z-plane of the nodes, in id order: each segment of the particles in id order
+//! lists its own by counting sort (in parallel), and plane k's list is the concatenation of
+//! the segments' lists for k. Node plane k is then written by one task.
 
 use rayon::prelude::*;
 

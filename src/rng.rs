@@ -4,7 +4,7 @@
 //! A random block is a pure function of (key, counter): there is no state to store, to split
 //! between threads or to write into checkpoints. fluctlb keys every draw by
 //!
-//! * key     = the user's 64-bit `seed` (a *key*, not a counter offset: physics.md §5 names
+//! * key     = the user's 64-bit `seed` (a *key*, not a counter offset: docs/physics.md §5 names
 //!   ESPResSo's offset seeding, which correlated "independent" runs, as the trap to avoid);
 //! * counter = (step, global index, sub-block, stream): `step` is the LB step for the fluid and
 //!   the MD step for particles, the index is the global node index or particle id, the
@@ -83,7 +83,7 @@ pub fn open01(u: u32) -> f64 {
 
 /// A u32 mapped to zero-mean, unit-variance uniform noise: √12 · (U − ½) with U in (0, 1).
 /// The map is exactly antisymmetric under u → 2³²−1−u, so the mean is zero to the last bit
-/// (physics.md §5: ESPResSo once drew from (0, 1] and created spurious flows).
+/// (docs/physics.md §5: ESPResSo once drew from (0, 1] and created spurious flows).
 #[inline(always)]
 pub fn uniform_unit(u: u32) -> f64 {
     const SQRT12: f64 = 3.464_101_615_137_754_6;

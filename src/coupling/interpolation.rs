@@ -1,6 +1,6 @@
 //! Trilinear interpolation of the fluid velocity at a particle and its adjoint, the spreading
-//! of a force onto the same eight nodes with the same weights (AD99; seed eqs. 8–13;
-//! physics.md §7). Using one set of weights for both is what makes the coupling conserve
+//! of a force onto the same eight nodes with the same weights (AD99; D09 eqs. 8–13;
+//! docs/physics.md §7). Using one set of weights for both is what makes the coupling conserve
 //! momentum and satisfy the fluctuation–dissipation theorem.
 //!
 //! Next to a boundary the stencil stays linear and adjoint (docs/physics.md, "Coupling next to

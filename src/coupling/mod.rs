@@ -1,5 +1,5 @@
 //! Point particles coupled to the fluid by friction and noise (Ahlrichs & Dünweg 1999; seed
-//! eqs. 8–13; physics.md §7).
+//! eqs. 8–13; docs/physics.md §7).
 //!
 //! F_i = −Γ_i (v_i − u(r_i)) + ξ_i, ⟨ξ_iα ξ_jβ⟩ = 2 k_BT Γ_i δ_ij δ_αβ / Δt, with u(r) the
 //! trilinear interpolation of the node velocities, and −F_i Δt spread back onto the same eight
@@ -476,7 +476,7 @@ impl Coupling {
     /// The fluid velocity u(r) (MD units) that a particle at each of `positions` sees in this
     /// MD step, the u of F = −Γ(v − u(r)) + ξ: the interpolated node velocities
     /// (j + (f_body + f_last)/2)/ρ, with the wall velocity next to walls. It differs from
-    /// [`Fluid::velocity_field`] (which uses the coming step's force, physics.md §4).
+    /// [`Fluid::velocity_field`] (which uses the coming step's force, docs/physics.md §4).
     pub fn fluid_velocity(
         &self,
         fluid: &mut Fluid,

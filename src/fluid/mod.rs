@@ -614,7 +614,7 @@ impl Fluid {
 
     /// Set every fluid node to the equilibrium of density ρ(x) and hydrodynamic velocity u(x)
     /// (MD units), given per node by `field(x, y, z) -> (density, velocity)`. The stored
-    /// momentum is ρu − f/2, so that the reported velocity (j + f/2)/ρ is u (physics.md §4).
+    /// momentum is ρu − f/2, so that the reported velocity (j + f/2)/ρ is u (docs/physics.md §4).
     pub fn set_equilibrium<F>(&mut self, field: F) -> Result<()>
     where
         F: Fn(usize, usize, usize) -> (f64, [f64; 3]),
@@ -672,7 +672,7 @@ impl Fluid {
     }
 
     /// Total momentum (MD units) queued for the next step by [`Fluid::add_node_force`]; half of
-    /// it is already counted in [`Fluid::total_momentum`] (physics.md §4).
+    /// it is already counted in [`Fluid::total_momentum`] (docs/physics.md §4).
     pub fn pending_momentum(&self) -> [f64; 3] {
         let mut p = [0.0; 3];
         if let Some(ff) = &self.force_field {

@@ -1,4 +1,4 @@
-//! The node velocities the particle coupling interpolates (coupling/mod.rs, physics.md §7):
+//! The node velocities the particle coupling interpolates (coupling/mod.rs, docs/physics.md §7):
 //! u = (j + (f_body + f_last)/2)/ρ of the pulled populations, once per LB step.
 //!
 //! The full pass reads every population once, row by row like the step (rows away from walls

@@ -422,8 +422,11 @@ fn chain_system(n: usize, mass: f64) -> fluctlb::System {
     s
 }
 
-/// Positions, velocities, populations and counters, for bitwise comparison.
-fn snapshot(s: &fluctlb::System) -> (Vec<[f64; 3]>, Vec<[f64; 3]>, Vec<[f64; 19]>, u64) {
+/// Positions, velocities, populations and the step count.
+type Snapshot = (Vec<[f64; 3]>, Vec<[f64; 3]>, Vec<[f64; 19]>, u64);
+
+/// A [`Snapshot`] of `s`, for bitwise comparison.
+fn snapshot(s: &fluctlb::System) -> Snapshot {
     let f = s.fluid().unwrap();
     let pops = (0..8)
         .flat_map(|x| (0..6).flat_map(move |y| (0..6).map(move |z| (x, y, z))))

@@ -228,7 +228,7 @@ int32_t fluctlb_solvent_node_load(struct FluctlbSolvent *h,
 
 // Fluid statistics: `thermal_kt`, the fluid temperature from the ghost modes (energy, MD
 // units): k_BT = c_s² Σ_k ⟨δm_k²⟩ / (ρ Σ_k b_k) over the nine ghost modes k = 10..18, whose
-// equilibrium variance is μρb_k (physics.md §8) and which a smooth flow does not excite, so a
+// equilibrium variance is μρb_k (docs/physics.md §8) and which a smooth flow does not excite, so a
 // mean or laminar flow does not count as heat (the kinetic ⟨ρu²⟩/3 of
 // [`fluctlb_solvent_observables`] does count it); `mass`, the total fluid mass Σρa³. Either
 // may be NULL.

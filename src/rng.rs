@@ -252,7 +252,7 @@ pub fn three(kind: NoiseKind, seed: u64, stream: Stream, step: u64, index: u64) 
 }
 
 /// [`three`] for `L` arbitrary indices at once: `out[k][l]` is number k of `index[l]`, bitwise
-/// (the lane maps of [`sixteen_x8_lanes`]; LLVM vectorises the lanes with the width of the
+/// (the lane maps of `sixteen_x8_lanes`; LLVM vectorises the lanes with the width of the
 /// enclosing kernel variant). Each index must be below 2^40.
 #[inline(always)]
 pub fn three_lanes<const L: usize>(

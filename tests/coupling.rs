@@ -442,31 +442,11 @@ fn sparse_node_velocities_equal_the_full_pass() {
 #[test]
 fn fused_node_velocities_equal_the_separate_pass() {
     use fluctlb::fluid::simd::KernelVariant;
-    use fluctlb::{Face, Precision};
+    use fluctlb::Precision;
     let shape = [12, 10, 14];
     let [nx, ny, nz] = shape;
     let make = |precision: Precision, threads: usize, k: KernelVariant| {
-        let mut f = Fluid::new(FluidParams {
-            shape,
-            kt: 1e-4,
-            seed: 5,
-            force_density: [1e-6, 0.0, 0.0],
-            precision,
-            ..Default::default()
-        })
-        .unwrap();
-        f.set_kernel(k).unwrap();
-        f.set_threads(threads).unwrap();
-        f.add_wall(Face::ZLo, [0.0; 3]).unwrap();
-        f.add_wall(Face::ZHi, [0.01, 0.0, 0.0]).unwrap();
-        let mask = (0..nx * ny * nz)
-            .map(|k| {
-                let (x, y, z) = (k % nx, (k / nx) % ny, k / (nx * ny));
-                (x as f64 - 5.5).powi(2) + (y as f64 - 4.5).powi(2) + (z as f64 - 7.0).powi(2) < 4.0
-            })
-            .collect();
-        f.set_solid(mask).unwrap();
-        f
+        walled_fluid(precision, 5, threads, k)
     };
     // The per-node forces of step s (every plane, so that f_last matters everywhere).
     let push = |f: &mut Fluid, s: usize| {
@@ -512,6 +492,40 @@ fn fused_node_velocities_equal_the_separate_pass() {
     }
 }
 
+/// A thermal 12×10×14 fluid with a body force, a wall at rest at z = 0, a moving wall at the
+/// top and a solid sphere (radius 2 about (5.5, 4.5, 7)), on `threads` threads with kernel `k`.
+fn walled_fluid(
+    precision: fluctlb::Precision,
+    seed: u64,
+    threads: usize,
+    k: fluctlb::fluid::simd::KernelVariant,
+) -> Fluid {
+    use fluctlb::Face;
+    let shape = [12, 10, 14];
+    let [nx, ny, nz] = shape;
+    let mut f = Fluid::new(FluidParams {
+        shape,
+        kt: 1e-4,
+        seed,
+        force_density: [1e-6, 0.0, 0.0],
+        precision,
+        ..Default::default()
+    })
+    .unwrap();
+    f.set_kernel(k).unwrap();
+    f.set_threads(threads).unwrap();
+    f.add_wall(Face::ZLo, [0.0; 3]).unwrap();
+    f.add_wall(Face::ZHi, [0.01, 0.0, 0.0]).unwrap();
+    let mask = (0..nx * ny * nz)
+        .map(|k| {
+            let (x, y, z) = (k % nx, (k / nx) % ny, k / (nx * ny));
+            (x as f64 - 5.5).powi(2) + (y as f64 - 4.5).powi(2) + (z as f64 - 7.0).powi(2) < 4.0
+        })
+        .collect();
+    f.set_solid(mask).unwrap();
+    f
+}
+
 /// The deposit of −FΔt does not depend on the order of the particles nor on the thread count,
 /// bitwise: the same forces (matched by id), the same queued force field, the same momentum
 /// handed to the walls and, after the LB step, the same populations — dense and sparse node
@@ -519,31 +533,10 @@ fn fused_node_velocities_equal_the_separate_pass() {
 #[test]
 fn deposit_is_bitwise_independent_of_particle_order_threads_and_variant() {
     use fluctlb::fluid::simd::KernelVariant;
-    use fluctlb::Face;
     let shape = [12, 10, 14];
     let [nx, ny, nz] = shape;
     let make = |threads: usize, k: KernelVariant| {
-        let mut f = Fluid::new(FluidParams {
-            shape,
-            kt: 1e-4,
-            seed: 21,
-            force_density: [1e-6, 0.0, 0.0],
-            ..Default::default()
-        })
-        .unwrap();
-        f.set_kernel(k).unwrap();
-        f.set_threads(threads).unwrap();
-        f.add_wall(Face::ZLo, [0.0; 3]).unwrap();
-        f.add_wall(Face::ZHi, [0.01, 0.0, 0.0]).unwrap();
-        let mask = (0..nx * ny * nz)
-            .map(|k| {
-                let (x, y, z) = (k % nx, (k / nx) % ny, k / (nx * ny));
-                let d2 =
-                    (x as f64 - 5.5).powi(2) + (y as f64 - 4.5).powi(2) + (z as f64 - 7.0).powi(2);
-                d2 < 4.0
-            })
-            .collect();
-        f.set_solid(mask).unwrap();
+        let mut f = walled_fluid(fluctlb::Precision::F64, 21, threads, k);
         f.run(2).unwrap();
         f
     };

@@ -523,6 +523,39 @@ pub(super) fn deposit(
 mod tests {
     use super::*;
 
+    /// A context in lattice units (a = τ = Δt = 1, Γ = 1), athermal, portable kernel.
+    fn lattice_ctx<'a>(
+        block: &'a Block,
+        walls: &'a Walls,
+        positions: &'a [[f64; 3]],
+        velocities: &'a [[f64; 3]],
+        ids: Option<&'a [u64]>,
+    ) -> Ctx<'a> {
+        Ctx {
+            block,
+            walls,
+            p: Particles {
+                positions,
+                velocities,
+                ids,
+                friction: None,
+                coupled: None,
+            },
+            agrid: 1.0,
+            u_scale: 1.0,
+            p_scale: 1.0,
+            dt: 1.0,
+            kt: 0.0,
+            friction: 1.0,
+            noise: NoiseKind::Gaussian,
+            seed: 0,
+            md_step: 0,
+            kernel: KernelVariant::Portable,
+            periodic: true,
+            amplitude: 0.0,
+        }
+    }
+
     /// The stencil of a particle as `Coupling::forces` stores it equals `stencil`'s, bitwise,
     /// with and without walls and solids (the fast path for all-fluid corners included).
     #[test]
@@ -545,27 +578,8 @@ mod tests {
         let vel = vec![[0.0; 3]; n];
         for walls in [Walls::default(), walled, solid] {
             let ctx = Ctx {
-                block: &block,
-                walls: &walls,
-                p: Particles {
-                    positions: &pos,
-                    velocities: &vel,
-                    ids: None,
-                    friction: None,
-                    coupled: None,
-                },
-                agrid: 1.0,
-                u_scale: 1.0,
-                p_scale: 1.0,
-                dt: 1.0,
-                kt: 0.0,
-                friction: 1.0,
-                noise: NoiseKind::Gaussian,
-                seed: 0,
-                md_step: 0,
-                kernel: KernelVariant::Portable,
                 periodic: (0..3).all(|a| !walls.walled(a)) && walls.solid.is_empty(),
-                amplitude: 0.0,
+                ..lattice_ctx(&block, &walls, &pos, &vel, None)
             };
             for (i, r) in pos.iter().enumerate() {
                 let mut sp = Spread::default();
@@ -618,27 +632,12 @@ mod tests {
         for kind in [NoiseKind::Gaussian, NoiseKind::Uniform] {
             for ids in [None, Some(&ids[..])] {
                 let ctx = Ctx {
-                    block: &block,
-                    walls: &walls,
-                    p: Particles {
-                        positions: &pos,
-                        velocities: &pos,
-                        ids,
-                        friction: None,
-                        coupled: None,
-                    },
-                    agrid: 1.0,
-                    u_scale: 1.0,
-                    p_scale: 1.0,
-                    dt: 1.0,
                     kt: 1.0,
-                    friction: 1.0,
                     noise: kind,
                     seed: 0xDEAD_BEEF_0123,
                     md_step: (1 << 32) + 7,
-                    kernel: KernelVariant::Portable,
-                    periodic: true,
                     amplitude: 1.0,
+                    ..lattice_ctx(&block, &walls, &pos, &pos, ids)
                 };
                 for (i0, len) in [(0, CHUNK), (CHUNK, CHUNK), (2 * CHUNK, 13), (5, 3)] {
                     let mut got = vec![vec![[0.0; 3]; len]];

@@ -88,6 +88,30 @@ pub fn shear_wave_decay_viscosity(params: FluidParams, mode: usize) -> crate::Re
     Ok(viscosity_from_decay(&t, &a, k))
 }
 
+/// Steady Poiseuille flow driven by the body force of `params` along x between the halfway
+/// bounce-back wall at z = 0 (≡ z = H = nz a in the periodic box) and itself: started from the
+/// exact profile u(z) = f z (H − z)/(2η) and run 40 e-folds of the slowest mode (ν π² t / H²).
+/// Returns the measured u_x at the node heights z = (k + ½) a, k = 0..nz, and the exact one
+/// there (MD units; the velocity at x = y = 0).
+pub fn poiseuille_profile(params: FluidParams) -> crate::Result<(Vec<f64>, Vec<f64>)> {
+    let (f, eta, a) = (params.force_density[0], params.viscosity, params.agrid);
+    let mut fl = Fluid::new(params)?;
+    fl.add_wall(crate::fluid::boundaries::Face::ZLo, [0.0; 3])?;
+    let nz = fl.shape()[2];
+    let h = nz as f64 * a;
+    let exact = |z: f64| f * z * (h - z) / (2.0 * eta);
+    let rho = fl.params().density;
+    fl.set_equilibrium(|_, _, z| (rho, [exact((z as f64 + 0.5) * a), 0.0, 0.0]))?;
+    let nu = fl.lattice().nu;
+    let steps = (40.0 * (nz * nz) as f64 / (nu * std::f64::consts::PI.powi(2))) as u64;
+    fl.run(steps)?;
+    let v = fl.velocity_field();
+    // Layout (nx, ny, nz, 3): node (0, 0, z) is at 3z.
+    let u = (0..nz).map(|z| v[3 * z]).collect();
+    let want = (0..nz).map(|z| exact((z as f64 + 0.5) * a)).collect();
+    Ok((u, want))
+}
+
 /// Hasimoto's leading finite-size coefficient for a simple cubic array (D09 eq. 53).
 pub const HASIMOTO: f64 = 2.837297;
 

@@ -110,7 +110,7 @@ fn poiseuille_profile() {
     let (h, f, rho) = (16usize, 1e-6, 1.3);
     for ghosts in [GhostModes::Trt, GhostModes::Zero] {
         for nu in [1.0 / 6.0, 0.1] {
-            let mut fl = Fluid::new(FluidParams {
+            let (u, exact) = analysis::poiseuille_profile(FluidParams {
                 shape: [8, 2, h],
                 density: rho,
                 viscosity: nu * rho,
@@ -119,17 +119,8 @@ fn poiseuille_profile() {
                 ..Default::default()
             })
             .unwrap();
-            fl.add_wall(Face::ZLo, [0.0; 3]).unwrap();
-            let exact = |z: f64| f * z * (h as f64 - z) / (2.0 * rho * nu);
-            fl.set_equilibrium(|_, _, z| (rho, [exact(z as f64 + 0.5), 0.0, 0.0]))
-                .unwrap();
-            // Slowest mode decays like exp(−ν π² t / H²): 40 e-folds.
-            let steps = (40.0 * (h * h) as f64 / (nu * std::f64::consts::PI.powi(2))) as u64;
-            fl.run(steps).unwrap();
-            let v = fl.velocity_field();
-            let u: Vec<f64> = (0..h).map(|z| v[3 * z]).collect();
-            let umax = exact(h as f64 / 2.0);
-            let err: Vec<f64> = (0..h).map(|z| u[z] - exact(z as f64 + 0.5)).collect();
+            let umax = f * (h * h) as f64 / (8.0 * rho * nu);
+            let err: Vec<f64> = (0..h).map(|z| u[z] - exact[z]).collect();
             let max_err = err.iter().fold(0.0f64, |m, e| m.max(e.abs())) / umax;
             // The deviation of a parabola from a parabola of the same curvature is constant.
             let spread = err.iter().fold(f64::MIN, |m, &e| m.max(e))

@@ -6,7 +6,6 @@
 mod common;
 
 use fluctlb::analysis::{self, block_mean_stderr};
-use fluctlb::fluid::boundaries::Face;
 use fluctlb::fluid::simd::KernelVariant;
 use fluctlb::io::state;
 use fluctlb::lattice::d3q19::{Q, W};
@@ -179,7 +178,7 @@ fn f32_shear_wave_viscosity() {
 #[test]
 fn f32_poiseuille_profile() {
     let (h, f, rho, nu) = (16usize, 1e-6, 1.3, 1.0 / 6.0);
-    let mut fl = Fluid::new(FluidParams {
+    let (u, exact) = analysis::poiseuille_profile(FluidParams {
         shape: [8, 2, h],
         density: rho,
         viscosity: nu * rho,
@@ -189,16 +188,11 @@ fn f32_poiseuille_profile() {
         ..Default::default()
     })
     .unwrap();
-    fl.add_wall(Face::ZLo, [0.0; 3]).unwrap();
-    let exact = |z: f64| f * z * (h as f64 - z) / (2.0 * rho * nu);
-    fl.set_equilibrium(|_, _, z| (rho, [exact(z as f64 + 0.5), 0.0, 0.0]))
-        .unwrap();
-    let steps = (40.0 * (h * h) as f64 / (nu * std::f64::consts::PI.powi(2))) as u64;
-    fl.run(steps).unwrap();
-    let v = fl.velocity_field();
-    let umax = exact(h as f64 / 2.0);
-    let max_err = (0..h)
-        .map(|z| (v[3 * z] - exact(z as f64 + 0.5)).abs())
+    let umax = f * (h * h) as f64 / (8.0 * rho * nu);
+    let max_err = u
+        .iter()
+        .zip(&exact)
+        .map(|(u, e)| (u - e).abs())
         .fold(0.0f64, f64::max)
         / umax;
     println!("f32 Poiseuille TRT: max |u - u_exact|/u_max = {max_err:.3e}");

@@ -41,6 +41,7 @@
 pub mod analysis;
 pub mod bench;
 pub mod capi;
+pub mod comm;
 pub mod coupling;
 pub mod error;
 pub mod fluid;

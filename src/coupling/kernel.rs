@@ -15,7 +15,8 @@
 
 use rayon::prelude::*;
 
-use super::interpolation::{axes, periodic_axis, stencil_of_axes};
+use super::interpolation::{axes, periodic_axis, stencil_of_axes, Stencil};
+use super::split::SplitMap;
 use super::Particles;
 use crate::fluid::boundaries::Walls;
 use crate::fluid::simd::KernelVariant;
@@ -46,6 +47,26 @@ pub(super) struct Spread {
 }
 
 impl Spread {
+    /// The stencil `st` of a block whose rows hold `nx` nodes.
+    #[inline(always)]
+    pub(super) fn set(&mut self, st: &Stencil, nx: usize) {
+        self.xy = std::array::from_fn(|c| st.coords[c][1] * nx + st.coords[c][0]);
+        self.z = [st.coords[0][2], st.coords[4][2]];
+        self.weights = st.weights;
+        self.boundary_weight = st.boundary_weight;
+        self.boundary_velocity = st.boundary_velocity;
+    }
+
+    /// Add the boundary corners' share of −FΔt to `to_walls`.
+    #[inline]
+    pub(super) fn add_boundary_share(&self, to_walls: &mut [f64; 3]) {
+        if self.coupled && self.boundary_weight != 0.0 {
+            for (t, m) in to_walls.iter_mut().zip(self.m) {
+                *t += self.boundary_weight * m;
+            }
+        }
+    }
+
     /// Local linear index of corner c.
     #[inline(always)]
     fn node(&self, c: usize, plane: usize) -> usize {
@@ -74,6 +95,9 @@ pub(super) struct Ctx<'a> {
     pub periodic: bool,
     /// [`noise_amplitude`] of `friction`.
     pub amplitude: f64,
+    /// Of a split fluid: `block` and `walls` are its block and ghost layer, the stencils those
+    /// of the undivided lattice ([`SplitMap`]).
+    pub split: Option<&'a SplitMap>,
 }
 
 /// √(2 k_BT Γ/Δt), the amplitude of the noise ξ.
@@ -97,6 +121,10 @@ impl Ctx<'_> {
         }
         let (r, a) = (self.p.positions[i], self.agrid);
         let [nx, ny, nz] = self.block.shape;
+        if let Some(m) = self.split {
+            m.stencil(self.walls, [r[0] / a, r[1] / a, r[2] / a], sp);
+            return;
+        }
         if self.periodic {
             // No walls, no solids: `axes` and `stencil_of_axes` without their boundary tests.
             let (x, wx) = periodic_axis(r[0] / a - 0.5, nx);
@@ -127,12 +155,7 @@ impl Ctx<'_> {
             sp.boundary_weight = 0.0;
             sp.boundary_velocity = [0.0; 3];
         } else {
-            let st = stencil_of_axes(self.block, self.walls, &ax);
-            sp.xy = std::array::from_fn(|c| st.coords[c][1] * nx + st.coords[c][0]);
-            sp.z = [st.coords[0][2], st.coords[4][2]];
-            sp.weights = st.weights;
-            sp.boundary_weight = st.boundary_weight;
-            sp.boundary_velocity = st.boundary_velocity;
+            sp.set(&stencil_of_axes(self.block, self.walls, &ax), nx);
         }
     }
 
@@ -504,13 +527,7 @@ pub(super) fn deposit(
         });
     let mut to_walls = [0.0; 3];
     if any_walls {
-        let mut wall_share = |s: &Spread| {
-            if s.coupled && s.boundary_weight != 0.0 {
-                for (t, m) in to_walls.iter_mut().zip(s.m) {
-                    *t += s.boundary_weight * m;
-                }
-            }
-        };
+        let mut wall_share = |s: &Spread| s.add_boundary_share(&mut to_walls);
         match by_id {
             Some(order) => order.iter().for_each(|&i| wall_share(&spread[i])),
             None => spread.iter().for_each(wall_share),
@@ -553,6 +570,7 @@ mod tests {
             kernel: KernelVariant::Portable,
             periodic: true,
             amplitude: 0.0,
+            split: None,
         }
     }
 
@@ -637,6 +655,7 @@ mod tests {
                     seed: 0xDEAD_BEEF_0123,
                     md_step: (1 << 32) + 7,
                     amplitude: 1.0,
+                    split: None,
                     ..lattice_ctx(&block, &walls, &pos, &pos, ids)
                 };
                 for (i0, len) in [(0, CHUNK), (CHUNK, CHUNK), (2 * CHUNK, 13), (5, 3)] {

@@ -27,11 +27,13 @@ pub mod effective;
 pub mod host;
 pub mod interpolation;
 mod kernel;
+mod split;
 
 use std::sync::Mutex;
 
 use rayon::prelude::*;
 
+use crate::comm;
 use crate::error::{Error, Result};
 use crate::fluid::Fluid;
 use crate::lattice::MAX_NODES;
@@ -228,6 +230,19 @@ fn scan_ok(
     ok
 }
 
+/// Refuse `what` on a fluid split over subdomains (it needs the whole lattice).
+fn not_split(fluid: &Fluid, what: &str) -> Result<()> {
+    let sub = fluid.subdomain();
+    if sub.is_split() {
+        return Err(Error::param(
+            what,
+            format!("a fluid split into {:?} subdomains", sub.parts),
+            "is not supported yet: use an undivided fluid",
+        ));
+    }
+    Ok(())
+}
+
 /// Particle ids key the noise: two equal ids would get the same noise. Checked when the ids
 /// differ from the last ones checked (a comparison per call otherwise), which also orders them
 /// for the deposit (`sc.by_id`).
@@ -344,6 +359,23 @@ impl Coupling {
         if let Some(c) = p.coupled {
             len_ok("coupled", c.len())?;
         }
+        let mut guard = self.scratch.lock().unwrap_or_else(|e| e.into_inner());
+        let sc = &mut *guard;
+        if fluid.subdomain().is_split() {
+            // Every rank fails if one does (no rank waits for a failed one).
+            let checked = self
+                .validate(fluid, p, sc)
+                .and_then(|()| split::ids_given(&p));
+            comm::agree(fluid.comm(), checked)?;
+            return self.forces_split(fluid, p, out, sc);
+        }
+        self.validate(fluid, p, sc)?;
+        self.forces_whole(fluid, p, out, sc)
+    }
+
+    /// The checks of [`Coupling::forces`] that need no other rank, in their order.
+    fn validate(&self, fluid: &Fluid, p: Particles, sc: &mut Scratch) -> Result<()> {
+        let n = p.positions.len();
         // Validate everything before touching the fluid: an error leaves no half-spread force.
         // One parallel scan finds the first bad particle and whether any lies beyond a wall;
         // the errors are then those of the checks in this order.
@@ -356,7 +388,7 @@ impl Coupling {
                 || p.friction.is_some_and(|g| !g_ok(g[i]))
         };
         let walls = fluid.walls();
-        let shape = fluid.shape();
+        let shape = fluid.block().global;
         let walled: [Option<f64>; 3] =
             std::array::from_fn(|a| walls.walled(a).then(|| shape[a] as f64 * self.agrid));
         let (first_bad, beyond_walls) = fluid.in_pool(|| {
@@ -406,11 +438,22 @@ impl Coupling {
         if beyond_walls {
             self.check_inside_walls(fluid, p.positions)?;
         }
-        let mut guard = self.scratch.lock().unwrap_or_else(|e| e.into_inner());
-        let sc = &mut *guard;
         if let Some(ids) = p.ids {
             check_unique_ids(sc, ids)?;
         }
+        Ok(())
+    }
+
+    /// [`Coupling::forces`] on an undivided fluid, once the particles are checked.
+    fn forces_whole(
+        &self,
+        fluid: &mut Fluid,
+        p: Particles,
+        out: &mut [[f64; 3]],
+        sc: &mut Scratch,
+    ) -> Result<()> {
+        let n = p.positions.len();
+        let shape = fluid.shape();
         sc.spread.resize(n, Spread::default());
         sc.planes.resize(n, [0; 2]);
         // Stencils, interpolation, noise and forces (order independent, so in parallel), from
@@ -470,6 +513,7 @@ impl Coupling {
             kernel: fl.kernel(),
             periodic: (0..3).all(|a| !fl.walls().walled(a)) && fl.walls().solid.is_empty(),
             amplitude: kernel::noise_amplitude(self.kt, self.params.friction, self.params.dt),
+            split: None,
         }
     }
 
@@ -482,6 +526,7 @@ impl Coupling {
         fluid: &mut Fluid,
         positions: &[[f64; 3]],
     ) -> Result<Vec<[f64; 3]>> {
+        not_split(fluid, "fluid_velocity")?;
         self.check_positions(fluid, positions)?;
         let block = fluid.block().clone();
         let a = self.agrid;
@@ -514,7 +559,7 @@ impl Coupling {
     /// On an axis with walls, particles must lie between them (0 ≤ r ≤ L).
     fn check_inside_walls(&self, fluid: &Fluid, positions: &[[f64; 3]]) -> Result<()> {
         let walls = fluid.walls();
-        let shape = fluid.shape();
+        let shape = fluid.block().global;
         for a in (0..3).filter(|&a| walls.walled(a)) {
             let l = shape[a] as f64 * self.agrid;
             if let Some(i) = positions.iter().position(|r| !(0.0..=l).contains(&r[a])) {
@@ -562,6 +607,7 @@ impl Coupling {
                 ));
             }
         }
+        not_split(fluid, "node_load")?;
         self.check_positions(fluid, positions)?;
         let block = fluid.block();
         let a = self.agrid;

@@ -8,7 +8,7 @@
 
 use crate::error::{Error, Result};
 use crate::lattice::d3q19::{C, CS2, Q, W};
-use crate::lattice::Block;
+use crate::lattice::subdomain::Subdomain;
 
 /// A box face.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -67,8 +67,9 @@ pub struct Link {
 /// Where the pre-collision population n_i(x) comes from.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Source {
-    /// Streamed from this (local linear) node.
-    Node(usize),
+    /// Streamed from this local node, which lies one node outside the block (a ghost) where
+    /// the source is another subdomain's.
+    Node([isize; 3]),
     /// Bounced back at a wall: the node's own opposite population plus `delta`.
     Bounce(f64),
 }
@@ -80,6 +81,9 @@ pub struct Walls {
     pub faces: [Option<[f64; 3]>; 6],
     /// Solid flag per local node (empty = no solid nodes).
     pub solid: Vec<bool>,
+    /// Solid flags of the block and its ghost layer, (nx + 2h_x)(ny + 2h_y)(nz + 2h_z) nodes x
+    /// fastest, where the lattice is split (empty otherwise, or with no solid nodes anywhere).
+    pub ghost_solid: Vec<bool>,
 }
 
 impl Walls {
@@ -97,29 +101,50 @@ impl Walls {
         !self.solid.is_empty() && self.solid[node]
     }
 
-    /// Source of n_i at local node (x, y, z) of `block`, for a wall density `rho`.
-    pub fn source(&self, block: &Block, xyz: [usize; 3], i: usize, rho: f64) -> Source {
-        let mut s = [0usize; 3];
+    /// Whether local node `p` of `sub` (one outside the block on split axes: a ghost) is solid.
+    pub fn is_solid_at(&self, sub: &Subdomain, p: [isize; 3]) -> bool {
+        let n = sub.block.shape;
+        if !sub.is_split() {
+            return self.is_solid(sub.block.node(p[0] as usize, p[1] as usize, p[2] as usize));
+        }
+        if self.ghost_solid.is_empty() {
+            return false;
+        }
+        let h: [isize; 3] = std::array::from_fn(|a| isize::from(sub.split(a)));
+        let e: [isize; 3] = std::array::from_fn(|a| n[a] as isize + 2 * h[a]);
+        self.ghost_solid[((p[0] + h[0]) + e[0] * ((p[1] + h[1]) + e[1] * (p[2] + h[2]))) as usize]
+    }
+
+    /// Source of n_i at local node (x, y, z) of `sub`, for a wall density `rho`. Walls lie on
+    /// the faces of the global box.
+    pub fn source(&self, sub: &Subdomain, xyz: [usize; 3], i: usize, rho: f64) -> Source {
+        let b = &sub.block;
+        let mut s = [0isize; 3];
         for a in 0..3 {
             let c = C[i][a];
             let p = xyz[a] as i64 - c as i64;
-            if c != 0 && self.walled(a) && (p < 0 || p >= block.shape[a] as i64) {
+            let g = b.offset[a] as i64 + p;
+            if c != 0 && self.walled(a) && (g < 0 || g >= b.global[a] as i64) {
                 // Crossing face `hi` when the source lies beyond the upper face.
-                let uw = self.face_velocity(a, p >= block.shape[a] as i64);
+                let uw = self.face_velocity(a, g >= b.global[a] as i64);
                 return Source::Bounce(moving_wall_delta(i, uw, rho));
             }
-            s[a] = p.rem_euclid(block.shape[a] as i64) as usize;
+            s[a] = if sub.split(a) {
+                p as isize
+            } else {
+                p.rem_euclid(b.shape[a] as i64) as isize
+            };
         }
-        let src = block.node(s[0], s[1], s[2]);
-        if self.is_solid(src) {
+        if self.is_solid_at(sub, s) {
             Source::Bounce(0.0)
         } else {
-            Source::Node(src)
+            Source::Node(s)
         }
     }
 
     /// Bounced links of every fluid row, and the solid nodes of every row, in CSR form.
-    pub fn build_links(&self, block: &Block, rho: f64) -> LinkTable {
+    pub fn build_links(&self, sub: &Subdomain, rho: f64) -> LinkTable {
+        let block = &sub.block;
         let [nx, ny, nz] = block.shape;
         let mut t = LinkTable {
             links: Vec::new(),
@@ -137,7 +162,7 @@ impl Walls {
                         continue;
                     }
                     for i in 1..Q {
-                        if let Source::Bounce(delta) = self.source(block, [x, y, z], i, rho) {
+                        if let Source::Bounce(delta) = self.source(sub, [x, y, z], i, rho) {
                             t.links.push(Link {
                                 x: x as u32,
                                 i: i as u8,

@@ -4,7 +4,9 @@
 //! direction rows of one (y, z) side by side: index ((z·ny + y)·19 + i)·sx + XPAD + x, where a
 //! stored row of sx ≥ nx + XPAD + 1 values (whole cache lines of a cache-line-aligned grid)
 //! holds the nodes at XPAD..XPAD + nx and their periodic images in the x ghosts XPAD − 1 and
-//! XPAD + nx, refreshed as each row is written. A step writes one contiguous block per row and
+//! XPAD + nx, refreshed as each row is written. A fluid split over subdomains stores one ghost
+//! row per plane and one ghost plane on each split axis as well (y and z above count from
+//! them), and its x ghosts hold the x neighbour's values ([`halo`]). A step writes one contiguous block per row and
 //! reads nine neighbouring blocks, few enough streams for the hardware prefetchers. A step pulls
 //! n_i(x, t) = n*_i(x − c_i, t−1) row by row: rows away from walls read their sources in place
 //! (the x ghosts make every direction one plain offset load: no gathers, no wrap, no copies),
@@ -21,6 +23,7 @@
 
 pub mod boundaries;
 pub mod collision;
+mod halo;
 pub mod modes;
 pub mod observables;
 pub mod params;
@@ -30,8 +33,10 @@ mod velocities;
 
 use rayon::prelude::*;
 
+use crate::comm::{self, Serial, Transport};
 use crate::error::{Error, Result};
 use crate::lattice::d3q19::{C, CS2, OPP, Q, W};
+use crate::lattice::subdomain::Subdomain;
 use crate::lattice::{memory, Block};
 use crate::rng::{self, Stream};
 use boundaries::{Face, LinkTable, Source, Walls};
@@ -41,19 +46,32 @@ use simd::{KernelVariant, LaneVec, Lanes, Store, LANES};
 pub(crate) use state::FluidState;
 use velocities::{VelocityScratch, VelocitySource};
 
-/// A fluctuating lattice Boltzmann fluid on one block of a periodic lattice.
+/// A fluctuating lattice Boltzmann fluid on one block (subdomain) of a periodic lattice.
 pub struct Fluid {
     params: FluidParams,
     lp: LatticeParams,
     rel: Relaxation,
-    block: Block,
+    /// The block this fluid owns and its neighbours (the whole lattice unless split).
+    sub: Subdomain,
+    /// Ghost layers per axis: 1 where the lattice is split (neighbours' boundary populations,
+    /// see `halo`), 0 where the block owns the whole periodic axis (its wrap).
+    halo: [usize; 3],
+    /// Stored rows per z-plane (ny and the y ghost rows).
+    rows_s: usize,
+    /// How this subdomain talks to the others ([`Serial`] for one block).
+    comm: Box<dyn Transport>,
+    /// Whether the ghost layers hold the neighbours' current populations.
+    ghosts: halo::Ghosts,
+    /// Stored indices of ghosts written since the last exchange (returned to their owners).
+    ghost_writes: std::collections::HashSet<usize>,
     /// Post-collision populations of the last step (layout in the module docs).
     f: Grid,
     /// The other grid, written by the next step.
     f_next: Grid,
     /// Stride of one direction row: [`XPAD`] + nx + ghost, rounded up to a cache line.
     sx: usize,
-    /// Extra per-node force for the next step (lattice momentum), layout ((z·3 + α)·ny + y)·nx + x;
+    /// Extra per-node force for the next step (lattice momentum), layout ((z·3 + α)·ny + y)·nx + x
+    /// over the block and its ghost layer ([`Fluid::ff_at`]; the step reads the owned nodes);
     /// allocated on first use (particle coupling), cleared by every step.
     force_field: Option<Vec<f64>>,
     walls: Walls,
@@ -137,13 +155,6 @@ impl Grid {
         match self {
             Grid::F64(g) => g[k] = v,
             Grid::F32(g) => g[k] = v as f32,
-        }
-    }
-
-    fn len(&self) -> usize {
-        match self {
-            Grid::F64(g) => g.len(),
-            Grid::F32(g) => g.len(),
         }
     }
 }
@@ -288,7 +299,37 @@ struct Culprits {
 impl Fluid {
     /// A fluid at rest with uniform density, periodic in all directions.
     pub fn new(params: FluidParams) -> Result<Self> {
-        let block = Block::whole(params.shape)?;
+        let sub = Subdomain::whole(params.shape)?;
+        Self::new_subdomain(params, sub, Box::new(Serial))
+    }
+
+    /// The part `sub` of a fluid of global shape `params.shape` split into subdomains, one per
+    /// rank of `comm` (rank `sub.rank`). Every rank makes its own with the same parameters; from
+    /// then on the steps (and [`Fluid::set_solid`], [`Fluid::set_equilibrium`], node velocities)
+    /// are collective. The run is bitwise that of one block: the random numbers are keyed by
+    /// the global node, walls lie on the global box faces.
+    pub fn new_subdomain(
+        params: FluidParams,
+        sub: Subdomain,
+        comm: Box<dyn Transport>,
+    ) -> Result<Self> {
+        if sub.block.global != params.shape {
+            return Err(Error::param(
+                "subdomain",
+                format!("{:?}", sub.block.global),
+                format!("must be part of the fluid's shape {:?}", params.shape),
+            ));
+        }
+        let ranks: usize = sub.parts.iter().product();
+        if comm.size() != ranks || comm.rank() != sub.rank {
+            return Err(Error::param(
+                "communicator",
+                format!("rank {} of {}", comm.rank(), comm.size()),
+                format!("must be rank {} of {ranks} (the subdomains)", sub.rank),
+            ));
+        }
+        let block = sub.block.clone();
+        let halo: [usize; 3] = std::array::from_fn(|a| usize::from(sub.split(a)));
         let (lp, mut warnings) = params.to_lattice()?;
         let rel = Relaxation::new(&lp);
         let kernel = KernelVariant::from_env()?;
@@ -299,7 +340,9 @@ impl Fluid {
         // Rows of whole cache lines.
         let per_line = 64 / bytes;
         let sx = (XPAD + nx + 1).div_ceil(per_line) * per_line;
-        let len = Q * sx * ny * nz;
+        // Stored rows per plane and planes, ghosts included.
+        let (rows_s, planes_s) = (ny + 2 * halo[1], nz + 2 * halo[2]);
+        let len = Q * sx * rows_s * planes_s;
         let shape = format!("{:?}", block.shape);
         let what = format!(
             "the populations ({} nodes x {} B and x ghosts)",
@@ -326,12 +369,18 @@ impl Fluid {
             ),
         };
         let walls = Walls::default();
-        let links = walls.build_links(&block, lp.rho);
+        let links = walls.build_links(&sub, lp.rho);
         let mut fluid = Fluid {
             params,
             lp,
             rel,
-            block,
+            sub,
+            halo,
+            rows_s,
+            comm,
+            // The rest state everywhere, ghosts included.
+            ghosts: halo::Ghosts::Fresh,
+            ghost_writes: Default::default(),
             f_next,
             f,
             sx,
@@ -371,12 +420,22 @@ impl Fluid {
 
     /// The block this fluid covers.
     pub fn block(&self) -> &Block {
-        &self.block
+        &self.sub.block
+    }
+
+    /// The subdomain this fluid covers (the whole lattice unless split).
+    pub fn subdomain(&self) -> &Subdomain {
+        &self.sub
+    }
+
+    /// How this subdomain talks to the others (the coupling uses it too).
+    pub(crate) fn comm(&self) -> &dyn Transport {
+        &*self.comm
     }
 
     /// Shape (nx, ny, nz).
     pub fn shape(&self) -> [usize; 3] {
-        self.block.shape
+        self.sub.block.shape
     }
 
     /// Number of LB steps done so far.
@@ -441,14 +500,29 @@ impl Fluid {
     /// Mark solid nodes (`mask[node]` with the local linear index x + nx (y + ny z)); their
     /// surfaces are stationary halfway bounce-back walls. An empty mask removes all solids.
     pub fn set_solid(&mut self, mask: Vec<bool>) -> Result<()> {
-        if !mask.is_empty() && mask.len() != self.block.len() {
-            return Err(Error::param(
+        let len = if !mask.is_empty() && mask.len() != self.sub.block.len() {
+            Err(Error::param(
                 "solid mask length",
                 mask.len(),
-                format!("must equal the number of nodes {}", self.block.len()),
-            ));
+                format!("must equal the number of nodes {}", self.sub.block.len()),
+            ))
+        } else {
+            Ok(())
+        };
+        // Of a split fluid: every rank fails if one does, and the fluid is all solid only if
+        // every block is.
+        let own = match mask.is_empty() {
+            true => self.sub.block.len(),
+            false => mask.iter().filter(|&&s| !s).count(),
+        };
+        let mut fluid_nodes = [own as f64];
+        if self.sub.is_split() {
+            comm::agree(&*self.comm, len)?;
+            self.comm.all_reduce(&mut fluid_nodes, comm::Reduce::Sum)?;
+        } else {
+            len?;
         }
-        if !mask.is_empty() && mask.iter().all(|&s| s) {
+        if !mask.is_empty() && fluid_nodes[0] == 0.0 {
             return Err(Error::param(
                 "solid mask",
                 "all nodes solid",
@@ -458,12 +532,14 @@ impl Fluid {
         // Nodes that turn solid lose their fluid; nodes that turn fluid start from the near-rest
         // populations solid nodes carry (rest equilibrium plus one step of noise).
         self.walls.solid = mask;
+        // The neighbours' solid nodes next to this block, for the links that cross into them.
+        self.walls.ghost_solid = halo::ghost_mask(&self.sub, &*self.comm, &self.walls.solid)?;
         self.rebuild_geometry()
     }
 
     fn rebuild_geometry(&mut self) -> Result<()> {
         self.velocity_epoch += 1;
-        self.links = self.walls.build_links(&self.block, self.lp.rho);
+        self.links = self.walls.build_links(&self.sub, self.lp.rho);
         let w = self.check_flow()?;
         self.warnings.extend(w);
         Ok(())
@@ -503,7 +579,7 @@ impl Fluid {
             let mut bounded = !self.walls.solid.is_empty();
             for a in 0..3 {
                 if self.walls.walled(a) {
-                    let h = self.block.shape[a] as f64;
+                    let h = self.sub.block.global[a] as f64;
                     let f_perp = (fmag * fmag - f[a] * f[a]).max(0.0).sqrt();
                     let u_max = f_perp * h * h / (8.0 * self.lp.rho * self.lp.nu);
                     report("force_density".to_string(), u_max / cs)?;
@@ -521,29 +597,60 @@ impl Fluid {
         Ok(warnings)
     }
 
+    /// Stored values per z-plane (its y ghost rows included).
     #[inline]
     fn plane_len(&self) -> usize {
-        Q * self.sx * self.block.shape[1]
+        Q * self.sx * self.rows_s
     }
 
     /// Storage index of population i of local node (x, y, z) (layout in the module docs).
     #[inline]
     fn idx(&self, x: usize, y: usize, z: usize, i: usize) -> usize {
-        let ny = self.block.shape[1];
-        ((z * ny + y) * Q + i) * self.sx + XPAD + x
+        let [_, hy, hz] = self.halo;
+        (((z + hz) * self.rows_s + y + hy) * Q + i) * self.sx + XPAD + x
     }
 
-    /// Write population i of local node (x, y, z) of the current grid and its periodic image.
-    fn set_f(&mut self, x: usize, y: usize, z: usize, i: usize, v: f64) {
-        let k = self.idx(x, y, z, i);
-        let rest = self.rest(i);
-        self.f.set(k, v, rest);
-        let nx = self.block.shape[0];
-        if x == nx - 1 {
-            self.f.set(k - nx, v, rest);
+    /// Storage index of population i of local node `p`, which may lie one node outside the
+    /// block along a split axis (a ghost).
+    #[inline]
+    fn idx_at(&self, p: [isize; 3], i: usize) -> usize {
+        let [_, hy, hz] = self.halo.map(|h| h as isize);
+        let (rows, sx) = (self.rows_s as isize, self.sx as isize);
+        ((((p[2] + hz) * rows + p[1] + hy) * Q as isize + i as isize) * sx + XPAD as isize + p[0])
+            as usize
+    }
+
+    /// Write population i of local node `p` (possibly a ghost, see [`Fluid::idx_at`]) of the
+    /// current grid, and its periodic image if the block owns the x axis.
+    fn set_f(&mut self, p: [isize; 3], i: usize, v: f64) {
+        let k = self.idx_at(p, i);
+        let n = self.sub.block.shape.map(|n| n as isize);
+        let mut at = vec![k];
+        if self.halo[0] == 0 {
+            let nx = n[0] as usize;
+            if p[0] == n[0] - 1 {
+                at.push(k - nx);
+            }
+            if p[0] == 0 {
+                at.push(k + nx);
+            }
         }
-        if x == 0 {
-            self.f.set(k + nx, v, rest);
+        let rest = self.rest(i);
+        for &k in &at {
+            self.f.set(k, v, rest);
+        }
+        if self.sub.is_split() {
+            // Another subdomain's population (a ghost) is handed to it, and the neighbours'
+            // copies of ours are refreshed, before the next step reads them (`halo`).
+            let ghost = (0..3).any(|a| p[a] < 0 || p[a] >= n[a]);
+            if ghost {
+                self.ghost_writes.extend(at);
+            }
+            self.ghosts = self.ghosts.max(if ghost {
+                halo::Ghosts::Written
+            } else {
+                halo::Ghosts::Stale
+            });
         }
     }
 
@@ -561,7 +668,7 @@ impl Fluid {
 
     /// Set the x ghosts of every direction row of `grid` to the periodic images.
     fn fill_ghosts(&self, grid: &mut Grid) {
-        let (nx, sx) = (self.block.shape[0], self.sx);
+        let (nx, sx) = (self.sub.block.shape[0], self.sx);
         match grid {
             Grid::F64(g) => g.chunks_exact_mut(sx).for_each(|r| fill_row_ghosts(r, nx)),
             Grid::F32(g) => g.chunks_exact_mut(sx).for_each(|r| fill_row_ghosts(r, nx)),
@@ -577,11 +684,8 @@ impl Fluid {
     pub fn populations_at(&self, x: usize, y: usize, z: usize) -> [f64; Q] {
         let mut n = [0.0; Q];
         for (i, v) in n.iter_mut().enumerate() {
-            *v = match self.walls.source(&self.block, [x, y, z], i, self.lp.rho) {
-                Source::Node(s) => {
-                    let [sx, sy, sz] = self.block.coords(s);
-                    self.f.get(self.idx(sx, sy, sz, i), self.rest(i))
-                }
+            *v = match self.walls.source(&self.sub, [x, y, z], i, self.lp.rho) {
+                Source::Node(s) => self.f.get(self.idx_at(s, i), self.rest(i)),
                 Source::Bounce(d) => self.f.get(self.idx(x, y, z, OPP[i]), self.rest(OPP[i])) + d,
             };
         }
@@ -592,7 +696,7 @@ impl Fluid {
     /// units, mass per node). Writing to a solid node is refused.
     pub fn set_populations_at(&mut self, x: usize, y: usize, z: usize, n: &[f64; Q]) -> Result<()> {
         self.velocity_epoch += 1;
-        let node = self.block.node(x, y, z);
+        let node = self.sub.block.node(x, y, z);
         if self.walls.is_solid(node) {
             return Err(Error::param(
                 "node",
@@ -601,12 +705,9 @@ impl Fluid {
             ));
         }
         for (i, &v) in n.iter().enumerate() {
-            match self.walls.source(&self.block, [x, y, z], i, self.lp.rho) {
-                Source::Node(s) => {
-                    let [sx, sy, sz] = self.block.coords(s);
-                    self.set_f(sx, sy, sz, i, v);
-                }
-                Source::Bounce(d) => self.set_f(x, y, z, OPP[i], v - d),
+            match self.walls.source(&self.sub, [x, y, z], i, self.lp.rho) {
+                Source::Node(s) => self.set_f(s, i, v),
+                Source::Bounce(d) => self.set_f([x, y, z].map(|c| c as isize), OPP[i], v - d),
             }
         }
         Ok(())
@@ -619,12 +720,26 @@ impl Fluid {
     where
         F: Fn(usize, usize, usize) -> (f64, [f64; 3]),
     {
-        let [nx, ny, nz] = self.block.shape;
+        let r = self.set_equilibrium_here(field);
+        if !self.sub.is_split() {
+            return r;
+        }
+        // Every rank fails if one does; populations written into ghosts go to their owners.
+        comm::agree(&*self.comm, r)?;
+        self.refresh_ghosts()
+    }
+
+    /// [`Fluid::set_equilibrium`] of this block's nodes.
+    fn set_equilibrium_here<F>(&mut self, field: F) -> Result<()>
+    where
+        F: Fn(usize, usize, usize) -> (f64, [f64; 3]),
+    {
+        let [nx, ny, nz] = self.sub.block.shape;
         let u = self.lp.units;
         for z in 0..nz {
             for y in 0..ny {
                 for x in 0..nx {
-                    if self.walls.is_solid(self.block.node(x, y, z)) {
+                    if self.walls.is_solid(self.sub.block.node(x, y, z)) {
                         continue;
                     }
                     let (rho, vel) = field(x, y, z);
@@ -651,23 +766,48 @@ impl Fluid {
     pub(crate) fn node_force(&self, x: usize, y: usize, z: usize) -> [f64; 3] {
         let mut f = self.lp.force;
         if let Some(ff) = &self.force_field {
-            let [nx, ny, _] = self.block.shape;
             for (a, fa) in f.iter_mut().enumerate() {
-                *fa += ff[((z * 3 + a) * ny + y) * nx + x];
+                *fa += ff[self.ff_at(x, y, z, a)];
             }
         }
         f
     }
 
+    /// Shape of the per-node force fields: the block and its ghost layer.
+    #[inline]
+    pub(crate) fn ff_shape(&self) -> [usize; 3] {
+        std::array::from_fn(|a| self.sub.block.shape[a] + 2 * self.halo[a])
+    }
+
+    /// Length of a per-node force field (3 components per node of [`Fluid::ff_shape`]).
+    #[inline]
+    pub(super) fn ff_len(&self) -> usize {
+        3 * self.ff_shape().iter().product::<usize>()
+    }
+
+    /// Index of component a of local node (x, y, z) in a per-node force field.
+    #[inline]
+    pub(super) fn ff_at(&self, x: usize, y: usize, z: usize, a: usize) -> usize {
+        self.ff_row(y, z, a) + x
+    }
+
+    /// Index of component a of local node (0, y, z) (a row of nx values).
+    #[inline]
+    pub(super) fn ff_row(&self, y: usize, z: usize, a: usize) -> usize {
+        let [hx, hy, hz] = self.halo;
+        let [fx, fy, _] = self.ff_shape();
+        (((z + hz) * 3 + a) * fy + y + hy) * fx + hx
+    }
+
     /// Add a force (MD units) to node (x, y, z) for the next step only; the particle coupling
     /// spreads its forces this way. Cleared by [`Fluid::step`].
     pub fn add_node_force(&mut self, x: usize, y: usize, z: usize, force: [f64; 3]) {
-        let [nx, ny, _] = self.block.shape;
-        let len = 3 * self.block.len();
+        let len = self.ff_len();
+        let at: [usize; 3] = std::array::from_fn(|a| self.ff_at(x, y, z, a));
         let u = self.lp.units;
         let ff = self.force_field.get_or_insert_with(|| vec![0.0; len]);
         for (a, &fa) in force.iter().enumerate() {
-            ff[((z * 3 + a) * ny + y) * nx + x] += u.force_to_lattice(fa);
+            ff[at[a]] += u.force_to_lattice(fa);
         }
     }
 
@@ -676,9 +816,17 @@ impl Fluid {
     pub fn pending_momentum(&self) -> [f64; 3] {
         let mut p = [0.0; 3];
         if let Some(ff) = &self.force_field {
-            let [nx, ny, _] = self.block.shape;
-            for (k, v) in ff.iter().enumerate() {
-                p[(k / (nx * ny)) % 3] += v;
+            // The owned nodes, in storage order.
+            let [nx, ny, nz] = self.sub.block.shape;
+            for z in 0..nz {
+                for (a, pa) in p.iter_mut().enumerate() {
+                    for y in 0..ny {
+                        let r = self.ff_row(y, z, a);
+                        for v in &ff[r..r + nx] {
+                            *pa += v;
+                        }
+                    }
+                }
             }
         }
         p.map(|v| self.lp.units.momentum_from_lattice(v))
@@ -720,9 +868,11 @@ impl Fluid {
     /// velocities of the planes inside it once their neighbours are written; the next
     /// [`Fluid::node_velocities`] does the slabs' first and last planes. Same values.
     pub fn step(&mut self) -> Result<()> {
+        self.refresh_ghosts()?;
         // The coupling asked for all node velocities after the last step: it will after this
         // one.
-        let fuse = self.velocity_full == self.velocity_epoch;
+        // Not with x or y ghosts: those of the new grid are filled after the step.
+        let fuse = self.velocity_full == self.velocity_epoch && self.halo[..2] == [0, 0];
         let (stats, fused) = match self.pool.take() {
             Some(pool) => {
                 let s = pool.install(|| self.step_kernel(fuse));
@@ -732,12 +882,15 @@ impl Fluid {
             None => self.step_kernel(fuse),
         };
         std::mem::swap(&mut self.f, &mut self.f_next);
+        // The neighbours' new boundary populations, for the next step and the velocities.
+        self.exchange_ghosts(false)?;
+        let stats = self.reduce_stats(stats)?;
         self.velocity_epoch += 1;
         self.velocity_fused = fused.map(|slab| (self.velocity_epoch, slab));
         self.add_boundary_momentum(stats.wall);
         if let Some(ff) = self.force_field.take() {
             let mut old = self.last_force_field.replace(ff).unwrap_or_default();
-            old.resize(3 * self.block.len(), 0.0);
+            old.resize(self.ff_len(), 0.0);
             old.fill(0.0);
             self.force_field = Some(old);
         }
@@ -807,7 +960,8 @@ impl Fluid {
                 fastest()
             ));
         }
-        let mean_e = st.sum_e / self.block.len() as f64;
+        let nodes: usize = self.sub.block.global.iter().product();
+        let mean_e = st.sum_e / nodes as f64;
         if mean_e - 3.0 * kt > rho * CS2 {
             return Some(format!(
                 "the mean flow is supersonic: the kinetic energy beyond the thermal 3kT per \
@@ -842,7 +996,7 @@ impl Fluid {
     /// Find the nodes behind a failed stability check of the step just done, re-read from the
     /// populations that step collided (slow; only on failure).
     fn culprits(&self) -> Culprits {
-        let [nx, ny, nz] = self.block.shape;
+        let [nx, ny, nz] = self.sub.block.shape;
         let mut buf = vec![0.0; Q * nx];
         let mut c = Culprits::default();
         let (mut lo, mut hi) = (f64::INFINITY, -1.0);
@@ -853,13 +1007,14 @@ impl Fluid {
                     let n: [f64; Q] = std::array::from_fn(|i| buf[i * nx + x]);
                     let m = modes::to_modes(&n);
                     let f = |a: usize| {
-                        let k = ((z * 3 + a) * ny + y) * nx + x;
+                        let k = self.ff_at(x, y, z, a);
                         self.lp.force[a] + self.last_force_field.as_ref().map_or(0.0, |ff| ff[k])
                     };
                     let rho = m[0];
                     let u = std::array::from_fn(|a| (m[1 + a] + 0.5 * f(a)) / rho);
+                    let o = self.sub.block.offset;
                     let r = NodeReport {
-                        xyz: [x, y, z],
+                        xyz: [x + o[0], y + o[1], z + o[2]],
                         rho,
                         u,
                     };
@@ -907,14 +1062,14 @@ impl Fluid {
         z: usize,
         buf: &mut [f64],
     ) {
-        let [nx, ny, _] = self.block.shape;
+        let [nx, ny, _] = self.sub.block.shape;
         let row = y + ny * z;
         for i in 0..Q {
-            let [cx, cy, cz] = C[i];
-            let ys = self.block.wrap(1, y, -cy);
-            let zs = self.block.wrap(2, z, -cz);
-            // The x ghosts hold the periodic images: one plain copy per direction.
-            let s0 = ((zs * ny + ys) * Q + i) * self.sx + XPAD - cx as usize - base;
+            // The x ghosts hold the periodic images (or the x neighbour's populations): one
+            // plain copy per direction.
+            let s0 = (self.source_row_start(i, y, z) + XPAD)
+                .wrapping_sub(C[i][0] as usize)
+                .wrapping_sub(base);
             S::get_row(
                 &src[s0..s0 + nx],
                 self.rest(i),
@@ -939,8 +1094,8 @@ impl Fluid {
     /// With `AVX512`, the CPU must support AVX-512F/DQ (see [`rng::sixteen_x8_on`]).
     #[inline(always)]
     unsafe fn fill_noise<const AVX512: bool>(&self, y: usize, z: usize, noise: &mut [f64]) {
-        let nx = self.block.shape[0];
-        let g0 = self.block.global_index(0, y, z);
+        let nx = self.sub.block.shape[0];
+        let g0 = self.sub.block.global_index(0, y, z);
         let (kind, seed, step) = (self.params.noise, self.params.seed, self.steps_done);
         let full = nx - nx % LANES;
         for x in (0..full).step_by(LANES) {
@@ -964,27 +1119,36 @@ impl Fluid {
         }
     }
 
+    /// Stored row (y ghosts included) or plane (z ghosts included) of the source coordinate
+    /// i − d along `axis` of local row or plane i: a ghost on a split axis, the periodic wrap
+    /// on a wholly owned one.
+    #[inline(always)]
+    fn source_layer(&self, axis: usize, i: usize, d: i32) -> usize {
+        if self.halo[axis] == 1 {
+            (i + 1).wrapping_sub(d as usize)
+        } else {
+            self.sub.block.wrap(axis, i, -d)
+        }
+    }
+
     /// Start of the stored source row (ghosts included) of direction i for row (y, z).
     #[inline]
     fn source_row_start(&self, i: usize, y: usize, z: usize) -> usize {
-        let ny = self.block.shape[1];
         let [_, cy, cz] = C[i];
-        let ys = self.block.wrap(1, y, -cy);
-        let zs = self.block.wrap(2, z, -cz);
-        ((zs * ny + ys) * Q + i) * self.sx
+        let ys = self.source_layer(1, y, cy);
+        let zs = self.source_layer(2, z, cz);
+        ((zs * self.rows_s + ys) * Q + i) * self.sx
     }
 
     /// [`Fluid::source_row_start`] of every direction, the wraps worked out once.
     #[inline(always)]
     fn source_row_starts(&self, y: usize, z: usize) -> [usize; Q] {
-        let [_, ny, _] = self.block.shape;
-        let b = &self.block;
-        // Source coordinate y − c_y for c_y = −1, 0, 1 (and the same in z).
-        let ys = [b.wrap(1, y, 1), y, b.wrap(1, y, -1)];
-        let zs = [b.wrap(2, z, 1), z, b.wrap(2, z, -1)];
+        // Source row and plane of c_y = −1, 0, 1 (and the same in z).
+        let ys = [-1, 0, 1].map(|c| self.source_layer(1, y, c));
+        let zs = [-1, 0, 1].map(|c| self.source_layer(2, z, c));
         per_direction!(|i: usize| {
             let [_, cy, cz] = C[i];
-            ((zs[(cz + 1) as usize] * ny + ys[(cy + 1) as usize]) * Q + i) * self.sx
+            ((zs[(cz + 1) as usize] * self.rows_s + ys[(cy + 1) as usize]) * Q + i) * self.sx
         })
     }
 
@@ -1008,11 +1172,11 @@ impl Fluid {
     /// of the new populations inside slabs of planes, one slab per thread (`Some(slab)`: the
     /// planes per slab; `None` if the slabs are too thin to have an inside).
     fn step_kernel(&mut self, fuse: bool) -> (StepStats, Option<usize>) {
-        let [_, _, nz] = self.block.shape;
+        let [_, _, nz] = self.sub.block.shape;
         let slab = Some(nz.div_ceil(rayon::current_num_threads())).filter(|&s| fuse && s >= 3);
         let mut v = slab.map(|_| {
             let mut v = std::mem::take(&mut self.velocity_cache).unwrap_or_default();
-            v.resize(self.block.len(), [0.0; 3]);
+            v.resize(self.sub.block.len(), [0.0; 3]);
             v
         });
         let vel = slab.zip(v.as_deref_mut());
@@ -1041,11 +1205,14 @@ impl Fluid {
         next: &mut [S],
         vel: Option<(usize, &mut [[f64; 3]])>,
     ) -> StepStats {
-        let [nx, ny, _] = self.block.shape;
+        let [nx, ny, nz] = self.sub.block.shape;
         let sx = self.sx;
         let plane = self.plane_len();
         let thermal = self.lp.kt > 0.0;
         let this = self;
+        // The owned planes (the z ghosts, if any, are filled by the exchange).
+        let hz = self.halo[2];
+        let next = &mut next[hz * plane..(hz + nz) * plane];
         let stats: Vec<StepStats> = match vel {
             None => next
                 .par_chunks_mut(plane)
@@ -1081,7 +1248,7 @@ impl Fluid {
                                     let u = &mut v[(dz - 1) * nx * ny..dz * nx * ny];
                                     let src = VelocitySource {
                                         f: &out[..],
-                                        base: z0 * plane,
+                                        base: (z0 + hz) * plane,
                                         last,
                                         prefetch: false,
                                     };
@@ -1111,7 +1278,7 @@ impl Fluid {
         thermal: bool,
         stream: bool,
     ) -> StepStats {
-        let [nx, ny, _] = self.block.shape;
+        let [nx, ny, _] = self.sub.block.shape;
         let sx = self.sx;
         let this = self;
         let mut st = StepStats::START;
@@ -1128,7 +1295,7 @@ impl Fluid {
             } = scratch;
             let frow: [&[f64]; 3] = match &this.force_field {
                 Some(ff) => std::array::from_fn(|a| {
-                    let o = ((z * 3 + a) * ny + y) * nx;
+                    let o = this.ff_row(y, z, a);
                     &ff[o..o + nx]
                 }),
                 None => std::array::from_fn(|a| &zero_force[a * nx..(a + 1) * nx]),
@@ -1162,7 +1329,8 @@ impl Fluid {
             for r in row_out.chunks_exact_mut(sx) {
                 fill_row_ghosts(r, nx);
             }
-            let dst = &mut out[y * Q * sx..(y + 1) * Q * sx];
+            let yo = y + this.halo[1];
+            let dst = &mut out[yo * Q * sx..(yo + 1) * Q * sx];
             if stream {
                 stream_copy(dst, row_out);
             } else {
@@ -1187,7 +1355,7 @@ impl Fluid {
     /// Start the memory traffic of the row after (y, z) while this one computes.
     #[inline(always)]
     fn prefetch_next<S: Store>(&self, f: &[S], y: usize, z: usize) {
-        if y + 1 < self.block.shape[1] {
+        if y + 1 < self.sub.block.shape[1] {
             for i in 0..Q {
                 let s = self.source_row_start(i, y + 1, z);
                 prefetch_row(&f[s..s + self.sx]);
@@ -1370,7 +1538,7 @@ fn collide_row<const THERMAL: bool, L: LaneVec, I: Store, O: Store>(
     out: &mut [O],
     diag: &mut [f64],
 ) -> StepStats {
-    let (nx, sx) = (fl.block.shape[0], fl.sx);
+    let (nx, sx) = (fl.sub.block.shape[0], fl.sx);
     let rel = fl.rel;
     let body = fl.lp.force;
     // Rest populations w_i ρ₀, the offset of f32 storage (unused for f64).

@@ -44,13 +44,13 @@ impl NodeView {
 impl Fluid {
     /// Visit every fluid node (x fastest) with its pre-collision populations.
     pub fn for_each_fluid_node(&self, mut visit: impl FnMut(&NodeView)) {
-        let [nx, ny, nz] = self.block.shape;
+        let [nx, ny, nz] = self.sub.block.shape;
         let mut buf = vec![0.0; Q * nx];
         for z in 0..nz {
             for y in 0..ny {
                 self.gather_row(&self.f, y, z, &mut buf);
                 for x in 0..nx {
-                    if self.walls.is_solid(self.block.node(x, y, z)) {
+                    if self.walls.is_solid(self.sub.block.node(x, y, z)) {
                         continue;
                     }
                     let view = NodeView {
@@ -66,7 +66,7 @@ impl Fluid {
 
     /// Number of fluid (non-solid) nodes.
     pub fn fluid_nodes(&self) -> usize {
-        self.block.len() - self.walls.solid.iter().filter(|&&s| s).count()
+        self.sub.block.len() - self.walls.solid.iter().filter(|&&s| s).count()
     }
 
     /// Total fluid mass Σρ a³.
@@ -89,13 +89,13 @@ impl Fluid {
     }
 
     fn out_index(&self, xyz: [usize; 3]) -> usize {
-        let [_, ny, nz] = self.block.shape;
+        let [_, ny, nz] = self.sub.block.shape;
         (xyz[0] * ny + xyz[1]) * nz + xyz[2]
     }
 
     /// Mass density field, shape (nx, ny, nz).
     pub fn density_field(&self) -> Vec<f64> {
-        let mut out = vec![0.0; self.block.len()];
+        let mut out = vec![0.0; self.sub.block.len()];
         let u = self.lp.units;
         self.for_each_fluid_node(|v| {
             out[self.out_index(v.xyz)] = u.density_from_lattice(v.n.iter().sum());
@@ -105,7 +105,7 @@ impl Fluid {
 
     /// Hydrodynamic velocity field u = (j + f/2)/ρ, shape (nx, ny, nz, 3).
     pub fn velocity_field(&self) -> Vec<f64> {
-        let mut out = vec![0.0; 3 * self.block.len()];
+        let mut out = vec![0.0; 3 * self.sub.block.len()];
         let u = self.lp.units;
         self.for_each_fluid_node(|v| {
             let (rho, j) = v.rho_j();
@@ -129,7 +129,7 @@ impl Fluid {
     }
 
     fn tensor_field(&self, node: impl Fn(&NodeView) -> [[f64; 3]; 3]) -> Vec<f64> {
-        let mut out = vec![0.0; 9 * self.block.len()];
+        let mut out = vec![0.0; 9 * self.sub.block.len()];
         let u = self.lp.units;
         self.for_each_fluid_node(|v| {
             let k = 9 * self.out_index(v.xyz);

@@ -1,7 +1,7 @@
 //! The fluid's dynamic state in a layout-independent form (global node order), taken and
 //! restored for checkpoints; the checkpoint format (`io::state`) only serialises it.
 
-use super::{Fluid, XPAD};
+use super::Fluid;
 use crate::lattice::d3q19::Q;
 
 /// The dynamic state of a fluid, as saved and restored in checkpoints; arrays in
@@ -19,16 +19,15 @@ impl Fluid {
     /// The dynamic state, node-major in global node order
     /// x + nx (y + ny z): 19 post-collision populations per node, 3 force components per node.
     pub(crate) fn state(&self) -> FluidState {
-        let [nx, ny, nz] = self.block.shape;
+        let [nx, ny, nz] = self.sub.block.shape;
         let nodes = nx * ny * nz;
         let mut populations = vec![0.0; Q * nodes];
-        let sx = self.sx;
         // The stored values exactly: n for f64, δ for f32 (so that a restart is bitwise).
-        for row in 0..self.f.len() / (Q * sx) {
+        for row in 0..ny * nz {
             for i in 0..Q {
+                let s = self.idx(0, row % ny, row / ny, i);
                 for x in 0..nx {
-                    populations[(row * nx + x) * Q + i] =
-                        self.f.raw(row * Q * sx + i * sx + XPAD + x);
+                    populations[(row * nx + x) * Q + i] = self.f.raw(s + x);
                 }
             }
         }
@@ -39,8 +38,7 @@ impl Fluid {
                     for a in 0..3 {
                         for y in 0..ny {
                             for x in 0..nx {
-                                out[((z * ny + y) * nx + x) * 3 + a] =
-                                    ff[((z * 3 + a) * ny + y) * nx + x];
+                                out[((z * ny + y) * nx + x) * 3 + a] = ff[self.ff_at(x, y, z, a)];
                             }
                         }
                     }
@@ -49,7 +47,7 @@ impl Fluid {
             })
         };
         FluidState {
-            shape: self.block.shape,
+            shape: self.sub.block.shape,
             steps: self.steps_done,
             boundary_momentum: self.boundary_momentum,
             populations,
@@ -60,31 +58,28 @@ impl Fluid {
 
     /// Restore a state taken by [`Fluid::state`] from a fluid of the same shape.
     pub(crate) fn set_state(&mut self, s: FluidState) {
-        debug_assert_eq!(s.shape, self.block.shape);
-        let [nx, ny, nz] = self.block.shape;
-        let sx = self.sx;
+        debug_assert_eq!(s.shape, self.sub.block.shape);
+        let [nx, ny, nz] = self.sub.block.shape;
         let mut f = std::mem::take(&mut self.f);
-        for row in 0..f.len() / (Q * sx) {
+        for row in 0..ny * nz {
             for i in 0..Q {
+                let k = self.idx(0, row % ny, row / ny, i);
                 for x in 0..nx {
-                    f.set_raw(
-                        row * Q * sx + i * sx + XPAD + x,
-                        s.populations[(row * nx + x) * Q + i],
-                    );
+                    f.set_raw(k + x, s.populations[(row * nx + x) * Q + i]);
                 }
             }
         }
         self.fill_ghosts(&mut f);
         self.f = f;
+        let len = self.ff_len();
         let fields = |ff: Option<Vec<f64>>| {
             ff.map(|ff| {
-                let mut out = vec![0.0; ff.len()];
+                let mut out = vec![0.0; len];
                 for z in 0..nz {
                     for a in 0..3 {
                         for y in 0..ny {
                             for x in 0..nx {
-                                out[((z * 3 + a) * ny + y) * nx + x] =
-                                    ff[((z * ny + y) * nx + x) * 3 + a];
+                                out[self.ff_at(x, y, z, a)] = ff[((z * ny + y) * nx + x) * 3 + a];
                             }
                         }
                     }
@@ -92,10 +87,14 @@ impl Fluid {
                 out
             })
         };
-        self.force_field = fields(s.force_field);
-        self.last_force_field = fields(s.last_force_field);
+        let (ff, last) = (fields(s.force_field), fields(s.last_force_field));
+        self.force_field = ff;
+        self.last_force_field = last;
         self.steps_done = s.steps;
         self.boundary_momentum = s.boundary_momentum;
         self.velocity_epoch += 1;
+        if self.sub.is_split() {
+            self.ghosts = self.ghosts.max(super::halo::Ghosts::Stale);
+        }
     }
 }

@@ -205,7 +205,7 @@ impl Fluid {
         &mut self,
         op: impl FnOnce(&mut [f64]) -> R + Send,
     ) -> R {
-        let len = 3 * self.block.len();
+        let len = self.ff_len();
         let ff = self.force_field.get_or_insert_with(|| vec![0.0; len]);
         match &self.pool {
             Some(pool) => pool.install(|| op(ff)),
@@ -230,7 +230,7 @@ impl Fluid {
     /// it, within 0.2 %.)
     pub fn node_velocities(&mut self) -> &[[f64; 3]] {
         if self.velocity_full != self.velocity_epoch {
-            let [nx, ny, nz] = self.block.shape;
+            let [nx, ny, nz] = self.sub.block.shape;
             // The planes the last step computed already (see `step`), if it did.
             let fused = match self.velocity_fused {
                 Some((e, slab)) if e == self.velocity_epoch => Some(slab),
@@ -238,7 +238,7 @@ impl Fluid {
             };
             // Reuse the buffer of the last step: no allocation per LB step.
             let mut v = std::mem::take(&mut self.velocity_cache).unwrap_or_default();
-            v.resize(self.block.len(), [0.0; 3]);
+            v.resize(self.sub.block.len(), [0.0; 3]);
             let this = &*self;
             let last = self.last_force_field.as_deref();
             let fill = |s: &mut VelocityScratch, (z, plane): (usize, &mut [[f64; 3]])| match &this.f
@@ -266,7 +266,7 @@ impl Fluid {
         s: &mut VelocityScratch,
         out: &mut [[f64; 3]],
     ) {
-        let nx = self.block.shape[0];
+        let nx = self.sub.block.shape[0];
         for (y, row) in out.chunks_exact_mut(nx).enumerate() {
             self.velocity_row_in(src, y, z, s, row);
         }
@@ -288,7 +288,7 @@ impl Fluid {
             last,
             prefetch,
         } = src;
-        let [nx, ny, _] = self.block.shape;
+        let [nx, ny, _] = self.sub.block.shape;
         let row = y + ny * z;
         let solids = self.links.row_solids(row);
         let plain = self.links.row_links(row).is_empty() && solids.is_empty();
@@ -314,7 +314,7 @@ impl Fluid {
         }
         let last = last.map(|ff| {
             std::array::from_fn(|a| {
-                let b = ((z * 3 + a) * ny + y) * nx;
+                let b = self.ff_row(y, z, a);
                 &ff[b..b + nx]
             })
         });
@@ -338,7 +338,7 @@ impl Fluid {
     /// of other nodes may be stale. Bitwise the same values as the full pass.
     pub(crate) fn node_velocities_at(&mut self, nodes: &[usize]) -> &[[f64; 3]] {
         if self.velocity_full != self.velocity_epoch {
-            let len = self.block.len();
+            let len = self.sub.block.len();
             let e = self.velocity_epoch;
             let mut v = std::mem::take(&mut self.velocity_cache).unwrap_or_default();
             v.resize(len, [0.0; 3]);
@@ -375,17 +375,13 @@ impl Fluid {
         if self.walls.is_solid(k) {
             return [0.0; 3];
         }
-        let [nx, ny, _] = self.block.shape;
-        let [x, y, z] = self.block.coords(k);
+        let [_, ny, _] = self.sub.block.shape;
+        let [x, y, z] = self.sub.block.coords(k);
         let mut n = [0.0; Q];
         for (i, ni) in n.iter_mut().enumerate() {
-            let [cx, cy, cz] = C[i];
-            let (xs, ys, zs) = (
-                self.block.wrap(0, x, -cx),
-                self.block.wrap(1, y, -cy),
-                self.block.wrap(2, z, -cz),
-            );
-            *ni = self.f.get(self.idx(xs, ys, zs, i), self.rest(i));
+            // The x ghosts hold the images of the row's ends (or the x neighbour's nodes).
+            let at = (self.source_row_start(i, y, z) + XPAD + x).wrapping_sub(C[i][0] as usize);
+            *ni = self.f.get(at, self.rest(i));
         }
         for l in self.links.row_links(y + ny * z) {
             if l.x as usize == x {
@@ -405,7 +401,7 @@ impl Fluid {
         let last = |a: usize| {
             self.last_force_field
                 .as_ref()
-                .map_or(0.0, |ff| ff[((z * 3 + a) * ny + y) * nx + x])
+                .map_or(0.0, |ff| ff[self.ff_at(x, y, z, a)])
         };
         let inv = 1.0 / rho;
         std::array::from_fn(|a| (j[a] + 0.5 * (body[a] + last(a))) * inv)

@@ -408,12 +408,27 @@ pub fn save_interrupted(
 
 /// The state as bytes (for a host's own restart file: LAMMPS `write_restart`).
 pub fn to_bytes(fluid: &Fluid, host: Option<&HostCoupling>) -> Result<Vec<u8>> {
+    undivided(fluid)?;
     Ok(write_state(fluid, host.map_or(Part::None, Part::Host)))
 }
 
 /// Write the state of a native MD system: its `fluid` and the particle record, atomically.
 pub(crate) fn save_particles(path: &Path, fluid: &Fluid, rec: &ParticleRecord) -> Result<()> {
+    undivided(fluid)?;
     write_atomic(path, &write_state(fluid, Part::Particles(rec)), None)
+}
+
+/// Checkpoints hold a whole lattice; a fluid split over subdomains has only its block.
+fn undivided(fluid: &Fluid) -> Result<()> {
+    let sub = fluid.subdomain();
+    if sub.is_split() {
+        return Err(Error::param(
+            "checkpoint of a split fluid",
+            format!("subdomain {} of {:?}", sub.rank, sub.parts),
+            "is not supported yet: save and load whole (undivided) fluids",
+        ));
+    }
+    Ok(())
 }
 
 fn write_state(fluid: &Fluid, part: Part) -> Vec<u8> {
@@ -640,6 +655,7 @@ pub(crate) fn load_particles(
 
 /// Parse and check a state file for `fluid`, changing nothing.
 fn read_state(b: &[u8], path: &Path, fluid: &Fluid) -> Result<(FluidState, ReadPart)> {
+    undivided(fluid)?;
     verify(b, path)?;
     let mut r = R {
         b: &b[..b.len() - 8],

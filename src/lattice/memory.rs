@@ -138,6 +138,7 @@ struct Line([u64; 8]);
 pub trait Pod: Copy + Send + Sync + 'static {}
 impl Pod for f64 {}
 impl Pod for f32 {}
+impl Pod for u8 {}
 
 /// A buffer of `T` whose first element starts a 64-byte cache line, so that the kernels'
 /// vector stores (streaming stores among them) are aligned. Reads and writes as a slice.

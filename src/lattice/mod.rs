@@ -3,11 +3,12 @@
 //! Nodes sit at (i + ½)·a (docs/physics.md §1), so halfway bounce-back walls on the box faces lie at
 //! integer multiples of a. A [`Block`] knows its place in the global lattice (`offset`), so the
 //! random numbers, which are keyed by the *global* node index, do not change when the lattice is
-//! later split over MPI ranks. Today a run has one block that covers the whole lattice; its
-//! periodic wrap plays the part of the halo exchange.
+//! split over subdomains ([`subdomain`]). On an axis the block owns whole, its periodic wrap
+//! plays the part of the halo exchange.
 
 pub mod d3q19;
 pub mod memory;
+pub mod subdomain;
 
 use crate::error::{Error, Result};
 

@@ -1,0 +1,328 @@
+//! The communication seam between subdomains (`lattice::subdomain`): point-to-point exchange
+//! of byte buffers and all-reductions of a few numbers. [`Serial`] is the one-rank
+//! transport; [`InProcess`] runs several subdomains in one process (one thread each), the
+//! reference an MPI transport is held to: the same run, bit for bit, on any split.
+
+use std::sync::mpsc::{channel, Receiver, Sender};
+use std::sync::Mutex;
+
+use crate::error::{Error, Result};
+use crate::lattice::memory::Pod;
+use crate::lattice::subdomain::Subdomain;
+
+/// Element-wise reduction of [`Transport::all_reduce`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Reduce {
+    Sum,
+    Min,
+    Max,
+}
+
+/// How subdomains talk. Every method is collective over the ranks it names: all ranks call
+/// [`Transport::all_reduce`] in the same order; a [`Transport::sendrecv`] to rank r is matched
+/// by r's call with the same tag.
+pub trait Transport: Send + Sync {
+    /// This subdomain's rank, 0 ≤ rank < size.
+    fn rank(&self) -> usize;
+    /// Number of ranks.
+    fn size(&self) -> usize;
+    /// Send `send` to rank `to` and receive exactly `recv.len()` bytes from rank `from`, both
+    /// tagged `tag` (messages of one tag between two ranks arrive in order).
+    fn sendrecv(
+        &self,
+        send: &[u8],
+        to: usize,
+        recv: &mut [u8],
+        from: usize,
+        tag: u32,
+    ) -> Result<()>;
+    /// Reduce `v` element-wise over all ranks; every rank gets the same bits (ranks combined
+    /// in rank order).
+    fn all_reduce(&self, v: &mut [f64], op: Reduce) -> Result<()>;
+
+    /// Send `send[r]` to every rank r and return what each rank sent to this one (any
+    /// lengths; the message to itself is copied). Uses tags `tag` and `tag + 1`.
+    fn all_to_all(&self, send: &[Vec<u8>], tag: u32) -> Result<Vec<Vec<u8>>> {
+        let (n, me) = (self.size(), self.rank());
+        let mut out = vec![Vec::new(); n];
+        out[me] = send[me].clone();
+        // Round k: to the rank k above, from the rank k below (every pair matched).
+        for k in 1..n {
+            let (to, from) = ((me + k) % n, (me + n - k) % n);
+            let mut len = [0u8; 8];
+            let sent = (send[to].len() as u64).to_le_bytes();
+            self.sendrecv(&sent, to, &mut len, from, tag)?;
+            let mut got = vec![0u8; u64::from_le_bytes(len) as usize];
+            self.sendrecv(&send[to], to, &mut got, from, tag + 1)?;
+            out[from] = got;
+        }
+        Ok(out)
+    }
+}
+
+/// `r` if every rank's call succeeded; else this rank's error, or one saying that another rank
+/// failed (its own error names the cause). Collective.
+pub fn agree<T>(comm: &dyn Transport, r: Result<T>) -> Result<T> {
+    let mut failed = [f64::from(u8::from(r.is_err()))];
+    comm.all_reduce(&mut failed, Reduce::Max)?;
+    match r {
+        Ok(_) if failed[0] != 0.0 => Err(Error::param(
+            "the call on another rank",
+            "failed",
+            "every rank must succeed; that rank's error names the cause",
+        )),
+        r => r,
+    }
+}
+
+/// Fill the ghost layer of a per-node field of `sub` from the neighbours: `field` holds
+/// `comps` values per node of the block and its ghost layer (one node deep on each split axis;
+/// x fastest, components innermost). Along x, y, z in turn, each layer spanning the ghosts of
+/// the axes done before, so that edges and corners arrive in two or three hops. Collective;
+/// tags from `tag` to `tag + 5`.
+pub fn fill_halo<T: Pod + Default>(
+    sub: &Subdomain,
+    comm: &dyn Transport,
+    field: &mut [T],
+    comps: usize,
+    tag: u32,
+) -> Result<()> {
+    let n = sub.block.shape;
+    let h: [usize; 3] = std::array::from_fn(|a| usize::from(sub.split(a)));
+    let e: [usize; 3] = std::array::from_fn(|a| n[a] + 2 * h[a]);
+    let at = |p: [usize; 3]| (p[0] + e[0] * (p[1] + e[1] * p[2])) * comps;
+    for a in (0..3).filter(|&a| sub.split(a)) {
+        // Layer `at_a` along a: all of the earlier axes, the owned nodes of the later ones.
+        let layer = |at_a: usize| -> Vec<usize> {
+            let span: [std::ops::Range<usize>; 3] = std::array::from_fn(|b| match b.cmp(&a) {
+                std::cmp::Ordering::Less => 0..e[b],
+                std::cmp::Ordering::Equal => at_a..at_a + 1,
+                std::cmp::Ordering::Greater => h[b]..h[b] + n[b],
+            });
+            let mut idx = Vec::new();
+            for z in span[2].clone() {
+                for y in span[1].clone() {
+                    for x in span[0].clone() {
+                        idx.push(at([x, y, z]));
+                    }
+                }
+            }
+            idx
+        };
+        let [lo, hi] = sub.neighbours[a];
+        // The last owned layer to the high neighbour's low ghosts, the first to the low one's
+        // high ghosts.
+        for (k, (from_layer, to_ghost, to, from)) in
+            [(h[a] + n[a] - 1, 0, hi, lo), (h[a], h[a] + n[a], lo, hi)]
+                .into_iter()
+                .enumerate()
+        {
+            let send: Vec<T> = layer(from_layer)
+                .into_iter()
+                .flat_map(|s| field[s..s + comps].iter().copied())
+                .collect();
+            let dst = layer(to_ghost);
+            let mut got = vec![T::default(); dst.len() * comps];
+            let t = tag + (2 * a + k) as u32;
+            comm.sendrecv(as_bytes(&send), to, as_bytes_mut(&mut got), from, t)?;
+            for (s, v) in dst.into_iter().zip(got.chunks_exact(comps)) {
+                field[s..s + comps].copy_from_slice(v);
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The transport of a single rank: every message goes to itself.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Serial;
+
+impl Transport for Serial {
+    fn rank(&self) -> usize {
+        0
+    }
+    fn size(&self) -> usize {
+        1
+    }
+    fn sendrecv(&self, send: &[u8], to: usize, recv: &mut [u8], from: usize, _: u32) -> Result<()> {
+        if to != 0 || from != 0 || send.len() != recv.len() {
+            return Err(Error::Internal(format!(
+                "serial transport: message {} B to rank {to}, {} B from rank {from}",
+                send.len(),
+                recv.len()
+            )));
+        }
+        recv.copy_from_slice(send);
+        Ok(())
+    }
+    fn all_reduce(&self, _: &mut [f64], _: Reduce) -> Result<()> {
+        Ok(())
+    }
+}
+
+/// One message between in-process ranks.
+struct Message {
+    from: usize,
+    tag: u32,
+    bytes: Vec<u8>,
+}
+
+/// Ranks in one process, one thread each, connected by channels (see [`in_process`]).
+pub struct InProcess {
+    rank: usize,
+    to: Vec<Sender<Message>>,
+    inbox: Mutex<(Receiver<Message>, Vec<Message>)>,
+}
+
+/// `n` connected in-process ranks; hand one to each thread.
+pub fn in_process(n: usize) -> Vec<InProcess> {
+    let (senders, receivers): (Vec<_>, Vec<_>) = (0..n).map(|_| channel()).unzip();
+    receivers
+        .into_iter()
+        .enumerate()
+        .map(|(rank, rx)| InProcess {
+            rank,
+            to: senders.clone(),
+            inbox: Mutex::new((rx, Vec::new())),
+        })
+        .collect()
+}
+
+/// Tag of the all-reduce messages (point-to-point tags are below it).
+const REDUCE_TAG: u32 = u32::MAX;
+
+impl InProcess {
+    fn send(&self, to: usize, tag: u32, bytes: Vec<u8>) -> Result<()> {
+        self.to
+            .get(to)
+            .ok_or_else(|| Error::Internal(format!("in-process transport: no rank {to}")))?
+            .send(Message {
+                from: self.rank,
+                tag,
+                bytes,
+            })
+            .map_err(|_| Error::Internal(format!("in-process transport: rank {to} has gone")))
+    }
+
+    /// The next message from `from` with `tag`, keeping others for later.
+    fn recv(&self, from: usize, tag: u32) -> Result<Vec<u8>> {
+        let mut inbox = self.inbox.lock().unwrap_or_else(|e| e.into_inner());
+        let (rx, kept) = &mut *inbox;
+        if let Some(k) = kept.iter().position(|m| m.from == from && m.tag == tag) {
+            return Ok(kept.remove(k).bytes);
+        }
+        loop {
+            let m = rx.recv().map_err(|_| {
+                Error::Internal(format!("in-process transport: rank {from} has gone"))
+            })?;
+            if m.from == from && m.tag == tag {
+                return Ok(m.bytes);
+            }
+            kept.push(m);
+        }
+    }
+}
+
+impl Transport for InProcess {
+    fn rank(&self) -> usize {
+        self.rank
+    }
+    fn size(&self) -> usize {
+        self.to.len()
+    }
+    fn sendrecv(
+        &self,
+        send: &[u8],
+        to: usize,
+        recv: &mut [u8],
+        from: usize,
+        tag: u32,
+    ) -> Result<()> {
+        self.send(to, tag, send.to_vec())?;
+        let got = self.recv(from, tag)?;
+        if got.len() != recv.len() {
+            return Err(Error::Internal(format!(
+                "in-process transport: rank {from} sent {} B, rank {} expected {} B (tag {tag})",
+                got.len(),
+                self.rank,
+                recv.len()
+            )));
+        }
+        recv.copy_from_slice(&got);
+        Ok(())
+    }
+    fn all_reduce(&self, v: &mut [f64], op: Reduce) -> Result<()> {
+        let n = self.size();
+        for to in (0..n).filter(|&r| r != self.rank) {
+            self.send(to, REDUCE_TAG, as_bytes(v).to_vec())?;
+        }
+        let mine = v.to_vec();
+        v.fill(match op {
+            Reduce::Sum => 0.0,
+            Reduce::Min => f64::INFINITY,
+            Reduce::Max => f64::NEG_INFINITY,
+        });
+        for r in 0..n {
+            let part = if r == self.rank {
+                mine.clone()
+            } else {
+                let b = self.recv(r, REDUCE_TAG)?;
+                let mut p = vec![0.0; v.len()];
+                as_bytes_mut(&mut p).copy_from_slice(&b);
+                p
+            };
+            for (x, y) in v.iter_mut().zip(part) {
+                *x = match op {
+                    Reduce::Sum => *x + y,
+                    Reduce::Min => x.min(y),
+                    Reduce::Max => x.max(y),
+                };
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The bytes of a slice of plain numbers.
+pub fn as_bytes<T: Pod>(s: &[T]) -> &[u8] {
+    // SAFETY: a Pod has no padding and no invalid bit patterns; u8 has alignment 1.
+    unsafe { std::slice::from_raw_parts(s.as_ptr() as *const u8, std::mem::size_of_val(s)) }
+}
+
+/// The bytes of a mutable slice of plain numbers (any bytes written are valid values).
+pub fn as_bytes_mut<T: Pod>(s: &mut [T]) -> &mut [u8] {
+    // SAFETY: as in `as_bytes`; every bit pattern is a T (see `Pod`), the borrow is exclusive.
+    unsafe { std::slice::from_raw_parts_mut(s.as_mut_ptr() as *mut u8, std::mem::size_of_val(s)) }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn in_process_ranks_exchange_and_reduce_in_rank_order() {
+        let ranks = in_process(3);
+        let out: Vec<(Vec<u8>, Vec<f64>)> = std::thread::scope(|s| {
+            let hs: Vec<_> = ranks
+                .iter()
+                .map(|t| {
+                    s.spawn(move || {
+                        let r = t.rank();
+                        let mut got = vec![0u8; 2];
+                        t.sendrecv(&[r as u8, 7], (r + 1) % 3, &mut got, (r + 2) % 3, 5)
+                            .unwrap();
+                        let mut v = vec![0.1 * (r + 1) as f64, r as f64];
+                        t.all_reduce(&mut v, Reduce::Sum).unwrap();
+                        (got, v)
+                    })
+                })
+                .collect();
+            hs.into_iter().map(|h| h.join().unwrap()).collect()
+        });
+        for (r, (got, v)) in out.iter().enumerate() {
+            assert_eq!(got, &vec![((r + 2) % 3) as u8, 7]);
+            assert_eq!(v, &vec![0.1 + 0.2 + 0.30000000000000004, 3.0]);
+            assert_eq!(v[0].to_bits(), out[0].1[0].to_bits());
+        }
+    }
+}

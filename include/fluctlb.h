@@ -19,6 +19,11 @@ typedef enum FluctlbStatus {
   FLUCTLB_INTERNAL = 5,
 } FluctlbStatus;
 
+// Parameters of a solvent set by key, as text: the keys of the one schema (`fluid` keys of the
+// README table, `friction`, `dt`, `threads`), with its defaults. Opaque to C; one thread at a
+// time.
+typedef struct FluctlbParamBuilder FluctlbParamBuilder;
+
 // A fluid with its host coupling. Opaque to C.
 //
 // Threading: calls on one handle are serialised by a lock inside it, so two threads calling
@@ -34,7 +39,9 @@ typedef enum FluctlbStatus {
 typedef struct FluctlbSolvent FluctlbSolvent;
 
 // Parameters of a solvent: fluid and coupling, in MD units. Fill with
-// [`fluctlb_params_default`], then set the fields.
+// [`fluctlb_params_default`], then set the fields. The struct is a fixed view of the schema
+// of [`FluctlbParamBuilder`] (which has every key, `precision` too): its defaults are the
+// builder's and [`fluctlb_solvent_new`] sets its fields through the same parser.
 typedef struct FluctlbParams {
   // Nodes along x, y, z.
   uint64_t shape[3];
@@ -263,6 +270,48 @@ int32_t fluctlb_solvent_set_threads(struct FluctlbSolvent *h, uint32_t threads);
 // # Safety
 // `h` live; `out` points to 5 writable values.
 int32_t fluctlb_solvent_effective_friction(struct FluctlbSolvent *h, double box_l, double *out);
+
+// A new builder holding the defaults (those of [`fluctlb_params_default`]); release it with
+// [`fluctlb_params_free`]. NULL only if the allocation failed.
+struct FluctlbParamBuilder *fluctlb_params_new(void);
+
+// Release a builder (NULL is ignored).
+//
+// # Safety
+// `b` is NULL or a builder from [`fluctlb_params_new`] not yet freed.
+void fluctlb_params_free(struct FluctlbParamBuilder *b);
+
+// Set `key` to the text `value` (numbers as C's `%.17g` writes them, vectors as components
+// separated by spaces, `none` for an absent optional value). An unknown key, or a value that
+// does not parse, fails with status 1 and a message naming key and value
+// ([`fluctlb_params_last_error`]), and changes nothing; ranges are checked by
+// [`fluctlb_solvent_new_from`].
+//
+// # Safety
+// `b` is a live builder; `key` and `value` point to NUL-terminated strings.
+int32_t fluctlb_params_set(struct FluctlbParamBuilder *b, const char *key, const char *value);
+
+// The value of `key` as text into `*out` (valid until the next call on the builder), in a form
+// [`fluctlb_params_set`] reads back exactly; an unknown key fails with status 1.
+//
+// # Safety
+// `b` is a live builder; `key` points to a NUL-terminated string; `out` is writable.
+int32_t fluctlb_params_get(struct FluctlbParamBuilder *b, const char *key, const char **out);
+
+// Message of the last failure on `b` ("" before any; for NULL, that of
+// [`fluctlb_last_error`]`(NULL)`). Valid until the next call on the builder.
+//
+// # Safety
+// `b` is NULL or a live builder.
+const char *fluctlb_params_last_error(const struct FluctlbParamBuilder *b);
+
+// Create a solvent from a builder's parameters (validated here; the builder is unchanged and
+// may make more); as [`fluctlb_solvent_new`] otherwise. On failure `*out` is NULL and the
+// message is both [`fluctlb_params_last_error`]`(b)` and [`fluctlb_last_error`]`(NULL)`.
+//
+// # Safety
+// `b` is a live builder; `out` points to a writable handle pointer.
+int32_t fluctlb_solvent_new_from(struct FluctlbParamBuilder *b, struct FluctlbSolvent **out);
 
 #ifdef __cplusplus
 }  // extern "C"

@@ -50,6 +50,7 @@ pub mod md;
 #[cfg(feature = "python")]
 pub mod python;
 pub mod rng;
+pub mod schema;
 pub mod units;
 
 pub use coupling::{Coupling, CouplingParams, Particles};
@@ -58,3 +59,4 @@ pub use fluid::boundaries::Face;
 pub use fluid::{Fluid, FluidParams, GhostModes, Precision};
 pub use md::System;
 pub use rng::NoiseKind;
+pub use schema::Schema;

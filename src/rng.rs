@@ -187,26 +187,22 @@ pub enum NoiseKind {
     Uniform,
 }
 
+impl crate::schema::Choice for NoiseKind {
+    const NAMES: &'static [(&'static str, Self)] = &[
+        ("gaussian", NoiseKind::Gaussian),
+        ("uniform", NoiseKind::Uniform),
+    ];
+}
+
 impl NoiseKind {
-    /// Parse the user-facing name (`gaussian` or `uniform`).
+    /// Parse the user-facing name (`gaussian` or `uniform`); errors name `key`.
     pub fn parse(name: &str, key: &str) -> crate::Result<Self> {
-        match name {
-            "gaussian" => Ok(NoiseKind::Gaussian),
-            "uniform" => Ok(NoiseKind::Uniform),
-            other => Err(crate::Error::param(
-                key,
-                other,
-                "one of \"gaussian\", \"uniform\"",
-            )),
-        }
+        crate::schema::Choice::parse_named(key, name)
     }
 
     /// The user-facing name.
     pub fn name(self) -> &'static str {
-        match self {
-            NoiseKind::Gaussian => "gaussian",
-            NoiseKind::Uniform => "uniform",
-        }
+        crate::schema::Choice::named(self)
     }
 }
 

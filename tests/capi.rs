@@ -474,3 +474,170 @@ fn calls_from_two_threads_on_one_handle_are_serialised() {
     assert!(md >= 150, "md steps {md}");
     unsafe { fluctlb_solvent_free(h) };
 }
+
+// --- the parameter builder (string keys, one schema) ---
+
+fn builder_message(b: *mut FluctlbParamBuilder) -> String {
+    unsafe { CStr::from_ptr(fluctlb_params_last_error(b)) }
+        .to_string_lossy()
+        .into_owned()
+}
+
+fn set(b: *mut FluctlbParamBuilder, key: &str, value: &str) -> Result<(), String> {
+    let (k, v) = (
+        std::ffi::CString::new(key).unwrap(),
+        std::ffi::CString::new(value).unwrap(),
+    );
+    match unsafe { fluctlb_params_set(b, k.as_ptr(), v.as_ptr()) } {
+        0 => Ok(()),
+        rc => {
+            assert_eq!(rc, 1);
+            Err(builder_message(b))
+        }
+    }
+}
+
+fn get(b: *mut FluctlbParamBuilder, key: &str) -> String {
+    let k = std::ffi::CString::new(key).unwrap();
+    let mut out = null();
+    assert_eq!(unsafe { fluctlb_params_get(b, k.as_ptr(), &mut out) }, 0);
+    unsafe { CStr::from_ptr(out) }
+        .to_string_lossy()
+        .into_owned()
+}
+
+/// Forces of 20 particles over 30 MD steps and the final state bytes of a solvent.
+fn trajectory(h: *mut FluctlbSolvent) -> (Vec<f64>, Vec<u8>) {
+    let g = gas(20);
+    let mut all = Vec::new();
+    let mut f = vec![0.0; 60];
+    for step in 0..30 {
+        let rc = unsafe {
+            fluctlb_solvent_forces(
+                h,
+                step,
+                20,
+                g.x.as_ptr(),
+                g.v.as_ptr(),
+                g.ids.as_ptr(),
+                null(),
+                f.as_mut_ptr(),
+            )
+        };
+        assert_eq!(rc, 0, "{}", message(h));
+        all.extend_from_slice(&f);
+    }
+    let (mut data, mut len) = (null(), 0);
+    assert_eq!(
+        unsafe { fluctlb_solvent_save_state(h, &mut data, &mut len) },
+        0
+    );
+    let bytes = unsafe { std::slice::from_raw_parts(data, len) }.to_vec();
+    (all, bytes)
+}
+
+#[test]
+fn builder_makes_the_solvent_of_the_struct_bitwise() {
+    // The defaults of the struct are the builder's, key by key.
+    let mut d = std::mem::MaybeUninit::<FluctlbParams>::uninit();
+    assert_eq!(unsafe { fluctlb_params_default(d.as_mut_ptr()) }, 0);
+    let d = unsafe { d.assume_init() };
+    let b = fluctlb_params_new();
+    assert!(!b.is_null());
+    assert_eq!(get(b, "viscosity").parse::<f64>().unwrap(), d.viscosity);
+    assert_eq!(get(b, "friction").parse::<f64>().unwrap(), d.friction);
+    assert_eq!(get(b, "dt").parse::<f64>().unwrap(), d.dt);
+    assert_eq!(
+        get(b, "shape"),
+        format!("{} {} {}", d.shape[0], d.shape[1], d.shape[2])
+    );
+    assert_eq!(get(b, "bulk_viscosity"), "none");
+    assert!(d.bulk_viscosity.is_nan());
+    // The solvent of `params()`, once from the struct and once by key (numbers as %.17g).
+    let p = params();
+    for (k, v) in [
+        ("shape", "6 6 6"),
+        ("tau", "0.02"),
+        ("dt", "0.01"),
+        ("viscosity", "2"),
+        ("kT", "1"),
+        ("friction", "5"),
+        ("seed", "11"),
+        ("threads", "1"),
+    ] {
+        set(b, k, v).unwrap();
+    }
+    let mut h = null_mut();
+    assert_eq!(
+        unsafe { fluctlb_solvent_new_from(b, &mut h) },
+        0,
+        "{}",
+        builder_message(b)
+    );
+    let from_struct = new(&p).unwrap();
+    assert_eq!(trajectory(h), trajectory(from_struct));
+    unsafe {
+        fluctlb_solvent_free(h);
+        fluctlb_solvent_free(from_struct);
+    }
+    // A key the struct lacks: f32 storage.
+    set(b, "precision", "f32").unwrap();
+    let mut h = null_mut();
+    assert_eq!(unsafe { fluctlb_solvent_new_from(b, &mut h) }, 0);
+    unsafe {
+        fluctlb_solvent_free(h);
+        fluctlb_params_free(b);
+    }
+}
+
+#[test]
+fn builder_names_bad_keys_and_values_and_keeps_its_state() {
+    let b = fluctlb_params_new();
+    set(b, "viscosity", "0.5").unwrap();
+    let e = set(b, "colour", "blue").unwrap_err();
+    assert!(
+        e.contains("unknown keyword 'colour'") && e.contains("viscosity"),
+        "{e}"
+    );
+    let e = set(b, "viscosity", "abc").unwrap_err();
+    assert!(e.contains("viscosity expects a number, got 'abc'"), "{e}");
+    assert_eq!(get(b, "viscosity"), "0.5");
+    let e = set(b, "force_density", "1 2").unwrap_err();
+    assert!(
+        e.contains("force_density expects 3 numbers, got '1 2'"),
+        "{e}"
+    );
+    assert_eq!(get(b, "force_density"), "0 0 0");
+    // The engine's range checks, at creation: nothing made, the message on both.
+    set(b, "density", "0").unwrap();
+    let mut h = null_mut();
+    assert_eq!(unsafe { fluctlb_solvent_new_from(b, &mut h) }, 1);
+    assert!(h.is_null());
+    assert!(
+        builder_message(b).contains("density = 0"),
+        "{}",
+        builder_message(b)
+    );
+    let msg = unsafe { CStr::from_ptr(fluctlb_last_error(null())) };
+    assert!(msg.to_str().unwrap().contains("density = 0"));
+    // NULL arguments are refused, never dereferenced.
+    let k = c"viscosity";
+    assert_eq!(unsafe { fluctlb_params_set(b, k.as_ptr(), null()) }, 1);
+    assert!(builder_message(b).contains("value = NULL"));
+    assert_eq!(
+        unsafe { fluctlb_params_set(null_mut(), k.as_ptr(), k.as_ptr()) },
+        1
+    );
+    assert_eq!(unsafe { fluctlb_params_get(b, k.as_ptr(), null_mut()) }, 1);
+    assert_eq!(unsafe { fluctlb_solvent_new_from(null_mut(), &mut h) }, 1);
+    assert_eq!(unsafe { fluctlb_solvent_new_from(b, null_mut()) }, 1);
+    let mut out = null();
+    assert_eq!(
+        unsafe { fluctlb_params_get(b, c"nope".as_ptr(), &mut out) },
+        1
+    );
+    unsafe {
+        fluctlb_params_free(b);
+        fluctlb_params_free(null_mut());
+    }
+}

@@ -17,11 +17,12 @@ use std::ffi::{c_char, CString};
 use std::panic::{catch_unwind, resume_unwind, AssertUnwindSafe};
 use std::sync::{Mutex, MutexGuard};
 
-use crate::coupling::{CouplingParams, HostCoupling, Particles};
+use crate::coupling::{HostCoupling, Particles, SolventParams};
 use crate::error::{Error, Result};
 use crate::fluid::boundaries::Face;
-use crate::fluid::{Fluid, FluidParams, GhostModes};
+use crate::fluid::{Fluid, GhostModes};
 use crate::rng::NoiseKind;
+use crate::schema::{self, Choice, Schema};
 
 /// Status codes returned by every call (the values of [`Error::code`]).
 #[repr(C)]
@@ -38,7 +39,9 @@ pub enum FluctlbStatus {
 const FLUCTLB_OK: i32 = FluctlbStatus::FLUCTLB_OK as i32;
 
 /// Parameters of a solvent: fluid and coupling, in MD units. Fill with
-/// [`fluctlb_params_default`], then set the fields.
+/// [`fluctlb_params_default`], then set the fields. The struct is a fixed view of the schema
+/// of [`FluctlbParamBuilder`] (which has every key, `precision` too): its defaults are the
+/// builder's and [`fluctlb_solvent_new`] sets its fields through the same parser.
 #[repr(C)]
 #[derive(Clone, Copy, Debug)]
 pub struct FluctlbParams {
@@ -257,53 +260,71 @@ fn rows_mut<'a>(name: &str, p: *mut f64, n: usize) -> Result<&'a mut [[f64; 3]]>
 }
 
 impl FluctlbParams {
-    fn build(&self) -> Result<(Fluid, HostCoupling, Option<rayon::ThreadPool>)> {
-        let shape = self.shape.map(|n| n as usize);
-        let ghost_modes = match self.ghost {
-            0 => GhostModes::Zero,
-            1 => GhostModes::Trt,
-            g => return Err(Error::param("ghost", g, "0 (zero) or 1 (trt)")),
-        };
-        let noise = match self.noise {
-            0 => NoiseKind::Gaussian,
-            1 => NoiseKind::Uniform,
-            g => return Err(Error::param("noise", g, "0 (gaussian) or 1 (uniform)")),
-        };
-        let fluid = Fluid::new(FluidParams {
-            shape,
-            agrid: self.agrid,
-            tau: self.tau,
-            density: self.density,
-            viscosity: self.viscosity,
-            bulk_viscosity: (!self.bulk_viscosity.is_nan()).then_some(self.bulk_viscosity),
-            kt: self.kt,
-            seed: self.seed,
-            force_density: self.force_density,
-            ghost_modes,
-            noise,
-            // The C struct has no size or version field to extend compatibly: f64 storage.
-            precision: crate::fluid::Precision::F64,
-        })?;
-        let host = HostCoupling::new(
-            &fluid,
-            CouplingParams {
-                friction: self.friction,
-                dt: self.dt,
-                kt: None,
-                seed: self.seed,
-                noise,
-            },
-        )?;
-        Ok((fluid, host, thread_pool(self.threads)?))
+    /// The struct's fields as keys of the schema (f64 as text reads back bit for bit).
+    fn to_schema(self) -> Result<SolventParams> {
+        fn named<T: Choice>(field: &str, i: i32, valid: &str) -> Result<&'static str> {
+            usize::try_from(i)
+                .ok()
+                .and_then(|i| T::NAMES.get(i))
+                .map(|(n, _)| *n)
+                .ok_or_else(|| Error::param(field, i, valid))
+        }
+        let ghost = named::<GhostModes>("ghost", self.ghost, "0 (zero) or 1 (trt)")?;
+        let noise = named::<NoiseKind>("noise", self.noise, "0 (gaussian) or 1 (uniform)")?;
+        let bulk = (!self.bulk_viscosity.is_nan()).then_some(self.bulk_viscosity);
+        let threads = self.threads.to_string();
+        let pairs: [(&str, String); 14] = [
+            ("shape", schema::text3(&self.shape)),
+            ("agrid", schema::text(self.agrid)),
+            ("tau", schema::text(self.tau)),
+            ("density", schema::text(self.density)),
+            ("viscosity", schema::text(self.viscosity)),
+            ("bulk_viscosity", schema::text_optional(bulk)),
+            ("kT", schema::text(self.kt)),
+            ("seed", self.seed.to_string()),
+            ("force_density", schema::text3(&self.force_density)),
+            ("ghost_modes", ghost.into()),
+            ("noise", noise.into()),
+            ("friction", schema::text(self.friction)),
+            ("dt", schema::text(self.dt)),
+            ("threads", threads),
+        ];
+        // The struct has no size or version field to extend compatibly: f64 storage (default).
+        SolventParams::default().with(pairs.iter().map(|(k, v)| (*k, v.as_str())))
     }
 }
 
+/// Fluid, host coupling and thread pool of a solvent made from `p` (validated here).
+fn build(p: &SolventParams) -> Result<Solvent> {
+    let fluid = Fluid::new(p.fluid.clone())?;
+    let host = HostCoupling::new(&fluid, p.coupling())?;
+    let pool = thread_pool(p.threads)?;
+    let warnings = c_string(
+        fluid
+            .warnings()
+            .iter()
+            .chain(host.coupling().warnings())
+            .cloned()
+            .collect::<Vec<_>>()
+            .join("\n"),
+    );
+    Ok(Solvent {
+        fluid,
+        host,
+        pool,
+        last_error: CString::default(),
+        warnings,
+        state: Vec::new(),
+        broken: None,
+    })
+}
+
 /// A private pool of `threads` threads (0: rayon's global pool, all cores).
-fn thread_pool(threads: u32) -> Result<Option<rayon::ThreadPool>> {
+fn thread_pool(threads: usize) -> Result<Option<rayon::ThreadPool>> {
     match threads {
         0 => Ok(None),
         t => rayon::ThreadPoolBuilder::new()
-            .num_threads(t as usize)
+            .num_threads(t)
             .build()
             .map(Some)
             .map_err(|e| Error::param("threads", t, e.to_string())),
@@ -334,25 +355,29 @@ pub unsafe extern "C" fn fluctlb_params_default(out: *mut FluctlbParams) -> i32 
     if out.is_null() {
         return Error::param("out", "NULL", "").code();
     }
-    let d = FluidParams::default();
-    let c = CouplingParams::default();
+    let d = SolventParams::default();
+    let (f, c) = (&d.fluid, d.coupling());
+    // The struct's enum codes are the variants' places in `Choice::NAMES`.
+    fn code<T: Choice>(v: T) -> i32 {
+        T::NAMES.iter().position(|(_, x)| *x == v).unwrap_or(0) as i32
+    }
     // SAFETY: checked non-null; the caller promises it is writable.
     unsafe {
         *out = FluctlbParams {
-            shape: d.shape.map(|n| n as u64),
-            agrid: d.agrid,
-            tau: d.tau,
-            density: d.density,
-            viscosity: d.viscosity,
-            bulk_viscosity: f64::NAN,
-            kt: d.kt,
-            seed: d.seed,
-            force_density: d.force_density,
-            ghost: 0,
-            noise: 0,
+            shape: f.shape.map(|n| n as u64),
+            agrid: f.agrid,
+            tau: f.tau,
+            density: f.density,
+            viscosity: f.viscosity,
+            bulk_viscosity: f.bulk_viscosity.unwrap_or(f64::NAN),
+            kt: f.kt,
+            seed: f.seed,
+            force_density: f.force_density,
+            ghost: code(f.ghost_modes),
+            noise: code(f.noise),
             friction: c.friction,
             dt: c.dt,
-            threads: 0,
+            threads: d.threads as u32,
         };
     }
     FLUCTLB_OK
@@ -384,26 +409,9 @@ pub unsafe extern "C" fn fluctlb_solvent_new(
             ));
         }
         // SAFETY: checked non-null; the caller promises a valid struct.
-        let (fluid, host, pool) = unsafe { *params }.build()?;
-        let warnings = c_string(
-            fluid
-                .warnings()
-                .iter()
-                .chain(host.coupling().warnings())
-                .cloned()
-                .collect::<Vec<_>>()
-                .join("\n"),
-        );
+        let p = unsafe { *params }.to_schema()?;
         Ok(Box::new(FluctlbSolvent {
-            inner: Mutex::new(Solvent {
-                fluid,
-                host,
-                pool,
-                last_error: CString::default(),
-                warnings,
-                state: Vec::new(),
-                broken: None,
-            }),
+            inner: Mutex::new(build(&p)?),
         }))
     }))
     .unwrap_or_else(|p| Err(panic_message(p)));
@@ -825,7 +833,7 @@ pub unsafe extern "C" fn fluctlb_solvent_threads(h: *mut FluctlbSolvent, out: *m
 #[no_mangle]
 pub unsafe extern "C" fn fluctlb_solvent_set_threads(h: *mut FluctlbSolvent, threads: u32) -> i32 {
     with_handle(h, |s| {
-        s.pool = thread_pool(threads)?;
+        s.pool = thread_pool(threads as usize)?;
         Ok(())
     })
 }
@@ -863,4 +871,183 @@ pub unsafe extern "C" fn fluctlb_solvent_effective_friction(
         };
         Ok(())
     })
+}
+
+// ---------------------------------------------------------------------------------------------
+// The parameter builder: string keys and string values through the one schema
+// (`crate::schema`, issue 13 item 4), for hosts that forward their users' keyword/value pairs.
+// ---------------------------------------------------------------------------------------------
+
+/// Parameters of a solvent set by key, as text: the keys of the one schema (`fluid` keys of the
+/// README table, `friction`, `dt`, `threads`), with its defaults. Opaque to C; one thread at a
+/// time.
+pub struct FluctlbParamBuilder {
+    params: SolventParams,
+    last_error: CString,
+    /// The text of the last [`fluctlb_params_get`].
+    value: CString,
+}
+
+/// A `&str` from a C string argument, or an error naming it.
+fn c_str<'a>(name: &str, p: *const c_char) -> Result<&'a str> {
+    if p.is_null() {
+        return Err(Error::param(
+            name,
+            "NULL",
+            "must point to a NUL-terminated string",
+        ));
+    }
+    // SAFETY: checked non-null; the caller promises a NUL-terminated string.
+    unsafe { std::ffi::CStr::from_ptr(p) }
+        .to_str()
+        .map_err(|_| Error::param(name, "(not UTF-8)", "must be UTF-8 text"))
+}
+
+/// Run `f` on the builder with panics caught; record the error message on it.
+fn with_builder(
+    b: *mut FluctlbParamBuilder,
+    f: impl FnOnce(&mut FluctlbParamBuilder) -> Result<()>,
+) -> i32 {
+    if b.is_null() {
+        LAST_ERROR.with(|e| *e.borrow_mut() = c_string("invalid parameter builder = NULL".into()));
+        return Error::param("builder", "NULL", "").code();
+    }
+    // SAFETY: a non-null builder comes from fluctlb_params_new and is not yet freed (contract).
+    let b = unsafe { &mut *b };
+    let r = catch_unwind(AssertUnwindSafe(|| f(b))).unwrap_or_else(|p| Err(panic_message(p)));
+    match r {
+        Ok(()) => FLUCTLB_OK,
+        Err(e) => {
+            b.last_error = c_string(e.to_string());
+            e.code()
+        }
+    }
+}
+
+/// A new builder holding the defaults (those of [`fluctlb_params_default`]); release it with
+/// [`fluctlb_params_free`]. NULL only if the allocation failed.
+#[no_mangle]
+pub extern "C" fn fluctlb_params_new() -> *mut FluctlbParamBuilder {
+    catch_unwind(|| {
+        Box::into_raw(Box::new(FluctlbParamBuilder {
+            params: SolventParams::default(),
+            last_error: CString::default(),
+            value: CString::default(),
+        }))
+    })
+    .unwrap_or(std::ptr::null_mut())
+}
+
+/// Release a builder (NULL is ignored).
+///
+/// # Safety
+/// `b` is NULL or a builder from [`fluctlb_params_new`] not yet freed.
+#[no_mangle]
+pub unsafe extern "C" fn fluctlb_params_free(b: *mut FluctlbParamBuilder) {
+    if !b.is_null() {
+        // SAFETY: the builder came from Box::into_raw (contract).
+        let _ = catch_unwind(AssertUnwindSafe(|| drop(unsafe { Box::from_raw(b) })));
+    }
+}
+
+/// Set `key` to the text `value` (numbers as C's `%.17g` writes them, vectors as components
+/// separated by spaces, `none` for an absent optional value). An unknown key, or a value that
+/// does not parse, fails with status 1 and a message naming key and value
+/// ([`fluctlb_params_last_error`]), and changes nothing; ranges are checked by
+/// [`fluctlb_solvent_new_from`].
+///
+/// # Safety
+/// `b` is a live builder; `key` and `value` point to NUL-terminated strings.
+#[no_mangle]
+pub unsafe extern "C" fn fluctlb_params_set(
+    b: *mut FluctlbParamBuilder,
+    key: *const c_char,
+    value: *const c_char,
+) -> i32 {
+    with_builder(b, |b| {
+        let k = c_str("key", key)?;
+        let v = c_str("value", value)?;
+        b.params.set(k, v)
+    })
+}
+
+/// The value of `key` as text into `*out` (valid until the next call on the builder), in a form
+/// [`fluctlb_params_set`] reads back exactly; an unknown key fails with status 1.
+///
+/// # Safety
+/// `b` is a live builder; `key` points to a NUL-terminated string; `out` is writable.
+#[no_mangle]
+pub unsafe extern "C" fn fluctlb_params_get(
+    b: *mut FluctlbParamBuilder,
+    key: *const c_char,
+    out: *mut *const c_char,
+) -> i32 {
+    with_builder(b, |b| {
+        if out.is_null() {
+            return Err(Error::param(
+                "out",
+                "NULL",
+                "must point to a string pointer",
+            ));
+        }
+        let k = c_str("key", key)?;
+        b.value = c_string(b.params.get(k)?);
+        // SAFETY: checked non-null, writable by contract.
+        unsafe { *out = b.value.as_ptr() };
+        Ok(())
+    })
+}
+
+/// Message of the last failure on `b` ("" before any; for NULL, that of
+/// [`fluctlb_last_error`]`(NULL)`). Valid until the next call on the builder.
+///
+/// # Safety
+/// `b` is NULL or a live builder.
+#[no_mangle]
+pub unsafe extern "C" fn fluctlb_params_last_error(b: *const FluctlbParamBuilder) -> *const c_char {
+    if b.is_null() {
+        LAST_ERROR.with(|e| e.borrow().as_ptr())
+    } else {
+        // SAFETY: a live builder (contract).
+        unsafe { &*b }.last_error.as_ptr()
+    }
+}
+
+/// Create a solvent from a builder's parameters (validated here; the builder is unchanged and
+/// may make more); as [`fluctlb_solvent_new`] otherwise. On failure `*out` is NULL and the
+/// message is both [`fluctlb_params_last_error`]`(b)` and [`fluctlb_last_error`]`(NULL)`.
+///
+/// # Safety
+/// `b` is a live builder; `out` points to a writable handle pointer.
+#[no_mangle]
+pub unsafe extern "C" fn fluctlb_solvent_new_from(
+    b: *mut FluctlbParamBuilder,
+    out: *mut *mut FluctlbSolvent,
+) -> i32 {
+    if !out.is_null() {
+        // SAFETY: non-null, writable by contract.
+        unsafe { *out = std::ptr::null_mut() };
+    }
+    let rc = with_builder(b, |b| {
+        if out.is_null() {
+            return Err(Error::param(
+                "out",
+                "NULL",
+                "must point to a handle pointer",
+            ));
+        }
+        let s = build(&b.params)?;
+        let h = Box::new(FluctlbSolvent {
+            inner: Mutex::new(s),
+        });
+        // SAFETY: checked non-null, writable by contract.
+        unsafe { *out = Box::into_raw(h) };
+        Ok(())
+    });
+    if rc != FLUCTLB_OK && !b.is_null() {
+        // SAFETY: a live builder (contract); its message was just set.
+        let msg = unsafe { &*b }.last_error.clone();
+        LAST_ERROR.with(|m| *m.borrow_mut() = msg);
+    }
+    rc
 }

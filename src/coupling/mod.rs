@@ -27,6 +27,7 @@ pub mod effective;
 pub mod host;
 pub mod interpolation;
 mod kernel;
+mod params;
 
 use std::sync::Mutex;
 
@@ -40,6 +41,7 @@ pub use effective::{effective_friction, EffectiveFriction, FrictionScan};
 pub use host::HostCoupling;
 use interpolation::{interpolate, stencil, Stencil};
 use kernel::{Buckets, Ctx, Spread};
+pub use params::SolventParams;
 
 /// Γτ/(ρa³) above which the explicit coupling is refused (it diverges near 2 for a particle
 /// on a node, where Σ w² = 1).

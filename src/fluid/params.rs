@@ -4,6 +4,7 @@
 use crate::error::{Error, Result};
 use crate::lattice::d3q19::{mode_kind, ModeKind, B, CS2, Q};
 use crate::rng::NoiseKind;
+use crate::schema::{self, Choice, Field, Schema};
 use crate::units::{self, LatticeUnits};
 
 /// Relaxation of the kinetic ("ghost") modes 10–18.
@@ -17,22 +18,20 @@ pub enum GhostModes {
     Trt,
 }
 
+impl Choice for GhostModes {
+    const NAMES: &'static [(&'static str, Self)] =
+        &[("zero", GhostModes::Zero), ("trt", GhostModes::Trt)];
+}
+
 impl GhostModes {
-    /// Parse the user-facing name (`zero` or `trt`).
+    /// Parse the user-facing name (`zero` or `trt`); errors name `key`.
     pub fn parse(name: &str, key: &str) -> Result<Self> {
-        match name {
-            "zero" => Ok(GhostModes::Zero),
-            "trt" => Ok(GhostModes::Trt),
-            other => Err(Error::param(key, other, "one of \"zero\", \"trt\"")),
-        }
+        Self::parse_named(key, name)
     }
 
     /// The user-facing name.
     pub fn name(self) -> &'static str {
-        match self {
-            GhostModes::Zero => "zero",
-            GhostModes::Trt => "trt",
-        }
+        self.named()
     }
 }
 
@@ -47,22 +46,20 @@ pub enum Precision {
     F32,
 }
 
+impl Choice for Precision {
+    const NAMES: &'static [(&'static str, Self)] =
+        &[("f64", Precision::F64), ("f32", Precision::F32)];
+}
+
 impl Precision {
-    /// Parse the user-facing name (`f64` or `f32`).
+    /// Parse the user-facing name (`f64` or `f32`); errors name `key`.
     pub fn parse(name: &str, key: &str) -> Result<Self> {
-        match name {
-            "f64" => Ok(Precision::F64),
-            "f32" => Ok(Precision::F32),
-            other => Err(Error::param(key, other, "one of \"f64\", \"f32\"")),
-        }
+        Self::parse_named(key, name)
     }
 
     /// The user-facing name.
     pub fn name(self) -> &'static str {
-        match self {
-            Precision::F64 => "f64",
-            Precision::F32 => "f32",
-        }
+        self.named()
     }
 
     /// Bytes of one stored population.
@@ -89,7 +86,9 @@ pub const BOLTZMANN_REFUSE: f64 = 0.25;
 pub const BOLTZMANN_WARN: f64 = 0.1;
 
 /// Everything that defines a fluid, in MD units. Construct with struct update syntax from
-/// [`FluidParams::default`] and pass to `Fluid::new`, which validates it.
+/// [`FluidParams::default`] (or set keys as text with [`Schema::set`]: the keys of
+/// [`FluidParams::FIELDS`], the one schema of TOML, Python and the C ABI) and pass to
+/// `Fluid::new`, which validates it.
 #[derive(Clone, Debug, PartialEq)]
 pub struct FluidParams {
     /// Number of nodes (nx, ny, nz); each at least 1.
@@ -135,6 +134,111 @@ impl Default for FluidParams {
             noise: NoiseKind::Gaussian,
             precision: Precision::F64,
         }
+    }
+}
+
+/// Whole numbers: the seed's range, for messages.
+const SEED_RANGE: &str = "at most 18446744073709551615 = 2^64 - 1";
+
+impl FluidParams {
+    /// The keys of a fluid, their text forms and what they mean (`Default` gives the values).
+    pub const FIELDS: &'static [Field<FluidParams>] = &[
+        Field {
+            name: "shape",
+            alias: None,
+            help: "nodes along x, y, z: 3 whole numbers >= 1",
+            set: |p, k, v| Ok(p.shape = schema::whole3(k, v)?),
+            get: |p| schema::text3(&p.shape),
+        },
+        Field {
+            name: "agrid",
+            alias: None,
+            help: "lattice spacing a (length), a number > 0",
+            set: |p, k, v| Ok(p.agrid = schema::number(k, v)?),
+            get: |p| schema::text(p.agrid),
+        },
+        Field {
+            name: "tau",
+            alias: None,
+            help: "LB time step (time), a number > 0",
+            set: |p, k, v| Ok(p.tau = schema::number(k, v)?),
+            get: |p| schema::text(p.tau),
+        },
+        Field {
+            name: "density",
+            alias: None,
+            help: "mass density (mass/length^3), a number > 0",
+            set: |p, k, v| Ok(p.density = schema::number(k, v)?),
+            get: |p| schema::text(p.density),
+        },
+        Field {
+            name: "viscosity",
+            alias: None,
+            help: "dynamic shear viscosity (mass/(length time)), a number > 0",
+            set: |p, k, v| Ok(p.viscosity = schema::number(k, v)?),
+            get: |p| schema::text(p.viscosity),
+        },
+        Field {
+            name: "bulk_viscosity",
+            alias: None,
+            help: "dynamic bulk viscosity, a number > 0, or none (= viscosity)",
+            set: |p, k, v| Ok(p.bulk_viscosity = schema::optional_number(k, v)?),
+            get: |p| schema::text_optional(p.bulk_viscosity),
+        },
+        Field {
+            name: "kT",
+            alias: None,
+            help: "thermal energy k_B T, a number >= 0 (0: athermal)",
+            set: |p, k, v| Ok(p.kt = schema::number(k, v)?),
+            get: |p| schema::text(p.kt),
+        },
+        Field {
+            name: "seed",
+            alias: None,
+            help: "RNG key, a whole number in 0 ..= 2^64 - 1",
+            set: |p, k, v| Ok(p.seed = schema::whole(k, v, SEED_RANGE)?),
+            get: |p| p.seed.to_string(),
+        },
+        Field {
+            name: "force_density",
+            alias: None,
+            help: "uniform external force density (force/length^3), 3 numbers",
+            set: |p, k, v| Ok(p.force_density = schema::vector3(k, v)?),
+            get: |p| schema::text3(&p.force_density),
+        },
+        Field {
+            name: "ghost_modes",
+            alias: Some("ghost"),
+            help: "ghost-mode relaxation, zero or trt",
+            set: |p, k, v| Ok(p.ghost_modes = GhostModes::parse_named(k, v)?),
+            get: |p| p.ghost_modes.name().into(),
+        },
+        Field {
+            name: "noise",
+            alias: None,
+            help: "noise distribution, gaussian or uniform",
+            set: |p, k, v| Ok(p.noise = NoiseKind::parse_named(k, v)?),
+            get: |p| p.noise.name().into(),
+        },
+        Field {
+            name: "precision",
+            alias: None,
+            help: "population storage, f64 or f32 (arithmetic stays f64)",
+            set: |p, k, v| Ok(p.precision = Precision::parse_named(k, v)?),
+            get: |p| p.precision.name().into(),
+        },
+    ];
+}
+
+impl Schema for FluidParams {
+    fn try_set(&mut self, key: &str, value: &str) -> Option<Result<()>> {
+        schema::table_set(Self::FIELDS, self, key, value)
+    }
+    fn try_get(&self, key: &str) -> Option<String> {
+        schema::table_get(Self::FIELDS, self, key)
+    }
+    fn keys() -> Vec<&'static str> {
+        schema::table_keys(Self::FIELDS)
     }
 }
 

@@ -1,7 +1,7 @@
-//! The TOML run configuration of `fluctlb run`. Keys mirror [`FluidParams`], with its defaults
-//! (every `[fluid]` key is optional: a 16³ lattice in lattice units, ρ = 1, η = 1/6, athermal, as
-//! in Python and the C ABI); unknown keys are refused, and every range error names the key as
-//! `section.key`.
+//! The TOML run configuration of `fluctlb run`. `[fluid]` holds keys of the one schema
+//! ([`FluidParams::FIELDS`], parsed by [`Schema::set`] as for Python and the C ABI), with its
+//! defaults (every key is optional: a 16³ lattice in lattice units, ρ = 1, η = 1/6, athermal);
+//! unknown keys are refused, and every range error names the key as `section.key`.
 //!
 //! ```toml
 //! [fluid]
@@ -36,8 +36,8 @@ use serde::Deserialize;
 
 use crate::error::{Error, Result};
 use crate::fluid::boundaries::Face;
-use crate::fluid::{FluidParams, GhostModes, Precision};
-use crate::rng::NoiseKind;
+use crate::fluid::FluidParams;
+use crate::schema::Schema;
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -134,43 +134,43 @@ fn bond_length() -> f64 {
     0.97
 }
 
-/// `[fluid]`: the keys of [`FluidParams`], with its defaults (the same as Python's `Fluid` and
-/// the C ABI's `fluctlb_params_default`); enums by name.
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct FluidSection {
-    pub shape: [usize; 3],
-    pub agrid: f64,
-    pub tau: f64,
-    pub density: f64,
-    pub viscosity: f64,
-    pub bulk_viscosity: Option<f64>,
-    #[serde(rename = "kT")]
-    pub kt: f64,
-    pub seed: u64,
-    pub force_density: [f64; 3],
-    pub ghost_modes: String,
-    pub noise: String,
-    pub precision: String,
+/// `[fluid]`: keys of [`FluidParams`] with their values as text, in file order; the keys are
+/// checked when the file is read, the values by [`Config::fluid_params`].
+#[derive(Debug, Default)]
+pub struct FluidSection(pub Vec<(String, String)>);
+
+/// The text of a TOML value for [`Schema::set`]: strings as they are, numbers as Rust writes
+/// them (exact), arrays as their elements separated by spaces.
+fn value_text(v: &toml::Value) -> String {
+    match v {
+        toml::Value::String(s) => s.clone(),
+        toml::Value::Integer(i) => i.to_string(),
+        toml::Value::Float(f) => format!("{f}"),
+        toml::Value::Boolean(b) => b.to_string(),
+        toml::Value::Array(a) => a.iter().map(value_text).collect::<Vec<_>>().join(" "),
+        other => other.to_string(),
+    }
 }
 
-impl Default for FluidSection {
-    fn default() -> Self {
-        let d = FluidParams::default();
-        FluidSection {
-            shape: d.shape,
-            agrid: d.agrid,
-            tau: d.tau,
-            density: d.density,
-            viscosity: d.viscosity,
-            bulk_viscosity: d.bulk_viscosity,
-            kt: d.kt,
-            seed: d.seed,
-            force_density: d.force_density,
-            ghost_modes: d.ghost_modes.name().into(),
-            noise: d.noise.name().into(),
-            precision: d.precision.name().into(),
+impl<'de> Deserialize<'de> for FluidSection {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        let table = toml::Table::deserialize(d)?;
+        let keys = FluidParams::keys();
+        let mut pairs = Vec::with_capacity(table.len());
+        for (k, v) in table {
+            if !FluidParams::FIELDS
+                .iter()
+                .any(|f| f.name == k || f.alias == Some(&k))
+            {
+                let list: Vec<String> = keys.iter().map(|k| format!("`{k}`")).collect();
+                return Err(serde::de::Error::custom(format!(
+                    "unknown field `{k}`, expected one of {}",
+                    list.join(", ")
+                )));
+            }
+            pairs.push((k, value_text(&v)));
         }
+        Ok(FluidSection(pairs))
     }
 }
 
@@ -249,11 +249,12 @@ impl Config {
                     "must be finite",
                 ));
             }
-            if w.mode == 0 || w.mode > c.fluid.shape[2] / 2 {
+            let nz = c.fluid_shape()?[2];
+            if w.mode == 0 || w.mode > nz / 2 {
                 return Err(Error::param(
                     "init.shear_wave.mode",
                     w.mode,
-                    format!("must lie in 1..={} (nz/2)", c.fluid.shape[2] / 2),
+                    format!("must lie in 1..={} (nz/2)", nz / 2),
                 ));
             }
         }
@@ -285,23 +286,23 @@ impl Config {
         Config::parse(&text)
     }
 
-    /// The fluid parameters (validated later by `Fluid::new`, with `fluid.` prefixed names).
+    /// The fluid parameters: the defaults with the `[fluid]` keys set in file order (ranges
+    /// are validated later by `Fluid::new`; name them with `fluid.` prefixed).
     pub fn fluid_params(&self) -> Result<FluidParams> {
-        let f = &self.fluid;
-        Ok(FluidParams {
-            shape: f.shape,
-            agrid: f.agrid,
-            tau: f.tau,
-            density: f.density,
-            viscosity: f.viscosity,
-            bulk_viscosity: f.bulk_viscosity,
-            kt: f.kt,
-            seed: f.seed,
-            force_density: f.force_density,
-            ghost_modes: GhostModes::parse(&f.ghost_modes, "fluid.ghost_modes")?,
-            noise: NoiseKind::parse(&f.noise, "fluid.noise")?,
-            precision: Precision::parse(&f.precision, "fluid.precision")?,
-        })
+        let pairs = self.fluid.0.iter().map(|(k, v)| (k.as_str(), v.as_str()));
+        FluidParams::default()
+            .with(pairs)
+            .map_err(|e| e.in_section("fluid"))
+    }
+
+    /// `fluid.shape` alone (the other keys are parsed by [`Config::fluid_params`]).
+    fn fluid_shape(&self) -> Result<[usize; 3]> {
+        let shape = self.fluid.0.iter().filter(|(k, _)| k == "shape");
+        let pairs = shape.map(|(k, v)| (k.as_str(), v.as_str()));
+        FluidParams::default()
+            .with(pairs)
+            .map(|p| p.shape)
+            .map_err(|e| e.in_section("fluid"))
     }
 
     /// Walls as (face, velocity) pairs.
@@ -333,6 +334,34 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("viscosty"), "{e}");
+    }
+
+    #[test]
+    fn every_fluid_key_is_read_from_toml() {
+        let text = "[fluid]\nshape = [8, 6, 4]\nagrid = 0.5\ntau = 0.25\ndensity = 2\n\
+                    viscosity = 0.3\nbulk_viscosity = 0.7\nkT = 1e-4\nseed = 99\n\
+                    force_density = [1e-5, 0, -2]\nghost_modes = \"trt\"\nnoise = \"uniform\"\n\
+                    precision = \"f32\"\n";
+        let p = Config::parse(text).unwrap().fluid_params().unwrap();
+        let want = FluidParams {
+            shape: [8, 6, 4],
+            agrid: 0.5,
+            tau: 0.25,
+            density: 2.0,
+            viscosity: 0.3,
+            bulk_viscosity: Some(0.7),
+            kt: 1e-4,
+            seed: 99,
+            force_density: [1e-5, 0.0, -2.0],
+            ghost_modes: crate::GhostModes::Trt,
+            noise: crate::NoiseKind::Uniform,
+            precision: crate::Precision::F32,
+        };
+        assert_eq!(p, want);
+        // The TOML keys are the schema's, all of them.
+        for f in FluidParams::FIELDS {
+            assert!(text.contains(&format!("\n{} = ", f.name)), "{}", f.name);
+        }
     }
 
     #[test]

@@ -1,9 +1,15 @@
 // fix lb/fluct: argument parsing, unit conversion and forwarding to the fluctlb C ABI.
 //
 //   fix ID group lb/fluct agrid A tau T density RHO viscosity ETA kT KT friction GAMMA seed S
-//       [bulk_viscosity ETAB] [ghost zero|trt] [noise gaussian|uniform]
+//       [bulk_viscosity ETAB] [ghost zero|trt] [noise gaussian|uniform] [precision f64|f32]
 //       [force_density FX FY FZ] [wall FACE [velocity VX VY VZ]] [friction_type T GAMMA]
-//       [output N FILE] [threads N]
+//       [output N FILE] [threads N] [effective_friction yes|no]
+//
+// The physics keywords (every key of the engine's parameter builder) are forwarded as text to
+// fluctlb_params_set: the engine parses them and names a bad key or value. The fix keeps what
+// is host glue: the keywords of LAMMPS objects (wall, friction_type, output, effective_friction),
+// the requirement to give agrid, tau, density, viscosity, kT, friction and seed (lattice-unit
+// defaults mean nothing in a unit style), the grid from the box and dt from the timestep.
 //
 // The engine works in the consistent units of the unit style (energy = mass*length^2/time^2):
 // kT is divided by mvv2e, forces are converted with ftm2v. Coupling happens in post_force with
@@ -73,18 +79,8 @@ FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
   if (update->whichflag == 2 || std::strcmp(update->integrate_style, "verlet") != 0)
     error->all(FLERR, "Fix lb/fluct needs run_style verlet (got {})", update->integrate_style);
 
-  FluctlbParams p;
-  fluctlb_params_default(&p);
-  p.bulk_viscosity = NAN;
+  if (!builder) error->all(FLERR, "Fix lb/fluct: out of memory");
 
-  auto number = [&](const char *kw, const char *s) {
-    char *end = nullptr;
-    errno = 0;
-    double v = std::strtod(s, &end);
-    if (end == s || *end != '\0' || errno == ERANGE)
-      error->all(FLERR, "Fix lb/fluct: {} expects a number, got '{}'", kw, s);
-    return v;
-  };
   auto integer = [&](const char *kw, const char *s) {
     char *end = nullptr;
     errno = 0;
@@ -93,11 +89,18 @@ FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
       error->all(FLERR, "Fix lb/fluct: {} expects a whole number >= 0, got '{}'", kw, s);
     return v;
   };
+  auto number = [&](const char *kw, const char *s) {
+    char *end = nullptr;
+    errno = 0;
+    double v = std::strtod(s, &end);
+    if (end == s || *end != '\0' || errno == ERANGE)
+      error->all(FLERR, "Fix lb/fluct: {} expects a number, got '{}'", kw, s);
+    return v;
+  };
   auto need = [&](int i, int n, const char *kw) {
     if (i + n >= narg) error->all(FLERR, "Fix lb/fluct: {} needs {} value(s)", kw, n);
   };
 
-  double agrid = NAN;
   bool have[7] = {false, false, false, false, false, false, false};
   const char *required[7] = {"agrid", "tau", "density", "viscosity", "kT", "friction", "seed"};
   std::vector<Wall> walls;
@@ -105,48 +108,7 @@ FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
   int i = 3;
   while (i < narg) {
     const char *kw = arg[i];
-    int r = -1;
-    for (int k = 0; k < 7; k++)
-      if (std::strcmp(kw, required[k]) == 0) r = k;
-    if (r >= 0) {
-      need(i, 1, kw);
-      const char *s = arg[i + 1];
-      switch (r) {
-        case 0: agrid = number(kw, s); break;
-        case 1: tau = number(kw, s); break;
-        case 2: p.density = number(kw, s); break;
-        case 3: p.viscosity = number(kw, s); break;
-        case 4:
-          p.kt = number(kw, s);
-          kt_arg = s;
-          break;
-        case 5: p.friction = number(kw, s); break;
-        case 6: p.seed = (uint64_t) integer(kw, s); break;
-      }
-      have[r] = true;
-      i += 2;
-    } else if (std::strcmp(kw, "bulk_viscosity") == 0) {
-      need(i, 1, kw);
-      p.bulk_viscosity = number(kw, arg[i + 1]);
-      i += 2;
-    } else if (std::strcmp(kw, "ghost") == 0) {
-      need(i, 1, kw);
-      if (std::strcmp(arg[i + 1], "zero") == 0) p.ghost = 0;
-      else if (std::strcmp(arg[i + 1], "trt") == 0) p.ghost = 1;
-      else error->all(FLERR, "Fix lb/fluct: ghost must be zero or trt, got '{}'", arg[i + 1]);
-      i += 2;
-    } else if (std::strcmp(kw, "noise") == 0) {
-      need(i, 1, kw);
-      if (std::strcmp(arg[i + 1], "gaussian") == 0) p.noise = 0;
-      else if (std::strcmp(arg[i + 1], "uniform") == 0) p.noise = 1;
-      else
-        error->all(FLERR, "Fix lb/fluct: noise must be gaussian or uniform, got '{}'", arg[i + 1]);
-      i += 2;
-    } else if (std::strcmp(kw, "force_density") == 0) {
-      need(i, 3, kw);
-      for (int a = 0; a < 3; a++) p.force_density[a] = number(kw, arg[i + 1 + a]);
-      i += 4;
-    } else if (std::strcmp(kw, "wall") == 0) {
+    if (std::strcmp(kw, "wall") == 0) {
       need(i, 1, kw);
       Wall w{-1, {0.0, 0.0, 0.0}};
       for (int f = 0; f < 6; f++)
@@ -184,11 +146,6 @@ FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
         error->all(FLERR, "Fix lb/fluct: friction_type {} must be > 0, got 0", t);
       per_type = true;
       i += 3;
-    } else if (std::strcmp(kw, "threads") == 0) {
-      need(i, 1, kw);
-      threads_arg = (uint32_t) integer(kw, arg[i + 1]);
-      threads_given = true;
-      i += 2;
     } else if (std::strcmp(kw, "effective_friction") == 0) {
       need(i, 1, kw);
       if (std::strcmp(arg[i + 1], "yes") == 0) want_friction = true;
@@ -197,16 +154,35 @@ FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
         error->all(FLERR, "Fix lb/fluct: effective_friction must be yes or no, got '{}'",
                    arg[i + 1]);
       i += 2;
+    } else if (std::strcmp(kw, "shape") == 0 || std::strcmp(kw, "dt") == 0) {
+      error->all(FLERR, "Fix lb/fluct: {} is not a keyword of the fix: {}", kw,
+                 kw[0] == 's' ? "the grid is the box divided by agrid" : "dt is the timestep");
     } else {
-      error->all(FLERR, "Fix lb/fluct: unknown keyword '{}'", kw);
+      // A key of the engine's schema, forwarded as written (force_density takes 3 values).
+      int n = std::strcmp(kw, "force_density") == 0 ? 3 : 1;
+      need(i, n, kw);
+      std::string value = arg[i + 1];
+      for (int a = 1; a < n; a++) value += std::string(" ") + arg[i + 1 + a];
+      set(kw, value);
+      for (int k = 0; k < 7; k++)
+        if (std::strcmp(kw, required[k]) == 0) have[k] = true;
+      if (std::strcmp(kw, "kT") == 0) kt_arg = value;
+      if (std::strcmp(kw, "threads") == 0) threads_given = true;
+      i += 1 + n;
     }
   }
   for (int k = 0; k < 7; k++)
     if (!have[k]) error->all(FLERR, "Fix lb/fluct: missing required keyword {}", required[k]);
 
+  // The engine's values of what the fix converts or uses itself.
+  agrid = get_number("agrid");
+  tau = get_number("tau");
+  friction = get_number("friction");
   // The grid follows from the box: a whole number of nodes along each axis (checked by the
   // engine).
-  check(fluctlb_grid_shape(domain->prd, agrid, p.shape), "box");
+  uint64_t shape[3];
+  check(fluctlb_grid_shape(domain->prd, agrid, shape), "box");
+  set("shape", fmt::format("{} {} {}", shape[0], shape[1], shape[2]));
   // Walls go with non-periodic boundaries and vice versa.
   bool wall_axis[3] = {false, false, false};
   for (auto &w : walls) wall_axis[w.face / 2] = true;
@@ -232,26 +208,34 @@ FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
     box_hi[a] = domain->boxhi[a];
   }
 
+  // Units: the engine works in the unit style's consistent units (energy = mass*length^2/time^2).
   mvv2e = force->mvv2e;
   ftm2v = force->ftm2v;
-  p.agrid = agrid;
-  p.tau = tau;
-  p.dt = update->dt;
-  p.kt = p.kt / mvv2e;
+  set("kT", g17(get_number("kT") / mvv2e));
+  {
+    const char *text = get("force_density");
+    double fd[3];
+    char *end = nullptr;
+    for (int a = 0; a < 3; a++) {
+      fd[a] = std::strtod(text, &end) * ftm2v;
+      text = end;
+    }
+    set("force_density", g17(fd[0]) + " " + g17(fd[1]) + " " + g17(fd[2]));
+  }
+  dt = update->dt;
+  set("dt", g17(dt));
   // Threads: `threads N`, else LAMMPS's OpenMP threads per rank (OMP_NUM_THREADS, -pk omp N).
-  p.threads = threads_given ? threads_arg : (uint32_t) std::max(comm->nthreads, 1);
-  threads_now = p.threads;
-  for (int a = 0; a < 3; a++) p.force_density[a] *= ftm2v;
+  if (!threads_given) set("threads", std::to_string(std::max(comm->nthreads, 1)));
+  threads_now = (uint32_t) std::strtoul(get("threads"), nullptr, 10);
 
   // Per-type friction: unset types take the global value; index 0 holds the global one, so the
   // engine's check below names friction[T] for type T.
   if (per_type) {
-    type_friction[0] = p.friction;
+    type_friction[0] = friction;
     for (size_t t = 1; t < type_friction.size(); t++)
-      if (type_friction[t] == 0.0) type_friction[t] = p.friction;
+      if (type_friction[t] == 0.0) type_friction[t] = friction;
   }
 
-  params = p;
   walls_ = walls;
   create();
   if (per_type &&
@@ -316,12 +300,40 @@ FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
   energy_global_flag = 1;
 }
 
-// (Re)create the engine from params and walls_; all parameter checks happen in the engine.
+// Forward key = value to the engine's builder; a key or value it refuses is an error naming it.
+void FixLbFluct::set(const char *key, const std::string &value)
+{
+  if (fluctlb_params_set(builder.get(), key, value.c_str()) != FLUCTLB_OK)
+    error->all(FLERR, "Fix lb/fluct: {}", fluctlb_params_last_error(builder.get()));
+}
+
+// The builder's value of `key` as text (valid until the next builder call).
+const char *FixLbFluct::get(const char *key)
+{
+  const char *v = nullptr;
+  if (fluctlb_params_get(builder.get(), key, &v) != FLUCTLB_OK)
+    error->all(FLERR, "Fix lb/fluct: {}", fluctlb_params_last_error(builder.get()));
+  return v;
+}
+
+double FixLbFluct::get_number(const char *key)
+{
+  return std::strtod(get(key), nullptr);
+}
+
+// A double as text that the engine reads back to the same bits.
+std::string FixLbFluct::g17(double v)
+{
+  return fmt::format("{:.17g}", v);
+}
+
+// (Re)create the engine from the builder and walls_; all parameter checks happen in the engine.
 void FixLbFluct::create()
 {
   fluctlb_solvent_free(solvent);
   solvent = nullptr;
-  if (fluctlb_solvent_new(&params, &solvent) != FLUCTLB_OK) create_failed("creating the fluid");
+  if (fluctlb_solvent_new_from(builder.get(), &solvent) != FLUCTLB_OK)
+    create_failed("creating the fluid");
   for (auto &w : walls_) check(fluctlb_solvent_add_wall(solvent, w.face, w.v), FACES[w.face]);
   // The engine's warnings, one per line: each gets its own "WARNING:" line.
   const char *warn = fluctlb_solvent_warnings(solvent);
@@ -447,14 +459,15 @@ void FixLbFluct::init()
                box_lo[0], box_lo[1], box_lo[2], box_hi[0], box_hi[1], box_hi[2], domain->boxlo[0],
                domain->boxlo[1], domain->boxlo[2], domain->boxhi[0], domain->boxhi[1],
                domain->boxhi[2]);
-  if (update->dt == params.dt) return;
+  if (update->dt == dt) return;
   // A `timestep` command after the fix: rebuild the fluid before the first step.
   if (host_step > 0)
     error->all(FLERR,
                "Fix lb/fluct: the timestep changed from {} to {} after the fluid started; "
                "tau/dt is fixed once the run has begun",
-               params.dt, update->dt);
-  params.dt = update->dt;
+               dt, update->dt);
+  dt = update->dt;
+  set("dt", g17(dt));
   create();
 }
 
@@ -468,7 +481,7 @@ void FixLbFluct::check_masses()
   for (int i = 0; i < atom->nlocal; i++) {
     if (!(mask[i] & groupbit)) continue;
     int t = type[i];
-    double g = per_type ? type_friction[t] : params.friction;
+    double g = per_type ? type_friction[t] : friction;
     double m = atom->rmass ? atom->rmass[i] : atom->mass[t];
     if (!atom->rmass && seen[t]) continue;
     seen[t] = 1;
@@ -513,7 +526,7 @@ void FixLbFluct::check_node_load()
   const double warn_at = count > 1 ? LOAD_WARN_SHARED : LOAD_WARN;
   if (load <= warn_at) return;
   double at[3];
-  for (int a = 0; a < 3; a++) at[a] = domain->boxlo[a] + (node[a] + 0.5) * params.agrid;
+  for (int a = 0; a < 3; a++) at[a] = domain->boxlo[a] + (node[a] + 0.5) * agrid;
   std::string where =
       fmt::format("{} coupled atoms share the fluid node ({} {} {}) at ({} {} {}): their load "
                   "sum_i w_i*friction_i*tau/(density*agrid^3) = {:.3g} (w_i: trilinear weights)",

@@ -8,6 +8,7 @@
 
 #include <cstdint>
 #include <cstdio>
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -31,7 +32,10 @@ class FixLbFluct : public Fix {
 
  private:
   FluctlbSolvent *solvent = nullptr;
-  FluctlbParams params;
+  // The engine's parameters, set by key; a member, so freed also when the constructor throws.
+  std::unique_ptr<FluctlbParamBuilder, void (*)(FluctlbParamBuilder *)> builder{
+      fluctlb_params_new(), fluctlb_params_free};
+  double agrid = 0.0, friction = 0.0, dt = 0.0;    // the builder's, for the fix's own checks
   struct Wall {
     int face;
     double v[3];
@@ -56,14 +60,17 @@ class FixLbFluct : public Fix {
   double friction_g = 0.0, friction_box = 0.0;    // f_ID[11], f_ID[10] (0 unless asked)
   bigint vector_step = -1;                        // timestep at which vector was computed
   std::string kt_arg;                             // kT as the user wrote it (for messages)
-  uint32_t threads_arg = 0;    // `threads N` (0: not given, follow LAMMPS's thread count)
-  bool threads_given = false;
-  uint32_t threads_now = 0;    // what the engine was last told
+  bool threads_given = false;                     // `threads N` (else follow LAMMPS's thread count)
+  uint32_t threads_now = 0;                       // what the engine was last told
   bool load_warned = false;
   double energy = 0.0;            // work of the coupling forces on the atoms so far (energy units)
   double energy_onestep = 0.0;    // that of the last step, per dt
 
   void create();
+  void set(const char *key, const std::string &value);
+  const char *get(const char *key);
+  double get_number(const char *key);
+  static std::string g17(double v);
   void check_box();
   void check(int status, const char *what);
   void gather();

@@ -15,6 +15,7 @@ __all__ = [
     "HostCoupling",
     "System",
     "effective_friction",
+    "parameter_defaults",
     "openmm_callbacks",
     "openmm_register",
 ]
@@ -26,20 +27,23 @@ D3Q19_WEIGHTS: npt.NDArray[np.float64]  # (19,)
 
 @final
 class Fluid:
+    # The keywords of the one schema, parsed by the engine (README, "Parameters"); the defaults
+    # written here are checked against parameter_defaults() by tests/python/test_fluid.py.
     def __new__(
         cls,
         shape: tuple[int, int, int],
+        *,
         agrid: float = 1.0,
         tau: float = 1.0,
         density: float = 1.0,
         viscosity: float = 1.0 / 6.0,
         bulk_viscosity: float | None = None,
         kT: float = 0.0,
-        seed: int = ...,  # 0
-        force_density: tuple[float, float, float] = ...,  # (0, 0, 0)
+        seed: int = 0,
+        force_density: tuple[float, float, float] = (0.0, 0.0, 0.0),
         ghost_modes: str = "zero",
         noise: str = "gaussian",
-        threads: int = ...,  # 0: all cores
+        threads: int = 0,  # 0: all cores
         precision: str = "f64",  # or "f32": f32 storage of n_i - w_i rho, f64 arithmetic
     ) -> Self: ...
     def step(self, n: int = 1, progress: bool = False) -> None: ...
@@ -87,8 +91,9 @@ class Coupling:
         fluid: Fluid,
         friction: float,
         dt: float,
+        *,
         kT: float | None = None,
-        seed: int = ...,
+        seed: int = 0,
         noise: str = "gaussian",
     ) -> Self: ...
     def forces(
@@ -112,8 +117,9 @@ class System:
         fluid: Fluid,
         dt: float,
         friction: float,
+        *,
         kT: float | None = None,
-        seed: int = ...,
+        seed: int = 0,
         noise: str = "gaussian",
     ) -> Self: ...
     def add_particles(
@@ -153,17 +159,22 @@ class System:
 
 def effective_friction(
     friction: float,
-    agrid: float = 1.0,
-    tau: float = 1.0,
-    density: float = 1.0,
-    viscosity: float = ...,  # 1/6
-    dt: float | None = None,
-    bulk_viscosity: float | None = None,
-    ghost_modes: str = "zero",
+    dt: float | None = None,  # None: tau
     box_l: float | None = None,
     box_nodes: int = 8,
     per_axis: int = 4,
+    *,
+    # any keyword of Fluid (the one schema), e.g.:
+    agrid: float = 1.0,
+    tau: float = 1.0,
+    density: float = 1.0,
+    viscosity: float = 1.0 / 6.0,
+    bulk_viscosity: float | None = None,
+    ghost_modes: str = "zero",
 ) -> dict[str, float]: ...
+def parameter_defaults() -> dict[
+    str, dict[str, str]
+]: ...  # {"fluid": {key: text}, "coupling": {...}}: the engine's defaults
 
 @final
 class HostCoupling:

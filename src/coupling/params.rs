@@ -14,21 +14,30 @@ impl CouplingParams {
             name: "friction",
             alias: None,
             help: "bare friction Gamma (mass/time), a number > 0",
-            set: |p, k, v| Ok(p.friction = schema::number(k, v)?),
+            set: |p, k, v| {
+                p.friction = schema::number(k, v)?;
+                Ok(())
+            },
             get: |p| schema::text(p.friction),
         },
         Field {
             name: "dt",
             alias: None,
             help: "MD time step, a number > 0 with tau/dt a whole number",
-            set: |p, k, v| Ok(p.dt = schema::number(k, v)?),
+            set: |p, k, v| {
+                p.dt = schema::number(k, v)?;
+                Ok(())
+            },
             get: |p| schema::text(p.dt),
         },
         Field {
             name: "kT",
             alias: None,
             help: "k_B T of the particle noise, a number >= 0, or none (the fluid's)",
-            set: |p, k, v| Ok(p.kt = schema::optional_number(k, v)?),
+            set: |p, k, v| {
+                p.kt = schema::optional_number(k, v)?;
+                Ok(())
+            },
             get: |p| schema::text_optional(p.kt),
         },
         Field {
@@ -36,7 +45,8 @@ impl CouplingParams {
             alias: None,
             help: "RNG key of the particle noise, a whole number in 0 ..= 2^64 - 1",
             set: |p, k, v| {
-                Ok(p.seed = schema::whole(k, v, "at most 18446744073709551615 = 2^64 - 1")?)
+                p.seed = schema::whole(k, v, "at most 18446744073709551615 = 2^64 - 1")?;
+                Ok(())
             },
             get: |p| p.seed.to_string(),
         },
@@ -44,7 +54,10 @@ impl CouplingParams {
             name: "noise",
             alias: None,
             help: "particle noise distribution, gaussian or uniform",
-            set: |p, k, v| Ok(p.noise = NoiseKind::parse_named(k, v)?),
+            set: |p, k, v| {
+                p.noise = NoiseKind::parse_named(k, v)?;
+                Ok(())
+            },
             get: |p| p.noise.name().into(),
         },
     ];

@@ -147,84 +147,120 @@ impl FluidParams {
             name: "shape",
             alias: None,
             help: "nodes along x, y, z: 3 whole numbers >= 1",
-            set: |p, k, v| Ok(p.shape = schema::whole3(k, v)?),
+            set: |p, k, v| {
+                p.shape = schema::whole3(k, v)?;
+                Ok(())
+            },
             get: |p| schema::text3(&p.shape),
         },
         Field {
             name: "agrid",
             alias: None,
             help: "lattice spacing a (length), a number > 0",
-            set: |p, k, v| Ok(p.agrid = schema::number(k, v)?),
+            set: |p, k, v| {
+                p.agrid = schema::number(k, v)?;
+                Ok(())
+            },
             get: |p| schema::text(p.agrid),
         },
         Field {
             name: "tau",
             alias: None,
             help: "LB time step (time), a number > 0",
-            set: |p, k, v| Ok(p.tau = schema::number(k, v)?),
+            set: |p, k, v| {
+                p.tau = schema::number(k, v)?;
+                Ok(())
+            },
             get: |p| schema::text(p.tau),
         },
         Field {
             name: "density",
             alias: None,
             help: "mass density (mass/length^3), a number > 0",
-            set: |p, k, v| Ok(p.density = schema::number(k, v)?),
+            set: |p, k, v| {
+                p.density = schema::number(k, v)?;
+                Ok(())
+            },
             get: |p| schema::text(p.density),
         },
         Field {
             name: "viscosity",
             alias: None,
             help: "dynamic shear viscosity (mass/(length time)), a number > 0",
-            set: |p, k, v| Ok(p.viscosity = schema::number(k, v)?),
+            set: |p, k, v| {
+                p.viscosity = schema::number(k, v)?;
+                Ok(())
+            },
             get: |p| schema::text(p.viscosity),
         },
         Field {
             name: "bulk_viscosity",
             alias: None,
             help: "dynamic bulk viscosity, a number > 0, or none (= viscosity)",
-            set: |p, k, v| Ok(p.bulk_viscosity = schema::optional_number(k, v)?),
+            set: |p, k, v| {
+                p.bulk_viscosity = schema::optional_number(k, v)?;
+                Ok(())
+            },
             get: |p| schema::text_optional(p.bulk_viscosity),
         },
         Field {
             name: "kT",
             alias: None,
             help: "thermal energy k_B T, a number >= 0 (0: athermal)",
-            set: |p, k, v| Ok(p.kt = schema::number(k, v)?),
+            set: |p, k, v| {
+                p.kt = schema::number(k, v)?;
+                Ok(())
+            },
             get: |p| schema::text(p.kt),
         },
         Field {
             name: "seed",
             alias: None,
             help: "RNG key, a whole number in 0 ..= 2^64 - 1",
-            set: |p, k, v| Ok(p.seed = schema::whole(k, v, SEED_RANGE)?),
+            set: |p, k, v| {
+                p.seed = schema::whole(k, v, SEED_RANGE)?;
+                Ok(())
+            },
             get: |p| p.seed.to_string(),
         },
         Field {
             name: "force_density",
             alias: None,
             help: "uniform external force density (force/length^3), 3 numbers",
-            set: |p, k, v| Ok(p.force_density = schema::vector3(k, v)?),
+            set: |p, k, v| {
+                p.force_density = schema::vector3(k, v)?;
+                Ok(())
+            },
             get: |p| schema::text3(&p.force_density),
         },
         Field {
             name: "ghost_modes",
             alias: Some("ghost"),
             help: "ghost-mode relaxation, zero or trt",
-            set: |p, k, v| Ok(p.ghost_modes = GhostModes::parse_named(k, v)?),
+            set: |p, k, v| {
+                p.ghost_modes = GhostModes::parse_named(k, v)?;
+                Ok(())
+            },
             get: |p| p.ghost_modes.name().into(),
         },
         Field {
             name: "noise",
             alias: None,
             help: "noise distribution, gaussian or uniform",
-            set: |p, k, v| Ok(p.noise = NoiseKind::parse_named(k, v)?),
+            set: |p, k, v| {
+                p.noise = NoiseKind::parse_named(k, v)?;
+                Ok(())
+            },
             get: |p| p.noise.name().into(),
         },
         Field {
             name: "precision",
             alias: None,
             help: "population storage, f64 or f32 (arithmetic stays f64)",
-            set: |p, k, v| Ok(p.precision = Precision::parse_named(k, v)?),
+            set: |p, k, v| {
+                p.precision = Precision::parse_named(k, v)?;
+                Ok(())
+            },
             get: |p| p.precision.name().into(),
         },
     ];

@@ -20,9 +20,9 @@ use pyo3::prelude::*;
 
 use crate::coupling::{Coupling, CouplingParams, Particles};
 use crate::error::Error;
-use crate::fluid::{Fluid, FluidParams, GhostModes, Precision};
+use crate::fluid::{Fluid, FluidParams};
 use crate::lattice::d3q19::{C, Q, W};
-use crate::rng::NoiseKind;
+use crate::schema::{Schema, Threads};
 use crate::Face;
 
 /// The one mapping of [`Error`] to Python exceptions (classes defined in `fluctlb/_errors.py`):
@@ -129,18 +129,71 @@ impl<'a, 'py> FromPyObject<'a, 'py> for Seed {
     }
 }
 
-/// A `threads` keyword: an integer >= 0 (0: all cores).
-struct Threads(usize);
-
-impl<'a, 'py> FromPyObject<'a, 'py> for Threads {
-    type Error = PyErr;
-    fn extract(obj: Borrowed<'a, 'py, PyAny>) -> PyResult<Self> {
-        let valid = "must be an integer in 0 ..= 18446744073709551615 (0: all cores)";
-        let n = u64_arg("threads", &obj, valid)?;
-        usize::try_from(n)
-            .map(Threads)
-            .map_err(|_| param_err("threads", n, valid))
+/// The text of a keyword's value for [`Schema::set`] (the one parser of every front end):
+/// `None` → `none`, Python ints and floats as `str` writes them (exact: shortest round trip),
+/// sequences as their elements separated by spaces, other numbers (numpy scalars) by value.
+fn text_of(obj: &Bound<'_, PyAny>) -> PyResult<String> {
+    use pyo3::types::{PyBool, PyFloat, PyInt, PyString};
+    if obj.is_none() {
+        return Ok("none".into());
     }
+    if obj.is_instance_of::<PyBool>() {
+        return Ok(if obj.is_truthy()? { "true" } else { "false" }.into());
+    }
+    if obj.is_instance_of::<PyString>() {
+        return obj.extract::<String>();
+    }
+    if obj.is_instance_of::<PyInt>() || obj.is_instance_of::<PyFloat>() {
+        return Ok(obj.str()?.to_string());
+    }
+    if obj.hasattr("__len__")? && obj.hasattr("__iter__")? {
+        let parts = obj
+            .try_iter()?
+            .map(|x| x.and_then(|x| text_of(&x)))
+            .collect::<PyResult<Vec<_>>>()?;
+        return Ok(parts.join(" "));
+    }
+    if obj.hasattr("__index__")? {
+        return Ok(obj.call_method0("__index__")?.str()?.to_string());
+    }
+    if let Ok(v) = obj.extract::<f64>() {
+        return Ok(format!("{v}"));
+    }
+    Ok(obj.str()?.to_string())
+}
+
+/// `params` with each keyword set through the schema, in the order given.
+fn set_keywords<T: Schema>(
+    mut params: T,
+    kwargs: Option<&Bound<'_, pyo3::types::PyDict>>,
+) -> PyResult<T> {
+    if let Some(kw) = kwargs {
+        for (k, v) in kw.iter() {
+            let key: String = k.extract()?;
+            params.set(&key, &text_of(&v)?).map_err(to_pyerr)?;
+        }
+    }
+    Ok(params)
+}
+
+/// The defaults of the schema's keys as text: `{"fluid": {...}, "coupling": {...}}` (for the
+/// stub check in tests/python/test_fluid.py).
+#[pyfunction]
+fn parameter_defaults<'py>(py: Python<'py>) -> PyResult<Bound<'py, pyo3::types::PyDict>> {
+    fn table<'py, T: Schema>(py: Python<'py>, t: &T) -> PyResult<Bound<'py, pyo3::types::PyDict>> {
+        let d = pyo3::types::PyDict::new(py);
+        for k in T::keys() {
+            d.set_item(k, t.get(k).map_err(to_pyerr)?)?;
+        }
+        Ok(d)
+    }
+    let d = pyo3::types::PyDict::new(py);
+    d.set_item(
+        "fluid",
+        table(py, &(FluidParams::default(), Threads::default()))?,
+    )?;
+    d.set_item("coupling", table(py, &CouplingParams::default())?)?;
+    Ok(d)
 }
 
 /// A float64 2-d numpy array from any object, or a `TypeError` naming the argument, the type,
@@ -237,38 +290,17 @@ impl PyFluid {
 
 #[pymethods]
 impl PyFluid {
+    /// `shape` and the keywords of the one schema (README, "Parameters"), parsed by the
+    /// engine with its defaults.
     #[new]
-    #[pyo3(signature = (shape, agrid=1.0, tau=1.0, density=1.0, viscosity=1.0/6.0, bulk_viscosity=None, kT=0.0, seed=Seed(0), force_density=(0.0, 0.0, 0.0), ghost_modes="zero", noise="gaussian", threads=Threads(0), precision="f64"))]
-    #[allow(non_snake_case, clippy::too_many_arguments)]
+    #[pyo3(signature = (shape, **kwargs))]
     fn new(
-        shape: (usize, usize, usize),
-        agrid: f64,
-        tau: f64,
-        density: f64,
-        viscosity: f64,
-        bulk_viscosity: Option<f64>,
-        kT: f64,
-        seed: Seed,
-        force_density: (f64, f64, f64),
-        ghost_modes: &str,
-        noise: &str,
-        threads: Threads,
-        precision: &str,
+        shape: &Bound<'_, PyAny>,
+        kwargs: Option<&Bound<'_, pyo3::types::PyDict>>,
     ) -> PyResult<Self> {
-        let params = FluidParams {
-            shape: [shape.0, shape.1, shape.2],
-            agrid,
-            tau,
-            density,
-            viscosity,
-            bulk_viscosity,
-            kt: kT,
-            seed: seed.0,
-            force_density: [force_density.0, force_density.1, force_density.2],
-            ghost_modes: GhostModes::parse(ghost_modes, "ghost_modes").map_err(to_pyerr)?,
-            noise: NoiseKind::parse(noise, "noise").map_err(to_pyerr)?,
-            precision: Precision::parse(precision, "precision").map_err(to_pyerr)?,
-        };
+        let mut p = (FluidParams::default(), Threads::default());
+        p.set("shape", &text_of(shape)?).map_err(to_pyerr)?;
+        let (params, threads) = set_keywords(p, kwargs)?;
         let mut inner = Fluid::new(params).map_err(to_pyerr)?;
         inner.set_threads(threads.0).map_err(to_pyerr)?;
         Ok(PyFluid::new_from(inner))
@@ -527,17 +559,14 @@ impl Drop for PyCoupling {
 #[pymethods]
 impl PyCoupling {
     #[new]
-    #[pyo3(signature = (fluid, friction, dt, kT=None, seed=Seed(0), noise="gaussian"))]
-    #[allow(non_snake_case)]
+    #[pyo3(signature = (fluid, friction, dt, **kwargs))]
     fn new(
         fluid: Bound<'_, PyFluid>,
-        friction: f64,
-        dt: f64,
-        kT: Option<f64>,
-        seed: Seed,
-        noise: &str,
+        friction: &Bound<'_, PyAny>,
+        dt: &Bound<'_, PyAny>,
+        kwargs: Option<&Bound<'_, pyo3::types::PyDict>>,
     ) -> PyResult<Self> {
-        let params = coupling_params(friction, dt, kT, seed.0, noise)?;
+        let params = coupling_keywords(friction, dt, kwargs)?;
         let pf = fluid.get();
         let inner = Coupling::new(&*pf.lock()?, params).map_err(to_pyerr)?;
         pf.claim("a Coupling")?;
@@ -622,6 +651,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyCoupling>()?;
     m.add_class::<PySystem>()?;
     m.add_function(wrap_pyfunction!(effective_friction, m)?)?;
+    m.add_function(wrap_pyfunction!(parameter_defaults, m)?)?;
     m.add_class::<openmm::PyHostCoupling>()?;
     m.add_function(wrap_pyfunction!(openmm::openmm_register, m)?)?;
     m.add_function(wrap_pyfunction!(openmm::openmm_callbacks, m)?)?;
@@ -638,36 +668,25 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
 /// friction"): g of 1/Γ_eff = 1/Γ + 1/(g η a) averaged over positions in the lattice cell, its
 /// range, the mobility spread and Γ_eff in an infinite box and in a box of edge `box_l`.
 #[pyfunction]
-#[pyo3(signature = (friction, agrid=1.0, tau=1.0, density=1.0, viscosity=1.0/6.0, dt=None, bulk_viscosity=None, ghost_modes="zero", box_l=None, box_nodes=8, per_axis=4))]
-#[allow(clippy::too_many_arguments)]
+#[pyo3(signature = (friction, dt=None, box_l=None, box_nodes=8, per_axis=4, **kwargs))]
 fn effective_friction<'py>(
     py: Python<'py>,
-    friction: f64,
-    agrid: f64,
-    tau: f64,
-    density: f64,
-    viscosity: f64,
-    dt: Option<f64>,
-    bulk_viscosity: Option<f64>,
-    ghost_modes: &str,
+    friction: &Bound<'py, PyAny>,
+    dt: Option<&Bound<'py, PyAny>>,
     box_l: Option<f64>,
     box_nodes: usize,
     per_axis: usize,
+    kwargs: Option<&Bound<'py, pyo3::types::PyDict>>,
 ) -> PyResult<Bound<'py, pyo3::types::PyDict>> {
-    let fp = FluidParams {
-        agrid,
-        tau,
-        density,
-        viscosity,
-        bulk_viscosity,
-        ghost_modes: GhostModes::parse(ghost_modes, "ghost_modes").map_err(to_pyerr)?,
-        ..Default::default()
+    let fp = set_keywords(FluidParams::default(), kwargs)?;
+    let mut cp = CouplingParams::default();
+    cp.set("friction", &text_of(friction)?).map_err(to_pyerr)?;
+    // dt defaults to tau (one MD step per LB step).
+    let dt = match dt {
+        Some(d) => text_of(d)?,
+        None => crate::schema::text(fp.tau),
     };
-    let cp = CouplingParams {
-        friction,
-        dt: dt.unwrap_or(tau),
-        ..Default::default()
-    };
+    cp.set("dt", &dt).map_err(to_pyerr)?;
     let scan = crate::coupling::FrictionScan {
         box_nodes,
         per_axis,
@@ -692,7 +711,8 @@ fn effective_friction<'py>(
     Ok(d)
 }
 
-/// The coupling keywords shared by `Coupling` and `System`.
+/// Coupling parameters from typed values (the OpenMM host's), through the schema like the
+/// keywords of [`coupling_keywords`].
 fn coupling_params(
     friction: f64,
     dt: f64,
@@ -700,13 +720,33 @@ fn coupling_params(
     seed: u64,
     noise: &str,
 ) -> PyResult<CouplingParams> {
-    Ok(CouplingParams {
-        friction,
-        dt,
-        kt,
-        seed,
-        noise: NoiseKind::parse(noise, "noise").map_err(to_pyerr)?,
-    })
+    let (f, d, k, s) = (
+        crate::schema::text(friction),
+        crate::schema::text(dt),
+        crate::schema::text_optional(kt),
+        seed.to_string(),
+    );
+    let pairs = [
+        ("friction", f.as_str()),
+        ("dt", d.as_str()),
+        ("kT", k.as_str()),
+        ("seed", s.as_str()),
+        ("noise", noise),
+    ];
+    CouplingParams::default().with(pairs).map_err(to_pyerr)
+}
+
+/// The coupling of `Coupling` and `System`: `friction`, `dt` and the keywords (kT, seed,
+/// noise) through the schema, with its defaults.
+fn coupling_keywords(
+    friction: &Bound<'_, PyAny>,
+    dt: &Bound<'_, PyAny>,
+    kwargs: Option<&Bound<'_, pyo3::types::PyDict>>,
+) -> PyResult<CouplingParams> {
+    let mut p = CouplingParams::default();
+    p.set("friction", &text_of(friction)?).map_err(to_pyerr)?;
+    p.set("dt", &text_of(dt)?).map_err(to_pyerr)?;
+    set_keywords(p, kwargs)
 }
 
 /// A one-node fluid that holds the place of the user's `Fluid` inside a `System` between calls
@@ -759,17 +799,14 @@ impl PySystem {
 #[pymethods]
 impl PySystem {
     #[new]
-    #[pyo3(signature = (fluid, dt, friction, kT=None, seed=Seed(0), noise="gaussian"))]
-    #[allow(non_snake_case)]
+    #[pyo3(signature = (fluid, dt, friction, **kwargs))]
     fn new(
         fluid: Bound<'_, PyFluid>,
-        dt: f64,
-        friction: f64,
-        kT: Option<f64>,
-        seed: Seed,
-        noise: &str,
+        dt: &Bound<'_, PyAny>,
+        friction: &Bound<'_, PyAny>,
+        kwargs: Option<&Bound<'_, pyo3::types::PyDict>>,
     ) -> PyResult<Self> {
-        let params = coupling_params(friction, dt, kT, seed.0, noise)?;
+        let params = coupling_keywords(friction, dt, kwargs)?;
         let pf = fluid.get();
         let mut user = pf.lock()?;
         // Validate first, so that an error leaves the user's fluid where it is.

@@ -232,3 +232,89 @@ def test_save_load_round_trip_and_refusals(tmp_path):
     with pytest.raises(fluctlb.FluctlbIOError, match="truncated"):
         h.load(path)
     assert h.steps_done == 0
+
+
+# --- the one parameter schema (issue 13 item 4) ---
+
+
+def _stub_defaults(cls_name):
+    """Keyword defaults of `cls_name.__new__` as written in _native.pyi."""
+    import ast
+
+    tree = ast.parse((ROOT / "python/fluctlb/_native.pyi").read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ClassDef) and node.name == cls_name:
+            new = next(f for f in node.body if getattr(f, "name", "") == "__new__")
+            args = new.args
+            return {
+                a.arg: eval(compile(ast.Expression(d), "pyi", "eval"))
+                for a, d in zip(args.kwonlyargs, args.kw_defaults)
+            }
+    raise AssertionError(cls_name)
+
+
+def _as_text(v):
+    """A stub default as the engine writes it (parameter_defaults)."""
+    if v is None:
+        return "none"
+    if isinstance(v, tuple):
+        return " ".join(_as_text(x) for x in v)
+    if isinstance(v, float):
+        return repr(v).removesuffix(".0") if v == int(v) else repr(v)
+    return str(v)
+
+
+def test_stub_defaults_are_the_engines():
+    """Every keyword of Fluid, Coupling and System in the stub, with the engine's default: the
+    stub documents the schema and cannot drift from it."""
+    d = fluctlb._native.parameter_defaults()
+    fluid = _stub_defaults("Fluid")
+    assert set(fluid) == set(d["fluid"]) - {"shape"}
+    for k, v in fluid.items():
+        assert _as_text(v) == d["fluid"][k], k
+    for cls in ("Coupling", "System"):
+        kw = _stub_defaults(cls)
+        assert set(kw) == set(d["coupling"]) - {"friction", "dt"}, cls
+        for k, v in kw.items():
+            assert _as_text(v) == d["coupling"][k], (cls, k)
+
+
+def test_keywords_go_to_the_engine_parser():
+    with pytest.raises(fluctlb.ParameterError, match="unknown keyword 'viscosty'") as e:
+        fluctlb.Fluid((4, 4, 4), viscosty=0.1)
+    for k in ("agrid", "viscosity", "precision", "threads"):
+        assert k in str(e.value)
+    with pytest.raises(fluctlb.ParameterError, match="unknown keyword 'friction'"):
+        fluctlb.Fluid((4, 4, 4), friction=1.0)
+    with pytest.raises(fluctlb.ParameterError, match="unknown keyword 'colour'"):
+        fluctlb.Coupling(fluctlb.Fluid((4, 4, 4)), 0.5, 1.0, colour="blue")
+    with pytest.raises(
+        fluctlb.ParameterError, match="viscosity expects a number, got 'abc'"
+    ):
+        fluctlb.Fluid((4, 4, 4), viscosity="abc")
+    with pytest.raises(
+        fluctlb.ParameterError, match=r"force_density expects 3 numbers, got '1 2'"
+    ):
+        fluctlb.Fluid((4, 4, 4), force_density=(1, 2))
+    with pytest.raises(fluctlb.ParameterError, match="seed = 1.5"):
+        fluctlb.Fluid((4, 4, 4), seed=1.5)
+    # numpy scalars and arrays, lists; the alias of the LAMMPS keyword
+    f = fluctlb.Fluid(
+        np.array([4, 4, 4]),
+        viscosity=np.float32(0.25),
+        seed=np.uint64(2**64 - 1),
+        force_density=[0, 0, 1e-6],
+        ghost="trt",
+    )
+    assert f.shape == (4, 4, 4)
+
+
+def test_keywords_give_the_same_fluid_as_the_defaults():
+    """Fluid(shape) and Fluid(shape, **every default written out) run bitwise alike."""
+    d = fluctlb._native.parameter_defaults()["fluid"]
+    kw = {k: v for k, v in d.items() if k != "shape"}  # the engine's own text
+    a = fluctlb.Fluid((6, 5, 4), kT=1e-4, seed=3)
+    b = fluctlb.Fluid((6, 5, 4), **{**kw, "kT": 1e-4, "seed": 3})
+    a.step(5)
+    b.step(5)
+    assert np.array_equal(a.populations, b.populations)

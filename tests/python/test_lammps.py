@@ -291,6 +291,45 @@ def _re(s):
     return re.escape(s)
 
 
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        # Keys the fix does not know by name go to the engine, which names key and value.
+        (
+            " precision f16",
+            "invalid parameter precision = f16: precision must be f64 or f32, got 'f16'",
+        ),
+        (" bulk_viscosity x", "bulk_viscosity expects a number or none, got 'x'"),
+        (" threads many", "threads expects a whole number >= 0, got 'many'"),
+        (" colour blue", "unknown keyword 'colour'; the keywords are shape, agrid"),
+        (" shape 6 6 6", "shape is not a keyword of the fix"),
+    ],
+)
+def test_engine_names_bad_keywords(extra, message):
+    """The fix forwards its physics keywords to the engine's parameter builder."""
+    lmp = new_lammps()
+    lmp.commands_string(
+        "units lj\nregion b block 0 6 0 6 0 6\ncreate_box 1 b\nmass 1 1.0\ntimestep 0.01"
+    )
+    with pytest.raises(Exception, match=_re(message)):
+        lmp.command(f"fix lb all lb/fluct {BASE}{extra}")
+    lmp.close()
+
+
+def test_forwarded_keyword_reaches_the_engine():
+    """`precision f32`, a key only the engine knows, makes an f32 fluid (mass conserved to its
+    round-off, a run)."""
+    lmp = new_lammps()
+    lmp.commands_string(
+        "units lj\nregion b block 0 6 0 6 0 6\ncreate_box 1 b\nmass 1 1.0\ntimestep 0.01\n"
+        "create_atoms 1 random 10 1 NULL\nfix nve all nve\n"
+        f"fix lb all lb/fluct {BASE} precision f32 bulk_viscosity none\nrun 20"
+    )
+    mass = lmp.extract_fix("lb", 0, 1, 7)
+    assert abs(mass / 216 - 1) < 1e-5
+    lmp.close()
+
+
 SETUP = (
     "units lj\n{pre}region b {region}\ncreate_box 1 b\nmass 1 1.0\n"
     "create_atoms 1 random 10 1 NULL\ntimestep 0.01\n"

@@ -15,9 +15,9 @@ __all__ = [
     "HostCoupling",
     "System",
     "effective_friction",
-    "parameter_defaults",
     "openmm_callbacks",
     "openmm_register",
+    "parameter_defaults",
 ]
 
 D3Q19_VELOCITIES: npt.NDArray[

@@ -290,8 +290,8 @@ impl PyFluid {
 
 #[pymethods]
 impl PyFluid {
-    /// `shape` and the keywords of the one schema (README, "Parameters"), parsed by the
-    /// engine with its defaults.
+    /// `shape` and the keywords of the one schema (README, "Units"), parsed by the engine with
+    /// its defaults.
     #[new]
     #[pyo3(signature = (shape, **kwargs))]
     fn new(

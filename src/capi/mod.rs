@@ -345,8 +345,9 @@ impl Solvent {
     }
 }
 
-/// Fill `out` with the defaults: a 16³ lattice in lattice units, ρ = 1, η = 1/6, athermal,
-/// Γ = 1, dt = τ = 1, zero ghosts, Gaussian noise, all cores.
+/// Fill `out` with the schema's defaults, those of [`fluctlb_params_new`]
+/// (`FluidParams::default()`, `CouplingParams::default()`: a 16³ lattice in lattice units,
+/// η = 1/6, athermal, Γ = dt = 1; all cores).
 ///
 /// # Safety
 /// `out` is NULL or points to a writable `FluctlbParams`.

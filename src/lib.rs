@@ -51,6 +51,7 @@ pub mod md;
 #[cfg(feature = "python")]
 pub mod python;
 pub mod rng;
+pub mod schema;
 pub mod units;
 
 pub use coupling::{Coupling, CouplingParams, Particles};
@@ -59,3 +60,4 @@ pub use fluid::boundaries::Face;
 pub use fluid::{Fluid, FluidParams, GhostModes, Precision};
 pub use md::System;
 pub use rng::NoiseKind;
+pub use schema::Schema;

@@ -65,6 +65,24 @@ pub trait Schema: Clone {
     }
 }
 
+/// `impl Schema for T` of a struct whose keys are its `T::FIELDS` table of [`Field`]s.
+macro_rules! table_schema {
+    ($t:ty) => {
+        impl $crate::schema::Schema for $t {
+            fn try_set(&mut self, key: &str, value: &str) -> Option<$crate::error::Result<()>> {
+                $crate::schema::table_set(Self::FIELDS, self, key, value)
+            }
+            fn try_get(&self, key: &str) -> Option<String> {
+                $crate::schema::table_get(Self::FIELDS, self, key)
+            }
+            fn keys() -> Vec<&'static str> {
+                $crate::schema::table_keys(Self::FIELDS)
+            }
+        }
+    };
+}
+pub(crate) use table_schema;
+
 /// [`Schema::try_set`] from a table.
 pub fn table_set<T>(fields: &[Field<T>], t: &mut T, key: &str, value: &str) -> Option<Result<()>> {
     find(fields, key).map(|f| (f.set)(t, key, value))

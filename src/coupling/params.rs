@@ -63,17 +63,7 @@ impl CouplingParams {
     ];
 }
 
-impl Schema for CouplingParams {
-    fn try_set(&mut self, key: &str, value: &str) -> Option<Result<()>> {
-        schema::table_set(Self::FIELDS, self, key, value)
-    }
-    fn try_get(&self, key: &str) -> Option<String> {
-        schema::table_get(Self::FIELDS, self, key)
-    }
-    fn keys() -> Vec<&'static str> {
-        schema::table_keys(Self::FIELDS)
-    }
-}
+schema::table_schema!(CouplingParams);
 
 /// The coupling keys a solvent takes on their own; its kT, seed and noise are the fluid's.
 const SOLVENT_COUPLING_KEYS: [&str; 2] = ["friction", "dt"];

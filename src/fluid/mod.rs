@@ -6,8 +6,9 @@
 //! holds the nodes at XPAD..XPAD + nx and their periodic images in the x ghosts XPAD − 1 and
 //! XPAD + nx, refreshed as each row is written. A fluid split over subdomains stores one ghost
 //! row per plane and one ghost plane on each split axis as well (y and z above count from
-//! them), and its x ghosts hold the x neighbour's values ([`halo`]). A step writes one contiguous block per row and
-//! reads nine neighbouring blocks, few enough streams for the hardware prefetchers. A step pulls
+//! them), and its x ghosts hold the x neighbour's values (`halo.rs`). A step writes one
+//! contiguous block per row and reads nine neighbouring blocks, few enough streams for the
+//! hardware prefetchers. A step pulls
 //! n_i(x, t) = n*_i(x − c_i, t−1) row by row: rows away from walls read their sources in place
 //! (the x ghosts make every direction one plain offset load: no gathers, no wrap, no copies),
 //! rows next to a wall or solid are gathered into a buffer and their bounced links patched from

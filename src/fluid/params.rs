@@ -4,7 +4,7 @@
 use crate::error::{Error, Result};
 use crate::lattice::d3q19::{mode_kind, ModeKind, B, CS2, Q};
 use crate::rng::NoiseKind;
-use crate::schema::{self, Choice, Field, Schema};
+use crate::schema::{self, Choice, Field};
 use crate::units::{self, LatticeUnits};
 
 /// Relaxation of the kinetic ("ghost") modes 10–18.
@@ -86,8 +86,9 @@ pub const BOLTZMANN_REFUSE: f64 = 0.25;
 pub const BOLTZMANN_WARN: f64 = 0.1;
 
 /// Everything that defines a fluid, in MD units. Construct with struct update syntax from
-/// [`FluidParams::default`] (or set keys as text with [`Schema::set`]: the keys of
-/// [`FluidParams::FIELDS`], the one schema of TOML, Python and the C ABI) and pass to
+/// [`FluidParams::default`] (or set keys as text with
+/// [`Schema::set`](crate::schema::Schema::set): the keys of [`FluidParams::FIELDS`], the one
+/// schema of TOML, Python and the C ABI) and pass to
 /// `Fluid::new`, which validates it.
 #[derive(Clone, Debug, PartialEq)]
 pub struct FluidParams {
@@ -266,17 +267,7 @@ impl FluidParams {
     ];
 }
 
-impl Schema for FluidParams {
-    fn try_set(&mut self, key: &str, value: &str) -> Option<Result<()>> {
-        schema::table_set(Self::FIELDS, self, key, value)
-    }
-    fn try_get(&self, key: &str) -> Option<String> {
-        schema::table_get(Self::FIELDS, self, key)
-    }
-    fn keys() -> Vec<&'static str> {
-        schema::table_keys(Self::FIELDS)
-    }
-}
+schema::table_schema!(FluidParams);
 
 /// Constants of the collision in lattice units, derived once from [`FluidParams`].
 #[derive(Clone, Debug)]

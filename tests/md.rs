@@ -106,3 +106,73 @@ fn kremer_grest_chain_in_lb_is_stable_at_kt() {
     println!("polymer bead kT = {m:.4} ± {se:.4}");
     assert!((m - 1.0).abs() < 4.0 * se && se < 0.03, "{m} ± {se}");
 }
+
+/// A system that does not own its fluid (`System::coupled`, as the Python `System` uses it)
+/// runs bitwise as one that does (`System::new`), also with a wall, over an LB step boundary
+/// (τ/Δt = 2); each kind refuses the other's calls, and the wrong fluid is refused by name.
+#[test]
+fn coupled_system_runs_as_the_owning_one() {
+    let params = FluidParams {
+        shape: [8, 6, 7],
+        kt: 1e-3,
+        seed: 11,
+        ..Default::default()
+    };
+    let make_fluid = || {
+        let mut f = Fluid::new(params.clone()).unwrap();
+        f.add_wall(fluctlb::Face::ZLo, [0.0; 3]).unwrap();
+        f
+    };
+    let cp = CouplingParams {
+        friction: 0.5,
+        dt: 0.5,
+        seed: 2,
+        ..Default::default()
+    };
+    let add = |s: &mut System| {
+        for k in 0..20 {
+            let r = [
+                0.37 * k as f64 % 8.0,
+                0.61 * k as f64 % 6.0,
+                0.5 + 0.29 * k as f64,
+            ];
+            s.add_particle(0, 2.0, r, [0.01, -0.02, 0.0]).unwrap();
+        }
+    };
+    let mut owning = System::new(make_fluid(), cp.clone()).unwrap();
+    add(&mut owning);
+    owning.run(9).unwrap();
+    let mut fluid = make_fluid();
+    let mut coupled = System::coupled(&fluid, cp).unwrap();
+    add(&mut coupled);
+    coupled.run_in(&mut fluid, 4).unwrap();
+    for _ in 0..5 {
+        coupled.step_in(&mut fluid).unwrap();
+    }
+    let bits = |v: &[[f64; 3]]| -> Vec<u64> { v.iter().flatten().map(|x| x.to_bits()).collect() };
+    assert_eq!(bits(&owning.positions), bits(&coupled.positions));
+    assert_eq!(bits(&owning.velocities), bits(&coupled.velocities));
+    let own_fluid = owning.fluid().unwrap();
+    assert_eq!(own_fluid.steps_done(), fluid.steps_done());
+    assert_eq!(
+        own_fluid.populations_at(3, 2, 0).map(f64::to_bits),
+        fluid.populations_at(3, 2, 0).map(f64::to_bits)
+    );
+    assert_eq!(
+        owning.total_momentum().map(f64::to_bits),
+        coupled.total_momentum_in(&fluid).unwrap().map(f64::to_bits)
+    );
+    let e = coupled.step().unwrap_err().to_string();
+    assert!(e.contains("call step_in(fluid"), "{e}");
+    let e = owning.step_in(&mut fluid).unwrap_err().to_string();
+    assert!(e.contains("keeps its own fluid"), "{e}");
+    let mut other = Fluid::new(FluidParams { seed: 12, ..params }).unwrap();
+    let e = coupled.step_in(&mut other).unwrap_err().to_string();
+    assert!(
+        e.contains("must be the fluid the system was made for"),
+        "{e}"
+    );
+    let mut lv = System::langevin([5.0; 3], 0.1, 1.0, 1.0, 1).unwrap();
+    let e = lv.step_in(&mut fluid).unwrap_err().to_string();
+    assert!(e.contains("has no fluid"), "{e}");
+}

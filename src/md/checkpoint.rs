@@ -7,6 +7,7 @@ use std::path::Path;
 
 use super::{Solvent, System};
 use crate::error::{Error, Result};
+use crate::fluid::Fluid;
 use crate::io::state::{self, ParticleRecord};
 
 /// The coupling of a lattice solvent, or the error for a Langevin one.
@@ -23,7 +24,28 @@ impl System {
     /// Write the state of the system (fluid, coupling counters, particles) to `path`,
     /// atomically: a kill or an error during the save leaves a previous file as it was.
     pub fn save(&self, path: &Path) -> Result<()> {
-        let Solvent::Lattice { fluid, coupling } = &self.solvent else {
+        match (&self.solvent, self.fluid()) {
+            (Solvent::Langevin { .. }, _) => Err(lattice_only("System.save")),
+            (_, Some(fluid)) => self.save_with(fluid, path),
+            (_, None) => Err(Error::param(
+                "save",
+                "a System made by System::coupled",
+                "takes its fluid as an argument: call save_in(fluid, path)",
+            )),
+        }
+    }
+
+    /// [`System::save`] of a system of [`System::coupled`], with its fluid.
+    pub fn save_in(&self, fluid: &Fluid, path: &Path) -> Result<()> {
+        if let Solvent::Langevin { .. } = self.solvent {
+            return Err(lattice_only("System.save"));
+        }
+        self.check_passed("save", fluid)?;
+        self.save_with(fluid, path)
+    }
+
+    fn save_with(&self, fluid: &Fluid, path: &Path) -> Result<()> {
+        let Solvent::Lattice { coupling } = &self.solvent else {
             return Err(lattice_only("System.save"));
         };
         let (md_step, substep) = coupling.counters();
@@ -50,8 +72,27 @@ impl System {
     /// same particles (ids, types and masses). Refused, with nothing changed, otherwise, or if
     /// the file is damaged.
     pub fn load(&mut self, path: &Path) -> Result<()> {
+        if let Solvent::Langevin { .. } = self.solvent {
+            return Err(lattice_only("System.load"));
+        }
+        self.with_own("load", |s, f| match f {
+            Some(f) => s.load_with(f, path),
+            None => Err(lattice_only("System.load")),
+        })
+    }
+
+    /// [`System::load`] of a system of [`System::coupled`], into its fluid.
+    pub fn load_in(&mut self, fluid: &mut Fluid, path: &Path) -> Result<()> {
+        if let Solvent::Langevin { .. } = self.solvent {
+            return Err(lattice_only("System.load"));
+        }
+        self.check_passed("load", fluid)?;
+        self.load_with(fluid, path)
+    }
+
+    fn load_with(&mut self, fluid: &mut Fluid, path: &Path) -> Result<()> {
         let (ids, types, mass) = (&self.ids, &self.types, &self.mass);
-        let Solvent::Lattice { fluid, coupling } = &mut self.solvent else {
+        let Solvent::Lattice { coupling } = &mut self.solvent else {
             return Err(lattice_only("System.load"));
         };
         let k = coupling.steps_per_lb();

@@ -6,6 +6,11 @@
 //! lattice Boltzmann solvent the coupling counts the step and advances the fluid every
 //! k = τ/Δt steps. The Langevin solvent (F = −Γv + ξ, no hydrodynamics, same noise keys) is
 //! the comparison users ask for (Rouse vs Zimm).
+//!
+//! A [`System`] made with [`System::coupled`] does not own its fluid: the caller passes it to
+//! each call (`step_in`, `run_in`, `total_momentum_in`, `save_in`, `load_in`), as the Python
+//! `System` does with its `Fluid`. [`System::new`] keeps the fluid inside, the convenience of
+//! the CLI and of small Rust programs (`step`, `run`, ...).
 
 mod checkpoint;
 pub mod forces;
@@ -22,11 +27,9 @@ use forces::{min_image, BondKind, CellList, PairPotential};
 // One per System: the size of the variants does not matter.
 #[allow(clippy::large_enum_variant)]
 pub enum Solvent {
-    /// The fluctuating lattice Boltzmann fluid and its coupling.
-    Lattice {
-        fluid: Box<Fluid>,
-        coupling: Coupling,
-    },
+    /// The fluctuating lattice Boltzmann fluid (owned by the system or passed to each call)
+    /// and its coupling.
+    Lattice { coupling: Coupling },
     /// Langevin friction and noise without hydrodynamic interactions.
     Langevin {
         friction: f64,
@@ -41,6 +44,12 @@ pub enum Solvent {
 /// Particles, their interactions and their solvent, advanced together.
 pub struct System {
     pub solvent: Solvent,
+    /// The fluid of a system made by [`System::new`] (`None`: passed to each call).
+    fluid: Option<Box<Fluid>>,
+    /// The parameters of the fluid the coupling was made for (the one to pass).
+    fluid_params: Option<crate::fluid::FluidParams>,
+    /// Axes with fluid walls, as the fluid last seen had them.
+    walled: [bool; 3],
     box_l: [f64; 3],
     dt: f64,
     pub ids: Vec<u64>,
@@ -67,20 +76,25 @@ pub struct System {
 }
 
 impl System {
-    /// Particles in the lattice Boltzmann `fluid`, coupled with `params`.
+    /// Particles in the lattice Boltzmann `fluid`, coupled with `params`; the system keeps the
+    /// fluid ([`System::fluid`]).
     pub fn new(fluid: Fluid, params: CouplingParams) -> Result<Self> {
-        let coupling = Coupling::new(&fluid, params)?;
+        let mut s = Self::coupled(&fluid, params)?;
+        s.fluid = Some(Box::new(fluid));
+        Ok(s)
+    }
+
+    /// Particles to be coupled with `params` to `fluid`, which the caller keeps and passes to
+    /// every call that needs it (`step_in`, `run_in`, ...; another fluid is refused).
+    pub fn coupled(fluid: &Fluid, params: CouplingParams) -> Result<Self> {
+        let coupling = Coupling::new(fluid, params)?;
         let p = fluid.params();
         let box_l = std::array::from_fn(|a| p.shape[a] as f64 * p.agrid);
         let dt = coupling.params().dt;
-        Ok(Self::empty(
-            Solvent::Lattice {
-                fluid: Box::new(fluid),
-                coupling,
-            },
-            box_l,
-            dt,
-        ))
+        let mut s = Self::empty(Solvent::Lattice { coupling }, box_l, dt);
+        s.fluid_params = Some(p.clone());
+        s.walled = Self::walled_axes(Some(fluid));
+        Ok(s)
     }
 
     /// Particles under Langevin friction Γ and noise at k_BT, no hydrodynamics, in a periodic
@@ -125,6 +139,9 @@ impl System {
     fn empty(solvent: Solvent, box_l: [f64; 3], dt: f64) -> Self {
         System {
             solvent,
+            fluid: None,
+            fluid_params: None,
+            walled: [false; 3],
             box_l,
             dt,
             ids: Vec::new(),
@@ -145,20 +162,75 @@ impl System {
         }
     }
 
-    /// The fluid, if the solvent is lattice Boltzmann.
+    /// The fluid of a system made by [`System::new`] (`None` for one made by
+    /// [`System::coupled`] and for the Langevin solvent).
     pub fn fluid(&self) -> Option<&Fluid> {
-        match &self.solvent {
-            Solvent::Lattice { fluid, .. } => Some(fluid),
-            Solvent::Langevin { .. } => None,
+        self.fluid.as_deref()
+    }
+
+    /// Mutable access to the fluid the system keeps, if any.
+    pub fn fluid_mut(&mut self) -> Option<&mut Fluid> {
+        self.fluid.as_deref_mut()
+    }
+
+    /// Run `op` with the fluid this system keeps (`None` for the Langevin solvent); a system
+    /// of [`System::coupled`] is told to take its fluid as an argument.
+    pub(super) fn with_own<R>(
+        &mut self,
+        what: &str,
+        op: impl FnOnce(&mut Self, Option<&mut Fluid>) -> Result<R>,
+    ) -> Result<R> {
+        match (&self.solvent, self.fluid.take()) {
+            (Solvent::Lattice { .. }, None) => Err(Error::param(
+                what,
+                "a System made by System::coupled",
+                format!("takes its fluid as an argument: call {what}_in(fluid, ...)"),
+            )),
+            (_, Some(mut f)) => {
+                self.walled = Self::walled_axes(Some(&f));
+                let r = op(self, Some(&mut f));
+                self.fluid = Some(f);
+                r
+            }
+            (Solvent::Langevin { .. }, None) => op(self, None),
         }
     }
 
-    /// Mutable access to the fluid, if any.
-    pub fn fluid_mut(&mut self) -> Option<&mut Fluid> {
-        match &mut self.solvent {
-            Solvent::Lattice { fluid, .. } => Some(fluid),
-            Solvent::Langevin { .. } => None,
+    /// The fluid passed to a `*_in` call, checked: a system of [`System::coupled`] with a
+    /// lattice solvent, and the fluid it was made for.
+    pub(super) fn check_passed(&self, what: &str, fluid: &Fluid) -> Result<()> {
+        if self.fluid.is_some() {
+            return Err(Error::param(
+                format!("{what}_in"),
+                "a System made by System::new",
+                format!("keeps its own fluid: call {what}(...)"),
+            ));
         }
+        match &self.fluid_params {
+            None => Err(Error::param(
+                format!("{what}_in"),
+                "a System with the Langevin solvent",
+                format!("has no fluid: call {what}(...)"),
+            )),
+            Some(p) if p != fluid.params() => Err(Error::param(
+                format!("{what}_in fluid"),
+                format!("{:?}", fluid.params()),
+                format!("must be the fluid the system was made for ({p:?})"),
+            )),
+            Some(_) => Ok(()),
+        }
+    }
+
+    /// [`System::check_passed`], then `op` with the fluid (walls as it has them now).
+    fn with_passed<R>(
+        &mut self,
+        what: &str,
+        fluid: &mut Fluid,
+        op: impl FnOnce(&mut Self, Option<&mut Fluid>) -> Result<R>,
+    ) -> Result<R> {
+        self.check_passed(what, fluid)?;
+        self.walled = Self::walled_axes(Some(fluid));
+        op(self, Some(fluid))
     }
 
     fn friction(&self) -> f64 {
@@ -254,7 +326,7 @@ impl System {
                 "must be finite",
             ));
         }
-        let walled = self.walled_axes();
+        let walled = self.walled;
         for a in (0..3).filter(|&a| walled[a]) {
             let l = self.box_l[a];
             if !(0.0..=l).contains(&position[a]) {
@@ -290,7 +362,7 @@ impl System {
         self.ids.push(i as u64);
         self.types.push(ty);
         self.mass.push(mass);
-        let walled = self.walled_axes();
+        let walled = self.walled;
         self.positions.push(std::array::from_fn(|a| {
             if walled[a] {
                 return position[a]; // checked: 0 <= r <= L
@@ -344,11 +416,8 @@ impl System {
     }
 
     /// Axes with fluid walls (no periodic wrap there for the particles).
-    fn walled_axes(&self) -> [bool; 3] {
-        match &self.solvent {
-            Solvent::Lattice { fluid, .. } => std::array::from_fn(|a| fluid.walls().walled(a)),
-            Solvent::Langevin { .. } => [false; 3],
-        }
+    fn walled_axes(fluid: Option<&Fluid>) -> [bool; 3] {
+        fluid.map_or([false; 3], |f| std::array::from_fn(|a| f.walls().walled(a)))
     }
 
     /// Specular reflection at the walls of axis `a` (the planes 0 and L of the LB walls):
@@ -389,7 +458,7 @@ impl System {
     /// Box for minimum images and cells: walled axes get 3L, so that no pair or bond is
     /// wrapped across a wall (positions lie in [0, L] there).
     fn image_box(&self) -> [f64; 3] {
-        let walled = self.walled_axes();
+        let walled = self.walled;
         std::array::from_fn(|a| {
             if walled[a] {
                 3.0 * self.box_l[a]
@@ -465,13 +534,24 @@ impl System {
         Ok(())
     }
 
-    /// One velocity-Verlet MD step with the solvent forces between the half kicks.
+    /// One velocity-Verlet MD step with the solvent forces between the half kicks (a system of
+    /// [`System::new`] or with the Langevin solvent).
     pub fn step(&mut self) -> Result<()> {
+        self.with_own("step", |s, f| s.advance(f))
+    }
+
+    /// [`System::step`] of a system of [`System::coupled`], with its fluid.
+    pub fn step_in(&mut self, fluid: &mut Fluid) -> Result<()> {
+        self.with_passed("step", fluid, |s, f| s.advance(f))
+    }
+
+    /// One MD step with the fluid of a lattice solvent.
+    fn advance(&mut self, mut fluid: Option<&mut Fluid>) -> Result<()> {
         let dt = self.dt;
         if self.steps == 0 {
             self.conservative_forces()?;
         }
-        let walled = self.walled_axes();
+        let walled = self.walled;
         for i in 0..self.len() {
             let h = 0.5 * dt / self.mass[i];
             for a in 0..3 {
@@ -488,8 +568,8 @@ impl System {
         }
         self.conservative_forces()?;
         match &mut self.solvent {
-            Solvent::Lattice { fluid, coupling } => coupling.forces(
-                fluid,
+            Solvent::Lattice { coupling } => coupling.forces(
+                lattice_fluid(&mut fluid)?,
                 Particles {
                     positions: &self.positions,
                     velocities: &self.velocities,
@@ -522,8 +602,8 @@ impl System {
             }
         }
         match &mut self.solvent {
-            Solvent::Lattice { fluid, coupling } => {
-                coupling.end_step(fluid)?;
+            Solvent::Lattice { coupling } => {
+                coupling.end_step(lattice_fluid(&mut fluid)?)?;
             }
             Solvent::Langevin { step, .. } => *step += 1,
         }
@@ -533,10 +613,16 @@ impl System {
 
     /// `n` MD steps.
     pub fn run(&mut self, n: u64) -> Result<()> {
-        for _ in 0..n {
-            self.step()?;
-        }
-        Ok(())
+        self.with_own("run", |s, mut f| {
+            (0..n).try_for_each(|_| s.advance(f.as_deref_mut()))
+        })
+    }
+
+    /// [`System::run`] of a system of [`System::coupled`], with its fluid.
+    pub fn run_in(&mut self, fluid: &mut Fluid, n: u64) -> Result<()> {
+        self.with_passed("run", fluid, |s, mut f| {
+            (0..n).try_for_each(|_| s.advance(f.as_deref_mut()))
+        })
     }
 
     /// Kinetic temperature of the particles from the full-step velocities, Σ m v² / (3N).
@@ -554,8 +640,18 @@ impl System {
     /// Verlet hands each solvent force to the particle in two half kicks, one of them still
     /// owed at the end of a step: P = Σ m v + Σ F_s Δt/2 + (fluid j + all queued momentum).
     pub fn total_momentum(&self) -> [f64; 3] {
+        self.momentum_with(self.fluid())
+    }
+
+    /// [`System::total_momentum`] of a system of [`System::coupled`], with its fluid.
+    pub fn total_momentum_in(&self, fluid: &Fluid) -> Result<[f64; 3]> {
+        self.check_passed("total_momentum", fluid)?;
+        Ok(self.momentum_with(Some(fluid)))
+    }
+
+    fn momentum_with(&self, fluid: Option<&Fluid>) -> [f64; 3] {
         let mut p = [0.0; 3];
-        if let Some(fl) = self.fluid() {
+        if let Some(fl) = fluid {
             let (pf, pending) = (fl.total_momentum(), fl.pending_momentum());
             p = std::array::from_fn(|a| pf[a] + 0.5 * pending[a]);
         }
@@ -567,4 +663,11 @@ impl System {
         }
         p
     }
+}
+
+/// The fluid of a lattice solvent's step (always given: `with_own` and `with_passed` pass it).
+fn lattice_fluid<'f>(fluid: &'f mut Option<&mut Fluid>) -> Result<&'f mut Fluid> {
+    fluid
+        .as_deref_mut()
+        .ok_or_else(|| Error::Internal("a lattice solvent stepped without its fluid".into()))
 }

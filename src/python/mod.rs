@@ -749,16 +749,6 @@ fn coupling_keywords(
     set_keywords(p, kwargs)
 }
 
-/// A one-node fluid that holds the place of the user's `Fluid` inside a `System` between calls
-/// (the Python `Fluid` object owns the real one; `System` swaps it in for each call).
-fn placeholder() -> PyResult<Fluid> {
-    Fluid::new(FluidParams {
-        shape: [1, 1, 1],
-        ..Default::default()
-    })
-    .map_err(to_pyerr)
-}
-
 /// The engine side of a `System`.
 struct SystemState {
     sys: crate::md::System,
@@ -784,15 +774,14 @@ impl PySystem {
         lock(&self.inner, "System")
     }
 
-    /// Run `f` with the user's fluid swapped into the engine.
-    fn with_fluid<R>(&self, f: impl FnOnce(&mut crate::md::System) -> R) -> PyResult<R> {
+    /// Run `f` with the system and the user's fluid (the engine's system does not own it).
+    fn with_fluid<R>(
+        &self,
+        f: impl FnOnce(&mut crate::md::System, &mut Fluid) -> R,
+    ) -> PyResult<R> {
         let mut st = self.lock()?;
         let mut pf = self.fluid.get().lock()?;
-        let sys = &mut st.sys;
-        std::mem::swap(sys.fluid_mut().expect("lattice solvent"), &mut *pf);
-        let r = f(sys);
-        std::mem::swap(sys.fluid_mut().expect("lattice solvent"), &mut *pf);
-        Ok(r)
+        Ok(f(&mut st.sys, &mut pf))
     }
 }
 
@@ -808,23 +797,11 @@ impl PySystem {
     ) -> PyResult<Self> {
         let params = coupling_keywords(friction, dt, kwargs)?;
         let pf = fluid.get();
-        let mut user = pf.lock()?;
-        // Validate first, so that an error leaves the user's fluid where it is.
-        Coupling::new(&user, params.clone()).map_err(to_pyerr)?;
-        pf.claim("a System")?;
-        let made = placeholder().and_then(|p| {
-            let real = std::mem::replace(&mut *user, p);
-            match crate::md::System::new(real, params) {
-                Ok(mut inner) => {
-                    // The engine keeps a placeholder; the Python Fluid keeps the real fluid.
-                    std::mem::swap(inner.fluid_mut().expect("lattice solvent"), &mut *user);
-                    Ok(inner)
-                }
-                Err(e) => Err(to_pyerr(e)),
-            }
-        });
+        let user = pf.lock()?;
+        // The Python Fluid keeps the fluid; the engine's system takes it in each call.
+        let inner = crate::md::System::coupled(&user, params).map_err(to_pyerr)?;
         drop(user);
-        let inner = made.inspect_err(|_| pf.release())?;
+        pf.claim("a System")?;
         Ok(PySystem {
             fluid: fluid.unbind(),
             inner: Mutex::new(SystemState {
@@ -923,14 +900,13 @@ impl PySystem {
         };
         let mut st = self.lock()?;
         let mut pf = self.fluid.get().lock()?;
-        let sys = &mut st.sys;
-        std::mem::swap(sys.fluid_mut().expect("lattice solvent"), &mut *pf);
+        let (sys, fluid) = (&mut st.sys, &mut *pf);
         let mut left = n;
         let r = loop {
             if left == 0 {
                 break Ok(());
             }
-            match py.detach(|| for_a_while(left, || sys.step())) {
+            match py.detach(|| for_a_while(left, || sys.step_in(fluid))) {
                 Ok(k) => {
                     bar.inc(k);
                     left -= k;
@@ -941,7 +917,6 @@ impl PySystem {
                 break Err(e);
             }
         };
-        std::mem::swap(sys.fluid_mut().expect("lattice solvent"), &mut *pf);
         bar.finish_and_clear();
         r
     }
@@ -977,7 +952,9 @@ impl PySystem {
 
     /// Conserved total momentum of fluid + particles.
     fn total_momentum(&self) -> PyResult<(f64, f64, f64)> {
-        let p = self.with_fluid(|s| s.total_momentum())?;
+        let p = self
+            .with_fluid(|s, f| s.total_momentum_in(f))?
+            .map_err(to_pyerr)?;
         Ok((p[0], p[1], p[2]))
     }
 
@@ -996,7 +973,7 @@ impl PySystem {
     /// Write a checkpoint of the system (fluid, coupling counters, particles) to `path`,
     /// atomically.
     fn save(&self, py: Python<'_>, path: std::path::PathBuf) -> PyResult<()> {
-        self.with_fluid(|s| py.detach(|| s.save(&path)))?
+        self.with_fluid(|s, f| py.detach(|| s.save_in(f, &path)))?
             .map_err(to_pyerr)
     }
 
@@ -1004,7 +981,7 @@ impl PySystem {
     /// walls, mask, tau/dt, particles with the same ids, types and masses); refused, changing
     /// nothing, otherwise. Live views of positions etc. stay valid.
     fn load(&self, py: Python<'_>, path: std::path::PathBuf) -> PyResult<()> {
-        self.with_fluid(|s| py.detach(|| s.load(&path)))?
+        self.with_fluid(|s, f| py.detach(|| s.load_in(f, &path)))?
             .map_err(to_pyerr)
     }
 }

@@ -19,6 +19,14 @@ typedef enum FluctlbStatus {
   FLUCTLB_INTERNAL = 5,
 } FluctlbStatus;
 
+// Integrators a host may run ([`fluctlb_solvent_set_integrator`]).
+typedef enum FluctlbIntegrator {
+  // Velocity Verlet, forces between the two half kicks (LAMMPS, the native MD): the default.
+  FLUCTLB_VELOCITY_VERLET = 0,
+  // Leapfrog: the forces of step n kick v(n−½) to v(n+½) (OpenMM's `VerletIntegrator`).
+  FLUCTLB_LEAPFROG = 1,
+} FluctlbIntegrator;
+
 // A fluid with its host coupling. Opaque to C.
 //
 // Threading: calls on one handle are serialised by a lock inside it, so two threads calling
@@ -149,15 +157,18 @@ int32_t fluctlb_solvent_last_forces(struct FluctlbSolvent *h,
                                     double *out);
 
 // Conserved momentum of fluid and particles into `out` (3 values): `mass` (n) and `v` (n×3)
-// of all host particles; `owed_half_kick` 1 for velocity Verlet (LAMMPS), 0 for leapfrog.
+// of all host particles, taken at host step `step` (the key of [`fluctlb_solvent_forces`]).
+// The engine adds the part of the last coupling kick the velocities still lack, by the
+// integrator of [`fluctlb_solvent_set_integrator`]: half of it for velocity Verlet (`step` is
+// not used), all of it for leapfrog if the forces of `step` were computed, else none.
 //
 // # Safety
 // As [`fluctlb_solvent_forces`]; `out` points to 3 writable values.
 int32_t fluctlb_solvent_total_momentum(struct FluctlbSolvent *h,
+                                       uint64_t step,
                                        size_t n,
                                        const double *mass,
                                        const double *v,
-                                       int32_t owed_half_kick,
                                        double *out);
 
 // Fluid observables: `momentum` (3 values: Σ(j + f/2) plus half the queued coupling momentum,
@@ -263,6 +274,40 @@ int32_t fluctlb_solvent_set_threads(struct FluctlbSolvent *h, uint32_t threads);
 // # Safety
 // `h` live; `out` points to 5 writable values.
 int32_t fluctlb_solvent_effective_friction(struct FluctlbSolvent *h, double box_l, double *out);
+
+// Tell the engine the host's integrator (`kind`: a [`FluctlbIntegrator`]), once, before the
+// first forces (velocity Verlet until then): it decides the part of the last coupling kick
+// that [`fluctlb_solvent_total_momentum`] adds. Changing it after forces were computed is
+// refused.
+//
+// # Safety
+// `h` is a live handle.
+int32_t fluctlb_solvent_set_integrator(struct FluctlbSolvent *h, int32_t kind);
+
+// Coupling forces of the next MD step, the engine counting the steps (0 for the first, then
+// one more per call): [`fluctlb_solvent_forces`] at the step after the last computation, for
+// hosts whose every force call is a new step (LAMMPS's `post_force`). Arguments as there.
+//
+// # Safety
+// As [`fluctlb_solvent_forces`].
+int32_t fluctlb_solvent_next_forces(struct FluctlbSolvent *h,
+                                    size_t n,
+                                    const double *x,
+                                    const double *v,
+                                    const uint64_t *ids,
+                                    const double *friction,
+                                    double *out);
+
+// The engine's step bookkeeping: `*last_step` the host step of the last force computation
+// and `*has_last` 1 (0 before the first, `*last_step` then 0); `*next_step` the step that
+// [`fluctlb_solvent_next_forces`] computes. Any pointer may be NULL.
+//
+// # Safety
+// `h` live; each non-null pointer writable.
+int32_t fluctlb_solvent_steps(struct FluctlbSolvent *h,
+                              int32_t *has_last,
+                              uint64_t *last_step,
+                              uint64_t *next_step);
 
 #ifdef __cplusplus
 }  // extern "C"

@@ -7,8 +7,9 @@
 //
 // The engine works in the consistent units of the unit style (energy = mass*length^2/time^2):
 // kT is divided by mvv2e, forces are converted with ftm2v. Coupling happens in post_force with
-// the half-step velocities of velocity Verlet (docs/physics.md §7); the engine keys each call
-// by a step counter so the fluid takes momentum and steps once per MD step.
+// the half-step velocities of velocity Verlet (docs/physics.md §7); the engine counts the
+// steps (each post_force is the next one), so the fluid takes momentum and steps once per MD
+// step, and keeps the momentum books for the integrator it is told (velocity Verlet).
 
 #include "fix_lb_fluct.h"
 
@@ -323,6 +324,7 @@ void FixLbFluct::create()
   solvent = nullptr;
   if (fluctlb_solvent_new(&params, &solvent) != FLUCTLB_OK) create_failed("creating the fluid");
   for (auto &w : walls_) check(fluctlb_solvent_add_wall(solvent, w.face, w.v), FACES[w.face]);
+  check(fluctlb_solvent_set_integrator(solvent, FLUCTLB_VELOCITY_VERLET), "integrator");
   // The engine's warnings, one per line: each gets its own "WARNING:" line.
   const char *warn = fluctlb_solvent_warnings(solvent);
   if (!warn || !*warn || comm->me != 0) return;
@@ -449,7 +451,9 @@ void FixLbFluct::init()
                domain->boxhi[2]);
   if (update->dt == params.dt) return;
   // A `timestep` command after the fix: rebuild the fluid before the first step.
-  if (host_step > 0)
+  uint64_t next_step = 0;
+  check(fluctlb_solvent_steps(solvent, nullptr, nullptr, &next_step), "init");
+  if (next_step > 0)
     error->all(FLERR,
                "Fix lb/fluct: the timestep changed from {} to {} after the fluid started; "
                "tau/dt is fixed once the run has begun",
@@ -594,10 +598,9 @@ void FixLbFluct::post_force(int /*vflag*/)
 {
   gather();
   vector_step = -1;
-  check(fluctlb_solvent_forces(solvent, host_step, ids.size(), xs.data(), vs.data(), ids.data(),
-                               per_type ? fr.data() : nullptr, fs.data()),
+  check(fluctlb_solvent_next_forces(solvent, ids.size(), xs.data(), vs.data(), ids.data(),
+                                    per_type ? fr.data() : nullptr, fs.data()),
         "post_force");
-  host_step++;
   add_forces();
 }
 
@@ -615,7 +618,7 @@ void FixLbFluct::observables(double *v8)
   }
   double kt = 0.0;
   check(fluctlb_solvent_observables(solvent, v8 + 1, nullptr, nullptr, nullptr), "observables");
-  check(fluctlb_solvent_total_momentum(solvent, nlocal, ms.data(), vs.data(), 1, v8 + 4),
+  check(fluctlb_solvent_total_momentum(solvent, 0, nlocal, ms.data(), vs.data(), v8 + 4),
         "momentum");
   check(fluctlb_solvent_fluid_stats(solvent, &kt, v8 + 7), "observables");
   v8[0] = kt * mvv2e;
@@ -671,15 +674,19 @@ void FixLbFluct::end_of_step()
   std::fflush(out);
 }
 
-// Restart files: [u64 host step][u64 n][n bytes of engine state] (fluid populations and force
+// Restart files: [u64 next step][u64 n][n bytes of engine state] (fluid populations and force
 // fields, step counters, last coupling forces), so read_restart + the same fix continues the run.
+// The engine's state holds its step count; the first word (the step count the fix kept before
+// the engine did) is written for older readers and not read back.
 void FixLbFluct::write_restart(FILE *fp)
 {
   const uint8_t *data = nullptr;
   size_t len = 0;
+  uint64_t next_step = 0;
+  check(fluctlb_solvent_steps(solvent, nullptr, nullptr, &next_step), "write_restart");
   check(fluctlb_solvent_save_state(solvent, &data, &len), "write_restart");
   if (comm->me != 0) return;
-  uint64_t head[2] = {host_step, (uint64_t) len};
+  uint64_t head[2] = {next_step, (uint64_t) len};
   size_t total = sizeof head + len;
   if (total > (size_t) INT_MAX)
     error->one(FLERR, "Fix lb/fluct: fluid state of {} bytes is too large for a restart file",
@@ -697,5 +704,4 @@ void FixLbFluct::restart(char *buf)
   check(fluctlb_solvent_load_state(solvent, reinterpret_cast<const uint8_t *>(buf + sizeof head),
                                    (size_t) head[1]),
         "read_restart");
-  host_step = head[0];
 }

@@ -40,7 +40,6 @@ class FixLbFluct : public Fix {
   double tau = 0.0;
   double box_lo[3] = {0, 0, 0}, box_hi[3] = {0, 0, 0};    // the box the fluid was made for
   double mvv2e = 1.0, ftm2v = 1.0;
-  uint64_t host_step = 0;    // force computations done (the engine's step key)
   int output_every = 0;
   std::string output_file;
   FILE *out = nullptr;

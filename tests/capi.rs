@@ -214,7 +214,7 @@ fn same_trajectory_as_native_md_and_momentum_conserved() {
         let mut out = [0.0; 3];
         assert_eq!(
             unsafe {
-                fluctlb_solvent_total_momentum(h, n, mass.as_ptr(), v.as_ptr(), 1, out.as_mut_ptr())
+                fluctlb_solvent_total_momentum(h, 0, n, mass.as_ptr(), v.as_ptr(), out.as_mut_ptr())
             },
             0
         );
@@ -400,7 +400,7 @@ fn bogus_counts_are_refused_before_any_read() {
         let rc = unsafe { fluctlb_solvent_last_forces(h, n, null(), out.as_mut_ptr()) };
         assert_eq!(rc, 1, "{}", message(h));
         let rc = unsafe {
-            fluctlb_solvent_total_momentum(h, n, x.as_ptr(), x.as_ptr(), 0, out.as_mut_ptr())
+            fluctlb_solvent_total_momentum(h, 0, n, x.as_ptr(), x.as_ptr(), out.as_mut_ptr())
         };
         assert_eq!(rc, 1, "{}", message(h));
         let rc = unsafe { fluctlb_solvent_check_frictions(h, n, x.as_ptr()) };
@@ -473,4 +473,135 @@ fn calls_from_two_threads_on_one_handle_are_serialised() {
     );
     assert!(md >= 150, "md steps {md}");
     unsafe { fluctlb_solvent_free(h) };
+}
+
+#[test]
+fn integrator_and_engine_counted_steps() {
+    let p = params();
+    let (h, h2) = (new(&p).unwrap(), new(&p).unwrap());
+    // Bad handle and kind: an error naming them, no panic.
+    assert_eq!(unsafe { fluctlb_solvent_set_integrator(null_mut(), 0) }, 1);
+    assert_eq!(unsafe { fluctlb_solvent_set_integrator(h, 7) }, 1);
+    assert!(
+        message(h).contains("integrator = 7: FLUCTLB_VELOCITY_VERLET (0) or FLUCTLB_LEAPFROG (1)"),
+        "{}",
+        message(h)
+    );
+    assert_eq!(
+        unsafe { fluctlb_solvent_steps(null_mut(), null_mut(), null_mut(), null_mut()) },
+        1
+    );
+    let steps = |h: *mut FluctlbSolvent| {
+        let (mut has, mut last, mut next) = (-1, 99, 99);
+        assert_eq!(
+            unsafe { fluctlb_solvent_steps(h, &mut has, &mut last, &mut next) },
+            0
+        );
+        (has, last, next)
+    };
+    assert_eq!(steps(h), (0, 0, 0), "before any forces");
+    assert_eq!(
+        unsafe { fluctlb_solvent_set_integrator(h, FluctlbIntegrator::FLUCTLB_LEAPFROG as i32) },
+        0
+    );
+    assert_eq!(
+        unsafe { fluctlb_solvent_set_integrator(h, FluctlbIntegrator::FLUCTLB_LEAPFROG as i32) },
+        0,
+        "the same kind again is fine"
+    );
+    // next_forces numbers the steps 0, 1, 2, ... exactly as explicit steps do (bitwise).
+    let n = 8;
+    let g = gas(n);
+    let (mut f, mut f2) = (vec![0.0; 3 * n], vec![0.0; 3 * n]);
+    for step in 0..4u64 {
+        let rc = unsafe {
+            fluctlb_solvent_next_forces(
+                h,
+                n,
+                g.x.as_ptr(),
+                g.v.as_ptr(),
+                g.ids.as_ptr(),
+                null(),
+                f.as_mut_ptr(),
+            )
+        };
+        assert_eq!(rc, 0, "{}", message(h));
+        let rc = unsafe {
+            fluctlb_solvent_forces(
+                h2,
+                step,
+                n,
+                g.x.as_ptr(),
+                g.v.as_ptr(),
+                g.ids.as_ptr(),
+                null(),
+                f2.as_mut_ptr(),
+            )
+        };
+        assert_eq!(rc, 0, "{}", message(h2));
+        assert_eq!(f, f2, "step {step}");
+        assert_eq!(steps(h), (1, step, step + 1));
+    }
+    // NULL arrays with n > 0 are refused with the argument named.
+    let rc =
+        unsafe { fluctlb_solvent_next_forces(h, n, null(), null(), null(), null(), null_mut()) };
+    assert_eq!(rc, 1);
+    assert!(message(h).contains("x = NULL"), "{}", message(h));
+    assert_eq!(steps(h), (1, 3, 4), "a refused call takes no step");
+    // Once forces exist the integrator is fixed.
+    assert_eq!(
+        unsafe {
+            fluctlb_solvent_set_integrator(h, FluctlbIntegrator::FLUCTLB_VELOCITY_VERLET as i32)
+        },
+        1
+    );
+    assert!(message(h).contains("must stay Leapfrog"), "{}", message(h));
+    // The owed kick: leapfrog owes all of the last kick at the step of the last forces (3),
+    // none at the next; velocity Verlet (h2) owes half of it at any step.
+    let mass = vec![1.0; n];
+    let total = |h: *mut FluctlbSolvent, step: u64| {
+        let mut out = [0.0; 3];
+        let rc = unsafe {
+            fluctlb_solvent_total_momentum(
+                h,
+                step,
+                n,
+                mass.as_ptr(),
+                g.v.as_ptr(),
+                out.as_mut_ptr(),
+            )
+        };
+        assert_eq!(rc, 0, "{}", message(h));
+        out
+    };
+    let mut fluid = [0.0; 3];
+    assert_eq!(
+        unsafe {
+            fluctlb_solvent_observables(h, fluid.as_mut_ptr(), null_mut(), null_mut(), null_mut())
+        },
+        0
+    );
+    let (kick, mv): (Vec<f64>, Vec<f64>) = (0..3)
+        .map(|a| {
+            let k: f64 = (0..n).map(|i| p.dt * f[3 * i + a]).sum();
+            let m: f64 = (0..n).map(|i| g.v[3 * i + a]).sum();
+            (k, m)
+        })
+        .unzip();
+    let (now, next, vv) = (total(h, 3), total(h, 4), total(h2, 4));
+    for a in 0..3 {
+        let scale = kick[a].abs() + mv[a].abs() + fluid[a].abs() + 1.0;
+        assert!((next[a] - (fluid[a] + mv[a])).abs() < 1e-12 * scale);
+        assert!((now[a] - next[a] - kick[a]).abs() < 1e-12 * scale);
+        assert!((vv[a] - next[a] - 0.5 * kick[a]).abs() < 1e-12 * scale);
+    }
+    assert_eq!(
+        total(h2, 4),
+        total(h2, 0),
+        "velocity Verlet does not use the step"
+    );
+    unsafe {
+        fluctlb_solvent_free(h);
+        fluctlb_solvent_free(h2);
+    }
 }

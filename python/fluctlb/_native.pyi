@@ -202,7 +202,7 @@ class HostCoupling:
         self,
         masses: npt.ArrayLike,
         velocities: npt.ArrayLike,
-        owed_kick: float = 0.0,
+        step: int | None = None,
     ) -> tuple[float, float, float]: ...
     @property
     def fluid(self) -> Fluid | None: ...

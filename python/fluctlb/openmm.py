@@ -278,9 +278,9 @@ class LBForce(openmm.Force):
                 for i in range(sysm.getNumParticles())
             ]
         )
-        owed = 1.0 if self._host.last_step == context.getStepCount() else 0.0
+        # The engine adds the kick the leapfrog velocities of this step still lack.
         return self._host.total_momentum(
-            m, np.ascontiguousarray(v, dtype=np.float64), owed_kick=owed
+            m, np.ascontiguousarray(v, dtype=np.float64), step=context.getStepCount()
         )
 
     def save_state(self, path):

@@ -17,7 +17,7 @@ use std::ffi::{c_char, CString};
 use std::panic::{catch_unwind, resume_unwind, AssertUnwindSafe};
 use std::sync::{Mutex, MutexGuard};
 
-use crate::coupling::{CouplingParams, HostCoupling, Particles};
+use crate::coupling::{CouplingParams, HostCoupling, Integrator, Particles};
 use crate::error::{Error, Result};
 use crate::fluid::boundaries::Face;
 use crate::fluid::{Fluid, FluidParams, GhostModes};
@@ -574,17 +574,20 @@ pub unsafe extern "C" fn fluctlb_solvent_last_forces(
 }
 
 /// Conserved momentum of fluid and particles into `out` (3 values): `mass` (n) and `v` (n×3)
-/// of all host particles; `owed_half_kick` 1 for velocity Verlet (LAMMPS), 0 for leapfrog.
+/// of all host particles, taken at host step `step` (the key of [`fluctlb_solvent_forces`]).
+/// The engine adds the part of the last coupling kick the velocities still lack, by the
+/// integrator of [`fluctlb_solvent_set_integrator`]: half of it for velocity Verlet (`step` is
+/// not used), all of it for leapfrog if the forces of `step` were computed, else none.
 ///
 /// # Safety
 /// As [`fluctlb_solvent_forces`]; `out` points to 3 writable values.
 #[no_mangle]
 pub unsafe extern "C" fn fluctlb_solvent_total_momentum(
     h: *mut FluctlbSolvent,
+    step: u64,
     n: usize,
     mass: *const f64,
     v: *const f64,
-    owed_half_kick: i32,
     out: *mut f64,
 ) -> i32 {
     with_handle(h, |s| {
@@ -592,8 +595,7 @@ pub unsafe extern "C" fn fluctlb_solvent_total_momentum(
         let m = slice("mass", mass, n)?;
         let vs = rows("v", v, n)?;
         let out = slice_mut("out", out, 3)?;
-        let owed = if owed_half_kick != 0 { 0.5 } else { 0.0 };
-        out.copy_from_slice(&s.host.total_momentum(&s.fluid, m, vs, owed)?);
+        out.copy_from_slice(&s.host.total_momentum(&s.fluid, m, vs, Some(step))?);
         Ok(())
     })
 }
@@ -615,7 +617,7 @@ pub unsafe extern "C" fn fluctlb_solvent_observables(
     with_handle(h, |s| {
         if !momentum.is_null() {
             let m = slice_mut("momentum", momentum, 3)?;
-            m.copy_from_slice(&s.host.total_momentum(&s.fluid, &[], &[], 0.0)?);
+            m.copy_from_slice(&s.host.fluid_momentum(&s.fluid));
         }
         if !kt.is_null() {
             // SAFETY: non-null, writable by contract.
@@ -861,6 +863,119 @@ pub unsafe extern "C" fn fluctlb_solvent_effective_friction(
         } else {
             f64::NAN
         };
+        Ok(())
+    })
+}
+
+// ---- What both hosts need beyond the LAMMPS fix's first calls (issue 13 item 5): the host
+// ---- says its integrator once and the engine counts the steps and keeps the momentum books.
+
+/// Integrators a host may run ([`fluctlb_solvent_set_integrator`]).
+#[repr(C)]
+#[allow(non_camel_case_types, clippy::upper_case_acronyms)]
+pub enum FluctlbIntegrator {
+    /// Velocity Verlet, forces between the two half kicks (LAMMPS, the native MD): the default.
+    FLUCTLB_VELOCITY_VERLET = 0,
+    /// Leapfrog: the forces of step n kick v(n−½) to v(n+½) (OpenMM's `VerletIntegrator`).
+    FLUCTLB_LEAPFROG = 1,
+}
+
+/// Tell the engine the host's integrator (`kind`: a [`FluctlbIntegrator`]), once, before the
+/// first forces (velocity Verlet until then): it decides the part of the last coupling kick
+/// that [`fluctlb_solvent_total_momentum`] adds. Changing it after forces were computed is
+/// refused.
+///
+/// # Safety
+/// `h` is a live handle.
+#[no_mangle]
+pub unsafe extern "C" fn fluctlb_solvent_set_integrator(h: *mut FluctlbSolvent, kind: i32) -> i32 {
+    with_handle(h, |s| {
+        let kind = match kind {
+            0 => Integrator::VelocityVerlet,
+            1 => Integrator::Leapfrog,
+            k => {
+                return Err(Error::param(
+                    "integrator",
+                    k,
+                    "FLUCTLB_VELOCITY_VERLET (0) or FLUCTLB_LEAPFROG (1)",
+                ))
+            }
+        };
+        s.host.set_integrator(kind)
+    })
+}
+
+/// Coupling forces of the next MD step, the engine counting the steps (0 for the first, then
+/// one more per call): [`fluctlb_solvent_forces`] at the step after the last computation, for
+/// hosts whose every force call is a new step (LAMMPS's `post_force`). Arguments as there.
+///
+/// # Safety
+/// As [`fluctlb_solvent_forces`].
+#[no_mangle]
+pub unsafe extern "C" fn fluctlb_solvent_next_forces(
+    h: *mut FluctlbSolvent,
+    n: usize,
+    x: *const f64,
+    v: *const f64,
+    ids: *const u64,
+    friction: *const f64,
+    out: *mut f64,
+) -> i32 {
+    with_handle(h, |s| {
+        let n = count(n)?;
+        let xs = rows("x", x, n)?;
+        let vs = rows("v", v, n)?;
+        let ids = slice("ids", ids, n)?;
+        let friction = if friction.is_null() {
+            None
+        } else {
+            Some(slice("friction", friction, n)?)
+        };
+        let out = rows_mut("out", out, n)?;
+        s.install(|s| {
+            s.host.next_forces(
+                &mut s.fluid,
+                Particles {
+                    positions: xs,
+                    velocities: vs,
+                    ids: Some(ids),
+                    friction,
+                    coupled: None,
+                },
+                out,
+            )
+        })
+    })
+}
+
+/// The engine's step bookkeeping: `*last_step` the host step of the last force computation
+/// and `*has_last` 1 (0 before the first, `*last_step` then 0); `*next_step` the step that
+/// [`fluctlb_solvent_next_forces`] computes. Any pointer may be NULL.
+///
+/// # Safety
+/// `h` live; each non-null pointer writable.
+#[no_mangle]
+pub unsafe extern "C" fn fluctlb_solvent_steps(
+    h: *mut FluctlbSolvent,
+    has_last: *mut i32,
+    last_step: *mut u64,
+    next_step: *mut u64,
+) -> i32 {
+    with_handle(h, |s| {
+        let last = s.host.last_step();
+        let next = s.host.next_step()?;
+        if !has_last.is_null() {
+            // SAFETY: non-null, writable by contract.
+            unsafe { *has_last = i32::from(last.is_some()) };
+        }
+        if !last_step.is_null() {
+            // SAFETY: as above.
+            unsafe { *last_step = last.unwrap_or(0) };
+        }
+        if !next_step.is_null() {
+            // SAFETY: as above.
+            unsafe { *next_step = next };
+        }
         Ok(())
     })
 }

@@ -27,10 +27,60 @@ pub(crate) struct HostState {
     pub forces: Vec<[f64; 3]>,
 }
 
+/// How the host integrates its particles: it decides how much of the last coupling kick FΔt
+/// the velocities a host reports still lack, while the fluid already holds its −FΔt
+/// (docs/physics.md §4, §7). The host says it once; the engine does the bookkeeping.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Integrator {
+    /// Velocity Verlet (LAMMPS, the native MD), observed after a full step: half the kick of
+    /// the last forces is owed (the first half kick of the next step).
+    #[default]
+    VelocityVerlet,
+    /// Leapfrog (OpenMM's `VerletIntegrator`): the velocities of host step n are v(n−½), and
+    /// the whole kick of the forces of step n is owed once they were computed, none before.
+    Leapfrog,
+}
+
+impl Integrator {
+    /// Part of the last kick FΔt not yet in the velocities of host step `step` (`None`: not
+    /// known), the last forces having been computed at host step `last`.
+    pub fn owed_kick(self, step: Option<u64>, last: Option<u64>) -> f64 {
+        match self {
+            Integrator::VelocityVerlet => 0.5,
+            Integrator::Leapfrog if step.is_some() && step == last => 1.0,
+            Integrator::Leapfrog => 0.0,
+        }
+    }
+}
+
+/// The conserved total momentum (MD units): the fluid's Σ(j + f/2) plus half the momentum
+/// queued for its next step (docs/physics.md §4), then each of `particles` (m v, or m v plus
+/// its owed kick), then each of `owed` (the owed part of a coupling kick, owed·Δt·F), summed
+/// in that order. The one implementation of the bookkeeping, for every host and the native MD.
+pub fn conserved_momentum(
+    fluid: Option<&Fluid>,
+    particles: impl IntoIterator<Item = [f64; 3]>,
+    owed: impl IntoIterator<Item = [f64; 3]>,
+) -> [f64; 3] {
+    let mut p = [0.0; 3];
+    if let Some(fl) = fluid {
+        let (pf, pending) = (fl.total_momentum(), fl.pending_momentum());
+        p = std::array::from_fn(|a| pf[a] + 0.5 * pending[a]);
+    }
+    for q in particles.into_iter().chain(owed) {
+        for a in 0..3 {
+            p[a] += q[a];
+        }
+    }
+    p
+}
+
 /// A [`Coupling`] with the step bookkeeping of a host MD code.
 #[derive(Clone, Debug)]
 pub struct HostCoupling {
     coupling: Coupling,
+    /// The host's integrator (how much of the last kick its velocities lack).
+    integrator: Integrator,
     /// Host step of the last force computation.
     last_step: Option<u64>,
     /// Whether that MD step was closed already ([`HostCoupling::end_step`]).
@@ -45,6 +95,7 @@ impl HostCoupling {
     pub fn new(fluid: &Fluid, params: CouplingParams) -> Result<Self> {
         Ok(HostCoupling {
             coupling: Coupling::new(fluid, params)?,
+            integrator: Integrator::default(),
             last_step: None,
             closed: false,
             ids: Vec::new(),
@@ -54,6 +105,53 @@ impl HostCoupling {
 
     pub fn coupling(&self) -> &Coupling {
         &self.coupling
+    }
+
+    /// The host's integrator, for [`HostCoupling::total_momentum`].
+    pub fn integrator(&self) -> Integrator {
+        self.integrator
+    }
+
+    /// Say which integrator the host runs (velocity Verlet unless told). Once forces were
+    /// computed it can no longer change: the owed kick of those forces depends on it.
+    pub fn set_integrator(&mut self, kind: Integrator) -> Result<()> {
+        if self.last_step.is_some() && kind != self.integrator {
+            return Err(Error::param(
+                "integrator",
+                format!("{kind:?}"),
+                format!(
+                    "must stay {:?} once forces were computed (set it once, before the first \
+                     step)",
+                    self.integrator
+                ),
+            ));
+        }
+        self.integrator = kind;
+        Ok(())
+    }
+
+    /// The host step that [`HostCoupling::next_forces`] computes: the one after the last
+    /// force computation, 0 before the first.
+    pub fn next_step(&self) -> Result<u64> {
+        match self.last_step {
+            None => Ok(0),
+            Some(l) => l.checked_add(1).ok_or_else(|| {
+                Error::param("step", l, "the step counter is exhausted (2^64 steps)")
+            }),
+        }
+    }
+
+    /// Coupling forces of the next MD step, counted by the engine (hosts whose every force
+    /// call is a new step, LAMMPS's `post_force`): [`HostCoupling::forces`] at
+    /// [`HostCoupling::next_step`].
+    pub fn next_forces(
+        &mut self,
+        fluid: &mut Fluid,
+        p: Particles,
+        out: &mut [[f64; 3]],
+    ) -> Result<()> {
+        let step = self.next_step()?;
+        self.forces(fluid, step, p, out)
     }
 
     /// Host step of the last force computation (`None` before the first).
@@ -186,18 +284,16 @@ impl HostCoupling {
     }
 
     /// Conserved total momentum of fluid and particles (MD units). `velocities` and `masses`
-    /// are those of all particles of the host. `owed_kick` is the part of the last coupling
-    /// kick FΔt the particles have yet to receive, while the fluid already has its −FΔt:
-    /// ½ for velocity Verlet after a full step (LAMMPS, the native MD: the first half kick of
-    /// the next step), 1 for leapfrog (OpenMM) when the forces of the current step were
-    /// computed but not yet applied, 0 when they were. The fluid part is Σ(j + f/2) plus half
-    /// the momentum queued for its next step (docs/physics.md §4).
+    /// are those of all particles of the host, taken at host step `step` (the key of
+    /// [`HostCoupling::forces`]; only leapfrog needs it, `None` counts as not computed yet).
+    /// The part of the last coupling kick FΔt the particles have yet to receive, while the
+    /// fluid already has its −FΔt, follows from the integrator ([`Integrator::owed_kick`]).
     pub fn total_momentum(
         &self,
         fluid: &Fluid,
         masses: &[f64],
         velocities: &[[f64; 3]],
-        owed_kick: f64,
+        step: Option<u64>,
     ) -> Result<[f64; 3]> {
         if masses.len() != velocities.len() {
             return Err(Error::param(
@@ -206,21 +302,25 @@ impl HostCoupling {
                 format!("must equal the number of velocities {}", velocities.len()),
             ));
         }
-        let (pf, pending) = (fluid.total_momentum(), fluid.pending_momentum());
-        let mut p: [f64; 3] = std::array::from_fn(|a| pf[a] + 0.5 * pending[a]);
-        for (m, v) in masses.iter().zip(velocities) {
-            for a in 0..3 {
-                p[a] += m * v[a];
-            }
-        }
-        if owed_kick != 0.0 {
-            let dt = self.coupling.params().dt;
-            for f in &self.forces {
-                for a in 0..3 {
-                    p[a] += owed_kick * dt * f[a];
-                }
-            }
-        }
-        Ok(p)
+        let owed_kick = self.integrator.owed_kick(step, self.last_step);
+        let owed = (owed_kick != 0.0).then_some(owed_kick * self.coupling.params().dt);
+        Ok(conserved_momentum(
+            Some(fluid),
+            masses
+                .iter()
+                .zip(velocities)
+                .map(|(m, v)| [m * v[0], m * v[1], m * v[2]]),
+            owed.into_iter().flat_map(|h| {
+                self.forces
+                    .iter()
+                    .map(move |f| [h * f[0], h * f[1], h * f[2]])
+            }),
+        ))
+    }
+
+    /// The fluid's share of [`HostCoupling::total_momentum`]: Σ(j + f/2) plus half the
+    /// momentum queued for its next step.
+    pub fn fluid_momentum(&self, fluid: &Fluid) -> [f64; 3] {
+        conserved_momentum(Some(fluid), [], [])
     }
 }

@@ -37,7 +37,7 @@ use crate::fluid::Fluid;
 use crate::lattice::MAX_NODES;
 use crate::rng::NoiseKind;
 pub use effective::{effective_friction, EffectiveFriction, FrictionScan};
-pub use host::HostCoupling;
+pub use host::{conserved_momentum, HostCoupling, Integrator};
 use interpolation::{interpolate, stencil, Stencil};
 use kernel::{Buckets, Ctx, Spread};
 

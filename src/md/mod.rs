@@ -12,7 +12,7 @@ pub mod forces;
 pub mod observables;
 mod setup;
 
-use crate::coupling::{Coupling, CouplingParams, Particles};
+use crate::coupling::{conserved_momentum, Coupling, CouplingParams, Integrator, Particles};
 use crate::error::{Error, Result};
 use crate::fluid::Fluid;
 use crate::rng::{self, NoiseKind, Stream};
@@ -550,21 +550,18 @@ impl System {
         s / (3.0 * self.len() as f64)
     }
 
-    /// Total momentum of particles and fluid (MD units), conserved by the coupling. Velocity
-    /// Verlet hands each solvent force to the particle in two half kicks, one of them still
-    /// owed at the end of a step: P = Σ m v + Σ F_s Δt/2 + (fluid j + all queued momentum).
+    /// Total momentum of particles and fluid (MD units), conserved by the coupling: the
+    /// coupling's bookkeeping ([`conserved_momentum`]) for velocity Verlet, which still owes
+    /// each particle a half kick of its last solvent force at the end of a step.
     pub fn total_momentum(&self) -> [f64; 3] {
-        let mut p = [0.0; 3];
-        if let Some(fl) = self.fluid() {
-            let (pf, pending) = (fl.total_momentum(), fl.pending_momentum());
-            p = std::array::from_fn(|a| pf[a] + 0.5 * pending[a]);
-        }
-        for i in 0..self.len() {
-            for a in 0..3 {
-                p[a] += self.mass[i] * self.velocities[i][a]
-                    + 0.5 * self.dt * self.solvent_forces[i][a];
-            }
-        }
-        p
+        let h = Integrator::VelocityVerlet.owed_kick(None, None) * self.dt;
+        conserved_momentum(
+            self.fluid(),
+            (0..self.len()).map(|i| {
+                let (m, v, f) = (self.mass[i], self.velocities[i], self.solvent_forces[i]);
+                std::array::from_fn(|a| m * v[a] + h * f[a])
+            }),
+            [],
+        )
     }
 }

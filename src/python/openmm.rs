@@ -18,7 +18,7 @@ use numpy::{PyArrayDyn, PyReadonlyArray1};
 use pyo3::prelude::*;
 
 use super::{array2, coupling_params, rows3, shaped, slice1, to_pyerr, PyFluid, Seed};
-use crate::coupling::{CouplingParams, HostCoupling, Particles};
+use crate::coupling::{CouplingParams, HostCoupling, Integrator, Particles};
 use crate::error::{Error, Result};
 
 /// A fluid coupled to the particles of an OpenMM System, driven by OpenMM's step count.
@@ -169,6 +169,9 @@ impl PyHostCoupling {
                 },
             )?
         };
+        let mut host = host;
+        // OpenMM's VerletIntegrator is leapfrog (the only integrator LBForce accepts).
+        host.set_integrator(Integrator::Leapfrog)?;
         self.fluid = Some(made);
         self.host = Some(host);
         self.dt = dt;
@@ -404,6 +407,9 @@ impl PyHostCoupling {
             },
         )
         .map_err(to_pyerr)?;
+        let mut host = host;
+        host.set_integrator(Integrator::Leapfrog)
+            .map_err(to_pyerr)?;
         self.fluid = Some(made);
         self.host = Some(host);
         self.step_offset = 0;
@@ -446,14 +452,15 @@ impl PyHostCoupling {
     }
 
     /// Conserved momentum of fluid and particles: `masses` (N,), `velocities` (N, 3) of all
-    /// System particles; `owed_kick`: the part of the last coupling kick FΔt not yet in the
-    /// velocities (leapfrog: 1 if the forces of the current step were computed, else 0).
-    #[pyo3(signature = (masses, velocities, owed_kick=0.0))]
+    /// System particles at OpenMM step `step` (the Context's step count; None: before any
+    /// force of the current step). The engine adds the kick of the last forces the leapfrog
+    /// velocities v(step−½) still lack (all of it if the forces of `step` were computed).
+    #[pyo3(signature = (masses, velocities, step=None))]
     fn total_momentum<'py>(
         &self,
         masses: PyReadonlyArray1<'py, f64>,
         velocities: &Bound<'py, PyAny>,
-        owed_kick: f64,
+        step: Option<u64>,
     ) -> PyResult<(f64, f64, f64)> {
         let v = array2("velocities", velocities)?;
         let v = rows3("velocities", &v)?;
@@ -465,8 +472,9 @@ impl PyHostCoupling {
                 "create a Context (or Simulation) with the System first",
             )));
         };
+        let es = step.and_then(|s| u64::try_from(s as i64 + self.step_offset).ok());
         let p = host
-            .total_momentum(&*fluid.get().lock()?, &m, &v, owed_kick)
+            .total_momentum(&*fluid.get().lock()?, &m, &v, es)
             .map_err(to_pyerr)?;
         Ok((p[0], p[1], p[2]))
     }

@@ -216,7 +216,8 @@ class LBForce(openmm.Force):
             warnings.warn(w, LBForceWarning, stacklevel=3)
         _library()
         key = _native.openmm_register(host)
-        proxy = openmm.XmlSerializer._deserializeForce(
+        # XmlSerializer.deserialize (public) makes the C++ force through its registered proxy.
+        proxy = openmm.XmlSerializer.deserialize(
             f'<Force type="FluctlbLBForce" version="2" pykey="{key}" '
             f'spec={quoteattr(host.spec)} forceGroup="0" name="LBForce"/>'
         )

@@ -72,6 +72,8 @@ typedef struct FluctlbParams {
   double dt;
   // Worker threads (0: all cores).
   uint32_t threads;
+  // Storage of the populations: 0 f64, 1 f32.
+  int32_t precision;
 } FluctlbParams;
 
 #ifdef __cplusplus
@@ -79,7 +81,7 @@ extern "C" {
 #endif // __cplusplus
 
 // Fill `out` with the defaults: a 16³ lattice in lattice units, ρ = 1, η = 1/6, athermal,
-// Γ = 1, dt = τ = 1, zero ghosts, Gaussian noise, all cores.
+// Γ = 1, dt = τ = 1, zero ghosts, Gaussian noise, all cores, f64 storage.
 //
 // # Safety
 // `out` is NULL or points to a writable `FluctlbParams`.
@@ -92,7 +94,8 @@ int32_t fluctlb_params_default(struct FluctlbParams *out);
 // `params` points to a `FluctlbParams`; `out` to a writable handle pointer.
 int32_t fluctlb_solvent_new(const struct FluctlbParams *params, struct FluctlbSolvent **out);
 
-// Release a handle (NULL is ignored).
+// Release a handle (NULL, and a pointer that is no live handle, e.g. one freed already, are
+// ignored).
 //
 // # Safety
 // `h` is NULL or a handle from [`fluctlb_solvent_new`] not yet freed.
@@ -308,6 +311,15 @@ int32_t fluctlb_solvent_steps(struct FluctlbSolvent *h,
                               int32_t *has_last,
                               uint64_t *last_step,
                               uint64_t *next_step);
+
+// Renumber the host's steps: the next forces are at host step `step` (e.g. OpenMM after
+// `Simulation.currentStep = step`: the same fluid goes on, nothing goes back); that call
+// closes the last MD step as the next step would. Before the first forces it does nothing
+// (the first call may be at any step).
+//
+// # Safety
+// `h` is a live handle.
+int32_t fluctlb_solvent_continue_at(struct FluctlbSolvent *h, uint64_t step);
 
 #ifdef __cplusplus
 }  // extern "C"

@@ -1,6 +1,7 @@
 # The compiled part of fluctlb.openmm.LBForce: libfluctlb_openmm.so, built against the pinned
 # openmm==8.6.1 wheel (OpenMM.libs/include, libOpenMM.so) by `make openmm-force`. It calls the
-# engine through callbacks of the fluctlb Python module; nothing of Rust is linked here.
+# engine's C ABI (include/fluctlb.h), whose symbols it resolves at run time in the fluctlb
+# extension that `import fluctlb` loaded: nothing of Rust is linked here (one engine per process).
 cmake_minimum_required(VERSION 3.16)
 project(fluctlb_openmm LANGUAGES CXX)
 set(CMAKE_CXX_STANDARD 17)
@@ -24,11 +25,12 @@ set_target_properties(OpenMM::OpenMM PROPERTIES
   INTERFACE_INCLUDE_DIRECTORIES "${OPENMM_ROOT}/include")
 
 add_library(fluctlb_openmm MODULE LBForce.cpp)
+target_include_directories(fluctlb_openmm PRIVATE "${CMAKE_CURRENT_SOURCE_DIR}/../include")
 target_compile_options(fluctlb_openmm PRIVATE -Wall -Wextra)
 # libOpenMM.so is loaded by `import openmm` before this library: no RPATH into the venv.
 set_target_properties(fluctlb_openmm PROPERTIES
   PREFIX "lib" SUFFIX ".so"
   CXX_VISIBILITY_PRESET hidden VISIBILITY_INLINES_HIDDEN ON
   SKIP_BUILD_RPATH ON INSTALL_RPATH "")
-target_link_libraries(fluctlb_openmm PRIVATE OpenMM::OpenMM)
+target_link_libraries(fluctlb_openmm PRIVATE OpenMM::OpenMM ${CMAKE_DL_LIBS})
 target_link_options(fluctlb_openmm PRIVATE "-Wl,--no-undefined")

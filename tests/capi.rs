@@ -605,3 +605,68 @@ fn integrator_and_engine_counted_steps() {
         fluctlb_solvent_free(h2);
     }
 }
+
+#[test]
+fn continue_at_renumbers_and_precision_is_checked() {
+    let mut p = params();
+    p.precision = 5;
+    let (rc, msg) = new(&p).unwrap_err();
+    assert_eq!(rc, 1);
+    assert!(msg.contains("precision = 5: 0 (f64) or 1 (f32)"), "{msg}");
+    p.precision = 1;
+    let h32 = new(&p).unwrap();
+    unsafe { fluctlb_solvent_free(h32) };
+    assert_eq!(unsafe { fluctlb_solvent_continue_at(null_mut(), 0) }, 1);
+    let h = new(&params()).unwrap();
+    let g = gas(4);
+    let mut f = vec![0.0; 12];
+    let call = |s: u64, f: &mut [f64]| unsafe {
+        fluctlb_solvent_forces(
+            h,
+            s,
+            4,
+            g.x.as_ptr(),
+            g.v.as_ptr(),
+            g.ids.as_ptr(),
+            null(),
+            f.as_mut_ptr(),
+        )
+    };
+    let steps = || {
+        let (mut has, mut last, mut next, mut md) = (0, 0, 0, 0);
+        assert_eq!(
+            unsafe { fluctlb_solvent_steps(h, &mut has, &mut last, &mut next) },
+            0
+        );
+        assert_eq!(
+            unsafe { fluctlb_solvent_observables(h, null_mut(), null_mut(), null_mut(), &mut md) },
+            0
+        );
+        (has, last, next, md)
+    };
+    // Before the first forces it does nothing: the first call may be at any step.
+    assert_eq!(unsafe { fluctlb_solvent_continue_at(h, 7) }, 0);
+    assert_eq!(steps(), (0, 0, 0, 0));
+    for s in 0..3 {
+        assert_eq!(call(s, &mut f), 0, "{}", message(h));
+    }
+    assert_eq!(steps(), (1, 2, 3, 2));
+    // Renumbered: the next forces are at step 0 and close step 2 as step 3 would have.
+    assert_eq!(unsafe { fluctlb_solvent_continue_at(h, 0) }, 0);
+    assert_eq!(steps(), (1, 2, 0, 2));
+    assert_eq!(call(2, &mut f), 1, "the old last step is no longer repeated");
+    assert!(
+        message(h).contains("step = 2: must be 0 (the next MD step)"),
+        "{}",
+        message(h)
+    );
+    assert_eq!(call(0, &mut f), 0, "{}", message(h));
+    assert_eq!(steps(), (1, 0, 1, 3));
+    assert_eq!(call(0, &mut f), 0, "repeated, no side effect");
+    assert_eq!(steps(), (1, 0, 1, 3));
+    assert_eq!(call(5, &mut f), 1);
+    assert!(message(h).contains("step = 5: must be 0"), "{}", message(h));
+    unsafe { fluctlb_solvent_free(h) };
+    // A pointer that is no live handle (freed already) is ignored, not freed again.
+    unsafe { fluctlb_solvent_free(h) };
+}

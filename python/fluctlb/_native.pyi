@@ -1,7 +1,7 @@
 """Type stub of the native module fluctlb._native (pyo3). Units: MD units throughout."""
 
 import os
-from typing import Any, final
+from typing import final
 
 import numpy as np
 import numpy.typing as npt
@@ -12,11 +12,10 @@ __all__ = [
     "D3Q19_WEIGHTS",
     "Coupling",
     "Fluid",
-    "HostCoupling",
     "System",
     "effective_friction",
-    "openmm_callbacks",
-    "openmm_register",
+    "openmm_check",
+    "openmm_fluid",
 ]
 
 D3Q19_VELOCITIES: npt.NDArray[
@@ -164,56 +163,13 @@ def effective_friction(
     box_nodes: int = 8,
     per_axis: int = 4,
 ) -> dict[str, float]: ...
-
-@final
-class HostCoupling:
-    """The engine object behind ``fluctlb.openmm.LBForce`` (made by it, not by users)."""
-
-    def __new__(
-        cls,
-        probe: Fluid,
-        factory: Any,
-        friction: float,
-        kT: float | None = None,
-        seed: int = ...,
-        noise: str = "gaussian",
-        particles: list[int] | None = None,
-        particle_friction: list[float] | None = None,
-        allow_default_box: bool = False,
-    ) -> Self: ...
-    @staticmethod
-    def from_key(key: int) -> HostCoupling: ...
-    def attach(
-        self, dt: float, box_l: tuple[float, float, float], masses: npt.ArrayLike
-    ) -> None: ...
-    def detach(self) -> None: ...
-    def compute(
-        self,
-        step: int,
-        positions: npt.ArrayLike,
-        velocities: npt.ArrayLike,
-        box_l: tuple[float, float, float],
-    ) -> npt.NDArray[np.float64]: ...
-    def continue_at(self, step: int) -> None: ...
-    def reset(self) -> None: ...
-    def save_state(self, path: str | os.PathLike[str]) -> None: ...
-    def load_state(self, path: str | os.PathLike[str]) -> None: ...
-    def total_momentum(
-        self,
-        masses: npt.ArrayLike,
-        velocities: npt.ArrayLike,
-        step: int | None = None,
-    ) -> tuple[float, float, float]: ...
-    @property
-    def fluid(self) -> Fluid | None: ...
-    @property
-    def last_step(self) -> int | None: ...
-    @property
-    def md_steps(self) -> int: ...
-    @property
-    def spec(self) -> str: ...
-    @property
-    def warnings(self) -> list[str]: ...
-
-def openmm_register(obj: HostCoupling) -> int: ...
-def openmm_callbacks() -> tuple[int, int, int, int, int, int]: ...
+def openmm_check(
+    probe: Fluid,
+    friction: float,
+    kT: float | None = None,
+    seed: int = ...,
+    noise: str = "gaussian",
+    particles: list[int] | None = None,
+    particle_friction: list[float] | None = None,
+) -> list[str]: ...
+def openmm_fluid(solvent: int) -> Fluid: ...

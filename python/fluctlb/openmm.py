@@ -10,10 +10,14 @@ when a Context (Simulation) is created; ``force.fluid`` is then the ``fluctlb.Fl
 
 How it plugs in: a compiled ``CustomCPPForceImpl`` (``openmm_force/``, built by ``make
 openmm-force`` against the pinned openmm wheel) reads positions, the leapfrog velocities
-v(n−½) and the step count from the Context and calls the engine through this package. The
-fluid takes momentum and steps once per MD step, keyed by the step count: reporters,
+v(n−½) and the step count from the Context and drives the engine through its C ABI
+(``include/fluctlb.h``, as the LAMMPS fix does), resolved from this package's extension: one
+engine in the process, whose solvent ``force.fluid`` shows. The force is made through
+OpenMM's public ``XmlSerializer.deserialize`` from its parameters. The fluid takes momentum
+and steps once per MD step, keyed by the step count: reporters,
 ``getState(getEnergy=True)`` and other repeated evaluations get the same forces with no side
-effect. Only ``openmm.VerletIntegrator`` is accepted (the fluid is the thermostat); refused
+effect; the engine, told the integrator is leapfrog, keeps the momentum books. Only
+``openmm.VerletIntegrator`` is accepted (the fluid is the thermostat); refused
 in the same System: barostats (the grid needs a fixed box), ``CMMotionRemover`` (build with
 ``ForceField.createSystem(..., removeCMMotion=False)``), ``AndersenThermostat``, a second
 LBForce, a change of the integrator's step size, OpenMM's default box (no box set).
@@ -35,13 +39,14 @@ import numbers
 import os
 import sys
 import warnings
+import weakref
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
 import openmm
 from openmm import app, unit
 
-from . import _native
+from . import _errors, _native
 from ._errors import ParameterError
 from ._native import Fluid
 
@@ -83,6 +88,9 @@ _UNITS = {
 centipoise = 1e-3 * unit.pascal * unit.second
 
 _lib = None
+_abi = None
+_c = ctypes
+_P = ctypes.POINTER
 
 
 def library_path() -> str:
@@ -91,21 +99,83 @@ def library_path() -> str:
 
 
 def _library():
-    global _lib
+    """The compiled force, told where the engine is (its C symbols are this package's
+    extension's), and the engine's C ABI (``include/fluctlb.h``) for the calls made here."""
+    global _lib, _abi
     if _lib is None:
         path = library_path()
         if not os.path.exists(path):
             raise ImportError(
                 f"{path} does not exist: build it with `make openmm-force`"
             )
+        abi = ctypes.CDLL(_native.__file__)  # already loaded: the same engine
+        for name, args, res in [
+            ("fluctlb_last_error", [_c.c_void_p], _c.c_char_p),
+            (
+                "fluctlb_solvent_steps",
+                [_c.c_void_p, _P(_c.c_int32)] + [_P(_c.c_uint64)] * 2,
+                _c.c_int32,
+            ),
+            (
+                "fluctlb_solvent_observables",
+                [_c.c_void_p, _P(_c.c_double), _P(_c.c_double)] + [_P(_c.c_uint64)] * 2,
+                _c.c_int32,
+            ),
+            (
+                "fluctlb_solvent_total_momentum",
+                [_c.c_void_p, _c.c_uint64, _c.c_size_t] + [_P(_c.c_double)] * 3,
+                _c.c_int32,
+            ),
+            (
+                "fluctlb_solvent_save_state",
+                [_c.c_void_p, _P(_P(_c.c_uint8)), _P(_c.c_size_t)],
+                _c.c_int32,
+            ),
+            (
+                "fluctlb_solvent_load_state",
+                [_c.c_void_p, _c.c_char_p, _c.c_size_t],
+                _c.c_int32,
+            ),
+            ("fluctlb_solvent_continue_at", [_c.c_void_p, _c.c_uint64], _c.c_int32),
+        ]:
+            fn = getattr(abi, name)
+            fn.argtypes, fn.restype = args, res
         lib = ctypes.CDLL(path)
-        lib.fluctlb_openmm_init.argtypes = [ctypes.c_void_p] * 6
-        lib.fluctlb_openmm_init.restype = None
-        lib.fluctlb_openmm_force_key.argtypes = [ctypes.c_void_p]
-        lib.fluctlb_openmm_force_key.restype = ctypes.c_uint64
-        lib.fluctlb_openmm_init(*_native.openmm_callbacks())
-        _lib = lib
+        lib.fluctlb_openmm_init.argtypes = [_c.c_char_p, _c.c_char_p, _c.c_size_t]
+        lib.fluctlb_openmm_init.restype = _c.c_int
+        lib.fluctlb_openmm_is_lbforce.argtypes = [_c.c_void_p]
+        lib.fluctlb_openmm_is_lbforce.restype = _c.c_int
+        lib.fluctlb_openmm_spec.argtypes = [_c.c_void_p]
+        lib.fluctlb_openmm_spec.restype = _c.c_char_p
+        lib.fluctlb_openmm_solvent.argtypes = [_c.c_void_p, _P(_c.c_uint64)]
+        lib.fluctlb_openmm_solvent.restype = _c.c_void_p
+        lib.fluctlb_openmm_reset.argtypes = [_c.c_void_p, _c.c_char_p, _c.c_size_t]
+        lib.fluctlb_openmm_reset.restype = _c.c_int
+        err = ctypes.create_string_buffer(1024)
+        if lib.fluctlb_openmm_init(os.fsencode(_native.__file__), err, len(err)) != 0:
+            raise ImportError(f"{path}: {err.value.decode()}")
+        _lib, _abi = lib, abi
     return _lib
+
+
+#: The exception of each status code of the C ABI (src/capi: Error::code).
+_STATUS = {
+    1: LBForceParameterError,
+    2: _errors.UnstableError,
+    3: _errors.ConfigError,
+    4: _errors.FluctlbIOError,
+    5: _errors.InternalError,
+}
+
+
+def _check(rc, solvent):
+    """Raise the engine's error of status `rc` on `solvent` (its message)."""
+    if rc == 0:
+        return
+    msg = (_abi.fluctlb_last_error(solvent) or b"").decode(errors="replace")
+    if rc == 2:
+        raise _errors.UnstableError(msg, -1)
+    raise _STATUS.get(rc, _errors.InternalError)(msg)
 
 
 def _openmm_errors(f):
@@ -211,22 +281,17 @@ class LBForce(openmm.Force):
             "precision": precision,
             "allow_default_box": bool(allow_default_box),
         }
-        host = _make_host(spec)
-        for w in host.warnings:
+        for w in _validate(spec):
             warnings.warn(w, LBForceWarning, stacklevel=3)
         _library()
-        key = _native.openmm_register(host)
         # XmlSerializer.deserialize (public) makes the C++ force through its registered proxy.
-        proxy = openmm.XmlSerializer.deserialize(
-            f'<Force type="FluctlbLBForce" version="2" pykey="{key}" '
-            f'spec={quoteattr(host.spec)} forceGroup="0" name="LBForce"/>'
-        )
+        proxy = openmm.XmlSerializer.deserialize(_force_xml(spec))
         # Take over the C++ object the serializer made (and its ownership, which
         # System.addForce then takes in turn).
         self.this = proxy.this
         proxy.thisown = False
         self.thisown = True
-        self._host = host
+        self._host = _Host(self)
 
     @staticmethod
     def cast(force):
@@ -234,15 +299,15 @@ class LBForce(openmm.Force):
         ``openmm.Force``), sharing its fluid; TypeError if it is no LBForce."""
         if isinstance(force, LBForce):
             return force
-        key = 0
-        if isinstance(force, openmm.Force):
-            key = _library().fluctlb_openmm_force_key(int(force.this))
-        if key == 0:
+        if not (
+            isinstance(force, openmm.Force)
+            and _library().fluctlb_openmm_is_lbforce(int(force.this))
+        ):
             raise TypeError(f"{force!r} is not a fluctlb.openmm.LBForce")
         obj = LBForce.__new__(LBForce)
         obj.this = force.this  # not owned: the System (or `force`) owns the C++ object
         obj._owner = force
-        obj._host = _native.HostCoupling.from_key(key)
+        obj._host = _Host(obj)
         return obj
 
     def __reduce__(self):
@@ -262,7 +327,7 @@ class LBForce(openmm.Force):
 
     @property
     def host(self):
-        """The engine object: ``compute``, ``total_momentum``, ``last_step``, ``md_steps``."""
+        """The engine side: ``total_momentum``, ``last_step``, ``md_steps``."""
         return self._host
 
     def total_momentum(self, context):
@@ -335,43 +400,207 @@ class LBCheckpointReporter(app.CheckpointReporter):
         self._force.save_state(self.fluid_path(self._file))
 
 
-def _make_host(spec):
-    """The engine object for a spec (plain values in OpenMM units); validates everything."""
-    kt = KB * spec["temperature"]
-    fluid_kw = {
-        "agrid": spec["agrid"],
-        "tau": spec["tau"],
-        "density": spec["density"],
-        "viscosity": spec["viscosity"],
-        "bulk_viscosity": spec["bulk_viscosity"],
-        "kT": kt,
-        "seed": spec["seed"],
-        "force_density": tuple(spec["force_density"]),
-        "ghost_modes": spec["ghost_modes"],
-        "noise": spec["noise"],
-        "threads": spec["threads"],
+def _probe(spec):
+    """A one-node fluid with the spec's fluid parameters (validates them)."""
+    return Fluid(
+        (1, 1, 1),
+        agrid=spec["agrid"],
+        tau=spec["tau"],
+        density=spec["density"],
+        viscosity=spec["viscosity"],
+        bulk_viscosity=spec["bulk_viscosity"],
+        kT=KB * spec["temperature"],
+        seed=spec["seed"],
+        force_density=tuple(spec["force_density"]),
+        ghost_modes=spec["ghost_modes"],
+        noise=spec["noise"],
+        threads=spec["threads"],
         # Specs serialised before the keyword existed are f64.
-        "precision": spec.get("precision", "f64"),
-    }
-    probe = Fluid((1, 1, 1), **fluid_kw)  # validates the fluid parameters now
-    host = _native.HostCoupling(
-        probe,
-        lambda shape: Fluid(shape, **fluid_kw),
+        precision=spec.get("precision", "f64"),
+    )
+
+
+def _validate(spec):
+    """Check every parameter of a spec (plain values in OpenMM units) now; the warnings."""
+    return _native.openmm_check(
+        _probe(spec),
         spec["friction"],
-        kT=kt,
+        kT=KB * spec["temperature"],
         seed=spec["seed"],
         noise=spec["noise"],
         particles=spec["particles"],
         particle_friction=spec["particle_friction"],
-        allow_default_box=spec["allow_default_box"],
     )
-    host.spec = json.dumps(spec)
-    return host
 
 
-def _host_from_spec(spec):
-    """XmlSerializer's deserialize (through the compiled force): a new engine object."""
-    return _make_host(json.loads(spec))
+def _force_xml(spec):
+    """The XML of the compiled force (version 3: the parameters as typed properties, in the
+    engine's C struct's terms, and the spec as LBForce.spec shows it)."""
+    f = spec["force_density"]
+    bulk = spec["bulk_viscosity"]
+    props = {
+        "version": 3,
+        "spec": json.dumps(spec),
+        "forceGroup": 0,
+        "name": "LBForce",
+        "agrid": spec["agrid"],
+        "tau": spec["tau"],
+        "density": spec["density"],
+        "viscosity": spec["viscosity"],
+        "has_bulk_viscosity": int(bulk is not None),
+        "bulk_viscosity": 0.0 if bulk is None else bulk,
+        "kt": KB * spec["temperature"],
+        "seed": int(spec["seed"]),
+        "fx": f[0],
+        "fy": f[1],
+        "fz": f[2],
+        "ghost": {"zero": 0, "trt": 1}[spec["ghost_modes"]],
+        "noise": {"gaussian": 0, "uniform": 1}[spec["noise"]],
+        "precision": {"f64": 0, "f32": 1}[spec.get("precision", "f64")],
+        "friction": spec["friction"],
+        "threads": int(spec["threads"]),
+        "allow_default_box": int(spec["allow_default_box"]),
+        "all": int(spec["particles"] is None),
+    }
+    attrs = " ".join(
+        f"{k}={quoteattr(repr(float(v)) if isinstance(v, float) else str(v))}"
+        for k, v in props.items()
+    )
+    particles = "".join(f'<Particle index="{i}"/>' for i in spec["particles"] or [])
+    frictions = "".join(
+        f'<Friction value="{float(g)!r}"/>' for g in spec["particle_friction"] or []
+    )
+    return (
+        f'<Force type="FluctlbLBForce" {attrs}><Particles>{particles}</Particles>'
+        f"<Frictions>{frictions}</Frictions></Force>"
+    )
+
+
+#: The Python Fluid of each solvent the compiled forces made (by serial), while it lives.
+_FLUIDS = weakref.WeakValueDictionary()
+
+
+class _Host:
+    """The engine side of an LBForce: the solvent of its current Context, through the
+    engine's C ABI (``include/fluctlb.h``) on the handle the compiled force made."""
+
+    def __init__(self, force):
+        self._force = force
+        self._last_fluid = None
+
+    def _solvent(self, required=True):
+        serial = ctypes.c_uint64(0)
+        h = _library().fluctlb_openmm_solvent(
+            int(self._force.this), ctypes.byref(serial)
+        )
+        if not h and required:
+            raise LBForceParameterError(
+                "invalid parameter LBForce = not in a Context: create a Context (or "
+                "Simulation) with the System first"
+            )
+        return h, serial.value
+
+    @property
+    def spec(self):
+        return _library().fluctlb_openmm_spec(int(self._force.this)).decode()
+
+    @property
+    def fluid(self):
+        """The Fluid of the current Context's solvent (of the last one once it is gone)."""
+        h, serial = self._solvent(required=False)
+        if h:
+            f = _FLUIDS.get(serial)
+            if f is None:
+                f = _native.openmm_fluid(h)
+                _FLUIDS[serial] = f
+            self._last_fluid = f
+        return self._last_fluid
+
+    def _steps(self, h):
+        has, last, nxt = ctypes.c_int32(), ctypes.c_uint64(), ctypes.c_uint64()
+        _check(
+            _abi.fluctlb_solvent_steps(
+                h, ctypes.byref(has), ctypes.byref(last), ctypes.byref(nxt)
+            ),
+            h,
+        )
+        return (last.value if has.value else None), nxt.value
+
+    @property
+    def last_step(self):
+        """OpenMM step of the last force computation (None before the first)."""
+        h, _ = self._solvent(required=False)
+        return self._steps(h)[0] if h else None
+
+    @property
+    def md_steps(self):
+        """MD steps closed so far."""
+        h, _ = self._solvent(required=False)
+        if not h:
+            return 0
+        md = ctypes.c_uint64()
+        _check(
+            _abi.fluctlb_solvent_observables(h, None, None, None, ctypes.byref(md)), h
+        )
+        return md.value
+
+    def total_momentum(self, masses, velocities, step=None):
+        """Conserved momentum of fluid and particles: ``masses`` (N,), ``velocities`` (N, 3)
+        of all System particles at OpenMM step ``step`` (None: before the forces of the
+        current step); the engine adds the kick the leapfrog velocities still lack."""
+        h, _ = self._solvent()
+        m = np.ascontiguousarray(masses, dtype=np.float64)
+        v = np.ascontiguousarray(velocities, dtype=np.float64)
+        if v.shape != (len(m), 3):
+            raise LBForceParameterError(
+                f"invalid parameter velocities = shape {v.shape}: must be ({len(m)}, 3)"
+            )
+        if step is None:
+            step = self._steps(h)[1]
+        out = (ctypes.c_double * 3)()
+        dp = _P(ctypes.c_double)
+        _check(
+            _abi.fluctlb_solvent_total_momentum(
+                h, int(step), len(m), m.ctypes.data_as(dp), v.ctypes.data_as(dp), out
+            ),
+            h,
+        )
+        return (out[0], out[1], out[2])
+
+    def save_state(self, path):
+        """Write fluid + coupling state to ``path`` (pair with ``Simulation.saveCheckpoint``)."""
+        h, _ = self._solvent()
+        data, size = _P(ctypes.c_uint8)(), ctypes.c_size_t()
+        _check(
+            _abi.fluctlb_solvent_save_state(h, ctypes.byref(data), ctypes.byref(size)),
+            h,
+        )
+        raw = ctypes.string_at(data, size.value)
+        with open(path, "wb") as f:
+            f.write(raw)
+            f.flush()
+            os.fsync(f.fileno())
+
+    def load_state(self, path):
+        """Restore a state written by ``save_state`` (pair with ``Simulation.loadCheckpoint``)."""
+        h, _ = self._solvent()
+        try:
+            with open(path, "rb") as f:
+                raw = f.read()
+        except OSError as e:
+            raise _errors.FluctlbIOError(f"reading {os.fspath(path)}: {e}") from None
+        _check(_abi.fluctlb_solvent_load_state(h, raw, len(raw)), h)
+
+    def reset(self):
+        """A fresh fluid and coupling state for the current Context."""
+        err = ctypes.create_string_buffer(1024)
+        if _library().fluctlb_openmm_reset(int(self._force.this), err, len(err)) != 0:
+            raise LBForceParameterError(err.value.decode())
+
+    def continue_at(self, step):
+        """The next force evaluation is at OpenMM step ``step`` (a renumbered run)."""
+        h, _ = self._solvent()
+        _check(_abi.fluctlb_solvent_continue_at(h, int(step)), h)
 
 
 def _from_spec(spec):
@@ -400,3 +629,7 @@ def _minimize_without_coupling(context, *args, **kwargs):
 if not getattr(openmm.LocalEnergyMinimizer.minimize, "_fluctlb", False):
     _minimize_without_coupling._fluctlb = True
     openmm.LocalEnergyMinimizer.minimize = staticmethod(_minimize_without_coupling)
+
+# Register the XML proxy now (deserializing a System needs it), when the force is built.
+if os.path.exists(library_path()):
+    _library()

@@ -15,7 +15,7 @@
 use std::cell::RefCell;
 use std::ffi::{c_char, CString};
 use std::panic::{catch_unwind, resume_unwind, AssertUnwindSafe};
-use std::sync::{Mutex, MutexGuard};
+use std::sync::{Arc, Mutex, MutexGuard};
 
 use crate::coupling::{CouplingParams, HostCoupling, Integrator, Particles};
 use crate::error::{Error, Result};
@@ -70,6 +70,8 @@ pub struct FluctlbParams {
     pub dt: f64,
     /// Worker threads (0: all cores).
     pub threads: u32,
+    /// Storage of the populations: 0 f64, 1 f32.
+    pub precision: i32,
 }
 
 /// Largest particle count `n` a call accepts (the noise keys hold 40 bits, and 3n f64 must be
@@ -93,7 +95,9 @@ pub struct FluctlbSolvent {
 }
 
 struct Solvent {
-    fluid: Fluid,
+    /// Shared with a Python `fluctlb.Fluid` when the handle is an OpenMM force's (the
+    /// extension's `openmm_fluid`); locked for the duration of each call, after the handle.
+    fluid: Arc<Mutex<Fluid>>,
     host: HostCoupling,
     pool: Option<rayon::ThreadPool>,
     last_error: CString,
@@ -106,6 +110,30 @@ struct Solvent {
 
 thread_local! {
     static LAST_ERROR: RefCell<CString> = RefCell::new(CString::default());
+}
+
+/// The addresses of the live handles, so that a handle a host's Python layer names (the
+/// OpenMM force's) is checked before use ([`shared_fluid`]). [`fluctlb_solvent_free`] takes
+/// its handle out, under this lock, before it drops it.
+static LIVE: Mutex<Vec<usize>> = Mutex::new(Vec::new());
+
+fn live() -> MutexGuard<'static, Vec<usize>> {
+    LIVE.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// The fluid of handle `h`, shared (the Python layer's `fluctlb.Fluid` of an OpenMM force), or
+/// `None` if `h` is no live handle.
+#[cfg_attr(not(feature = "python"), allow(dead_code))]
+pub(crate) fn shared_fluid(h: usize) -> Option<Arc<Mutex<Fluid>>> {
+    let live = live();
+    if h == 0 || !live.contains(&h) {
+        return None;
+    }
+    // SAFETY: `h` is live: it is in LIVE, which fluctlb_solvent_free leaves (under the lock
+    // held here) before freeing it.
+    let s = unsafe { &*(h as *const FluctlbSolvent) };
+    let inner = s.inner.lock().unwrap_or_else(|e| e.into_inner());
+    Some(Arc::clone(&inner.fluid))
 }
 
 fn c_string(s: String) -> CString {
@@ -134,7 +162,7 @@ fn lock<'a>(h: *const FluctlbSolvent) -> MutexGuard<'a, Solvent> {
 fn with_handle_as(
     h: *mut FluctlbSolvent,
     recovers: bool,
-    f: impl FnOnce(&mut Solvent) -> Result<()>,
+    f: impl FnOnce(&mut Solvent, &mut Fluid) -> Result<()>,
 ) -> i32 {
     if h.is_null() {
         LAST_ERROR.with(|e| *e.borrow_mut() = c_string("invalid parameter handle = NULL".into()));
@@ -147,7 +175,12 @@ fn with_handle_as(
             "this handle is unusable since an earlier call failed ({why}); restore a saved \
              state with fluctlb_solvent_load_state or free it"
         ))),
-        _ => match catch_unwind(AssertUnwindSafe(|| f(s))) {
+        _ => match catch_unwind(AssertUnwindSafe(|| {
+            let shared = Arc::clone(&s.fluid);
+            // A lock poisoned by a panic is taken over: `broken` says whether state is sound.
+            let mut fluid = shared.lock().unwrap_or_else(|e| e.into_inner());
+            f(s, &mut fluid)
+        })) {
             Ok(r) => {
                 if recovers && r.is_ok() {
                     s.broken = None;
@@ -170,7 +203,10 @@ fn with_handle_as(
     }
 }
 
-fn with_handle(h: *mut FluctlbSolvent, f: impl FnOnce(&mut Solvent) -> Result<()>) -> i32 {
+fn with_handle(
+    h: *mut FluctlbSolvent,
+    f: impl FnOnce(&mut Solvent, &mut Fluid) -> Result<()>,
+) -> i32 {
     with_handle_as(h, false, f)
 }
 
@@ -281,8 +317,11 @@ impl FluctlbParams {
             force_density: self.force_density,
             ghost_modes,
             noise,
-            // The C struct has no size or version field to extend compatibly: f64 storage.
-            precision: crate::fluid::Precision::F64,
+            precision: match self.precision {
+                0 => crate::fluid::Precision::F64,
+                1 => crate::fluid::Precision::F32,
+                g => return Err(Error::param("precision", g, "0 (f64) or 1 (f32)")),
+            },
         })?;
         let host = HostCoupling::new(
             &fluid,
@@ -325,7 +364,7 @@ impl Solvent {
 }
 
 /// Fill `out` with the defaults: a 16³ lattice in lattice units, ρ = 1, η = 1/6, athermal,
-/// Γ = 1, dt = τ = 1, zero ghosts, Gaussian noise, all cores.
+/// Γ = 1, dt = τ = 1, zero ghosts, Gaussian noise, all cores, f64 storage.
 ///
 /// # Safety
 /// `out` is NULL or points to a writable `FluctlbParams`.
@@ -353,6 +392,7 @@ pub unsafe extern "C" fn fluctlb_params_default(out: *mut FluctlbParams) -> i32 
             friction: c.friction,
             dt: c.dt,
             threads: 0,
+            precision: 0,
         };
     }
     FLUCTLB_OK
@@ -396,7 +436,7 @@ pub unsafe extern "C" fn fluctlb_solvent_new(
         );
         Ok(Box::new(FluctlbSolvent {
             inner: Mutex::new(Solvent {
-                fluid,
+                fluid: Arc::new(Mutex::new(fluid)),
                 host,
                 pool,
                 last_error: CString::default(),
@@ -409,8 +449,10 @@ pub unsafe extern "C" fn fluctlb_solvent_new(
     .unwrap_or_else(|p| Err(panic_message(p)));
     match r {
         Ok(b) => {
+            let raw = Box::into_raw(b);
+            live().push(raw as usize);
             // SAFETY: `out` was checked non-null inside the closure.
-            unsafe { *out = Box::into_raw(b) };
+            unsafe { *out = raw };
             FLUCTLB_OK
         }
         Err(e) => {
@@ -424,14 +466,25 @@ pub unsafe extern "C" fn fluctlb_solvent_new(
     }
 }
 
-/// Release a handle (NULL is ignored).
+/// Release a handle (NULL, and a pointer that is no live handle, e.g. one freed already, are
+/// ignored).
 ///
 /// # Safety
 /// `h` is NULL or a handle from [`fluctlb_solvent_new`] not yet freed.
 #[no_mangle]
 pub unsafe extern "C" fn fluctlb_solvent_free(h: *mut FluctlbSolvent) {
     if !h.is_null() {
-        // SAFETY: the handle came from Box::into_raw (contract); a panic in a destructor is
+        {
+            let mut live = live();
+            match live.iter().position(|&p| p == h as usize) {
+                Some(k) => {
+                    live.swap_remove(k);
+                }
+                // Not a live handle (freed twice?): leave it (never free what we did not make).
+                None => return,
+            }
+        }
+        // SAFETY: the handle came from Box::into_raw (it was live); a panic in a destructor is
         // caught rather than unwinding into C.
         let _ = catch_unwind(AssertUnwindSafe(|| drop(unsafe { Box::from_raw(h) })));
     }
@@ -476,7 +529,7 @@ pub unsafe extern "C" fn fluctlb_solvent_add_wall(
     face: i32,
     velocity: *const f64,
 ) -> i32 {
-    with_handle(h, |s| {
+    with_handle(h, |_, fluid| {
         let face = usize::try_from(face)
             .ok()
             .and_then(|i| Face::ALL.get(i).copied())
@@ -487,7 +540,7 @@ pub unsafe extern "C" fn fluctlb_solvent_add_wall(
             let v = slice("velocity", velocity, 3)?;
             [v[0], v[1], v[2]]
         };
-        s.fluid.add_wall(face, v)
+        fluid.add_wall(face, v)
     })
 }
 
@@ -511,7 +564,7 @@ pub unsafe extern "C" fn fluctlb_solvent_forces(
     friction: *const f64,
     out: *mut f64,
 ) -> i32 {
-    with_handle(h, |s| {
+    with_handle(h, |s, fluid| {
         let n = count(n)?;
         let xs = rows("x", x, n)?;
         let vs = rows("v", v, n)?;
@@ -524,7 +577,7 @@ pub unsafe extern "C" fn fluctlb_solvent_forces(
         let out = rows_mut("out", out, n)?;
         s.install(|s| {
             s.host.forces(
-                &mut s.fluid,
+                fluid,
                 step,
                 Particles {
                     positions: xs,
@@ -547,8 +600,8 @@ pub unsafe extern "C" fn fluctlb_solvent_forces(
 /// `h` is a live handle.
 #[no_mangle]
 pub unsafe extern "C" fn fluctlb_solvent_end_step(h: *mut FluctlbSolvent) -> i32 {
-    with_handle(h, |s| {
-        s.install(|s| s.host.end_step(&mut s.fluid))?;
+    with_handle(h, |s, fluid| {
+        s.install(|s| s.host.end_step(fluid))?;
         Ok(())
     })
 }
@@ -565,7 +618,7 @@ pub unsafe extern "C" fn fluctlb_solvent_last_forces(
     ids: *const u64,
     out: *mut f64,
 ) -> i32 {
-    with_handle(h, |s| {
+    with_handle(h, |s, _| {
         let n = count(n)?;
         let ids = slice("ids", ids, n)?;
         let out = rows_mut("out", out, n)?;
@@ -590,12 +643,12 @@ pub unsafe extern "C" fn fluctlb_solvent_total_momentum(
     v: *const f64,
     out: *mut f64,
 ) -> i32 {
-    with_handle(h, |s| {
+    with_handle(h, |s, fluid| {
         let n = count(n)?;
         let m = slice("mass", mass, n)?;
         let vs = rows("v", v, n)?;
         let out = slice_mut("out", out, 3)?;
-        out.copy_from_slice(&s.host.total_momentum(&s.fluid, m, vs, Some(step))?);
+        out.copy_from_slice(&s.host.total_momentum(fluid, m, vs, Some(step))?);
         Ok(())
     })
 }
@@ -614,18 +667,18 @@ pub unsafe extern "C" fn fluctlb_solvent_observables(
     lb_steps: *mut u64,
     md_steps: *mut u64,
 ) -> i32 {
-    with_handle(h, |s| {
+    with_handle(h, |s, fluid| {
         if !momentum.is_null() {
             let m = slice_mut("momentum", momentum, 3)?;
-            m.copy_from_slice(&s.host.fluid_momentum(&s.fluid));
+            m.copy_from_slice(&s.host.fluid_momentum(fluid));
         }
         if !kt.is_null() {
             // SAFETY: non-null, writable by contract.
-            unsafe { *kt = s.fluid.kinetic_temperature() };
+            unsafe { *kt = fluid.kinetic_temperature() };
         }
         if !lb_steps.is_null() {
             // SAFETY: as above.
-            unsafe { *lb_steps = s.fluid.steps_done() };
+            unsafe { *lb_steps = fluid.steps_done() };
         }
         if !md_steps.is_null() {
             // SAFETY: as above.
@@ -672,7 +725,7 @@ pub unsafe extern "C" fn fluctlb_solvent_check_frictions(
     n: usize,
     friction: *const f64,
 ) -> i32 {
-    with_handle(h, |s| {
+    with_handle(h, |s, _| {
         let g = slice("friction", friction, count(n)?)?;
         s.host.coupling().check_frictions(g)
     })
@@ -691,7 +744,7 @@ pub unsafe extern "C" fn fluctlb_solvent_save_state(
     data: *mut *const u8,
     len: *mut usize,
 ) -> i32 {
-    with_handle(h, |s| {
+    with_handle(h, |s, fluid| {
         if data.is_null() || len.is_null() {
             return Err(Error::param(
                 "data/len",
@@ -699,7 +752,7 @@ pub unsafe extern "C" fn fluctlb_solvent_save_state(
                 "must be writable pointers",
             ));
         }
-        s.state = crate::io::state::to_bytes(&s.fluid, Some(&s.host))?;
+        s.state = crate::io::state::to_bytes(fluid, Some(&s.host))?;
         // SAFETY: checked non-null, writable by contract.
         unsafe {
             *data = s.state.as_ptr();
@@ -724,9 +777,9 @@ pub unsafe extern "C" fn fluctlb_solvent_load_state(
     data: *const u8,
     len: usize,
 ) -> i32 {
-    with_handle_as(h, true, |s| {
+    with_handle_as(h, true, |s, fluid| {
         let bytes = slice("data", data, len)?;
-        crate::io::state::from_bytes(bytes, &mut s.fluid, Some(&mut s.host))
+        crate::io::state::from_bytes(bytes, fluid, Some(&mut s.host))
     })
 }
 
@@ -755,7 +808,7 @@ pub unsafe extern "C" fn fluctlb_solvent_node_load(
     node: *mut u64,
     particles: *mut u64,
 ) -> i32 {
-    with_handle(h, |s| {
+    with_handle(h, |s, fluid| {
         let xs = rows("x", x, n)?;
         let friction = if friction.is_null() {
             None
@@ -765,7 +818,7 @@ pub unsafe extern "C" fn fluctlb_solvent_node_load(
         let l = slice_mut("load", load, 1)?;
         let nd = slice_mut("node", node, 3)?;
         let np = slice_mut("particles", particles, 1)?;
-        let r = s.host.coupling().node_load(&s.fluid, xs, friction)?;
+        let r = s.host.coupling().node_load(fluid, xs, friction)?;
         l[0] = r.max;
         for k in 0..3 {
             nd[k] = r.node[k] as u64;
@@ -790,10 +843,10 @@ pub unsafe extern "C" fn fluctlb_solvent_fluid_stats(
     thermal_kt: *mut f64,
     mass: *mut f64,
 ) -> i32 {
-    with_handle(h, |s| {
-        let total = s.fluid.total_mass();
+    with_handle(h, |_, fluid| {
+        let total = fluid.total_mass();
         if !thermal_kt.is_null() {
-            let kt = s.fluid.thermal_kt();
+            let kt = fluid.thermal_kt();
             // SAFETY: non-null, writable by contract.
             unsafe { *thermal_kt = kt };
         }
@@ -812,7 +865,7 @@ pub unsafe extern "C" fn fluctlb_solvent_fluid_stats(
 /// `h` live; `out` writable.
 #[no_mangle]
 pub unsafe extern "C" fn fluctlb_solvent_threads(h: *mut FluctlbSolvent, out: *mut u32) -> i32 {
-    with_handle(h, |s| {
+    with_handle(h, |s, _| {
         let o = slice_mut("out", out, 1)?;
         o[0] = s.install(|_| rayon::current_num_threads()) as u32;
         Ok(())
@@ -826,7 +879,7 @@ pub unsafe extern "C" fn fluctlb_solvent_threads(h: *mut FluctlbSolvent, out: *m
 /// `h` is a live handle.
 #[no_mangle]
 pub unsafe extern "C" fn fluctlb_solvent_set_threads(h: *mut FluctlbSolvent, threads: u32) -> i32 {
-    with_handle(h, |s| {
+    with_handle(h, |s, _| {
         s.pool = thread_pool(threads)?;
         Ok(())
     })
@@ -847,10 +900,10 @@ pub unsafe extern "C" fn fluctlb_solvent_effective_friction(
     box_l: f64,
     out: *mut f64,
 ) -> i32 {
-    with_handle(h, |s| {
+    with_handle(h, |s, fluid| {
         let o = slice_mut("out", out, 5)?;
         let e = crate::coupling::effective_friction(
-            s.fluid.params(),
+            fluid.params(),
             s.host.coupling().params(),
             crate::coupling::FrictionScan::default(),
         )?;
@@ -889,7 +942,7 @@ pub enum FluctlbIntegrator {
 /// `h` is a live handle.
 #[no_mangle]
 pub unsafe extern "C" fn fluctlb_solvent_set_integrator(h: *mut FluctlbSolvent, kind: i32) -> i32 {
-    with_handle(h, |s| {
+    with_handle(h, |s, _| {
         let kind = match kind {
             0 => Integrator::VelocityVerlet,
             1 => Integrator::Leapfrog,
@@ -921,7 +974,7 @@ pub unsafe extern "C" fn fluctlb_solvent_next_forces(
     friction: *const f64,
     out: *mut f64,
 ) -> i32 {
-    with_handle(h, |s| {
+    with_handle(h, |s, fluid| {
         let n = count(n)?;
         let xs = rows("x", x, n)?;
         let vs = rows("v", v, n)?;
@@ -934,7 +987,7 @@ pub unsafe extern "C" fn fluctlb_solvent_next_forces(
         let out = rows_mut("out", out, n)?;
         s.install(|s| {
             s.host.next_forces(
-                &mut s.fluid,
+                fluid,
                 Particles {
                     positions: xs,
                     velocities: vs,
@@ -961,7 +1014,7 @@ pub unsafe extern "C" fn fluctlb_solvent_steps(
     last_step: *mut u64,
     next_step: *mut u64,
 ) -> i32 {
-    with_handle(h, |s| {
+    with_handle(h, |s, _| {
         let last = s.host.last_step();
         let next = s.host.next_step()?;
         if !has_last.is_null() {
@@ -976,6 +1029,21 @@ pub unsafe extern "C" fn fluctlb_solvent_steps(
             // SAFETY: as above.
             unsafe { *next_step = next };
         }
+        Ok(())
+    })
+}
+
+/// Renumber the host's steps: the next forces are at host step `step` (e.g. OpenMM after
+/// `Simulation.currentStep = step`: the same fluid goes on, nothing goes back); that call
+/// closes the last MD step as the next step would. Before the first forces it does nothing
+/// (the first call may be at any step).
+///
+/// # Safety
+/// `h` is a live handle.
+#[no_mangle]
+pub unsafe extern "C" fn fluctlb_solvent_continue_at(h: *mut FluctlbSolvent, step: u64) -> i32 {
+    with_handle(h, |s, _| {
+        s.host.continue_at(step);
         Ok(())
     })
 }

@@ -85,6 +85,8 @@ pub struct HostCoupling {
     last_step: Option<u64>,
     /// Whether that MD step was closed already ([`HostCoupling::end_step`]).
     closed: bool,
+    /// The host step of the next forces after a renumbering ([`HostCoupling::continue_at`]).
+    renumbered: Option<u64>,
     /// Particle ids and forces of that computation (MD units).
     ids: Vec<u64>,
     forces: Vec<[f64; 3]>,
@@ -98,6 +100,7 @@ impl HostCoupling {
             integrator: Integrator::default(),
             last_step: None,
             closed: false,
+            renumbered: None,
             ids: Vec::new(),
             forces: Vec::new(),
         })
@@ -133,6 +136,9 @@ impl HostCoupling {
     /// The host step that [`HostCoupling::next_forces`] computes: the one after the last
     /// force computation, 0 before the first.
     pub fn next_step(&self) -> Result<u64> {
+        if let Some(r) = self.renumbered {
+            return Ok(r);
+        }
         match self.last_step {
             None => Ok(0),
             Some(l) => l.checked_add(1).ok_or_else(|| {
@@ -182,26 +188,33 @@ impl HostCoupling {
                 "a host coupling needs particle ids",
             ));
         };
+        let next = self.next_step()?;
         match self.last_step {
-            Some(last) if last == step => return self.repeat(ids, out),
-            Some(last) if step == last + 1 && !self.closed => {
+            Some(last) if last == step && self.renumbered.is_none() => {
+                return self.repeat(ids, out)
+            }
+            Some(_) if step == next && !self.closed => {
                 self.coupling.end_step(fluid)?;
             }
-            Some(last) if step == last + 1 => {}
+            Some(_) if step == next => {}
             Some(last) => {
+                let repeat = match self.renumbered {
+                    None => format!("{last} (the last step, forces repeated) or "),
+                    Some(_) => String::new(),
+                };
                 return Err(Error::param(
                     "step",
                     step,
                     format!(
-                        "must be {last} (the last step, forces repeated) or {} (the next MD \
-                         step); the fluid cannot go back or skip steps",
-                        last + 1
+                        "must be {repeat}{next} (the next MD step); the fluid cannot go back \
+                         or skip steps"
                     ),
                 ));
             }
             None => {}
         }
         self.coupling.forces(fluid, p, out)?;
+        self.renumbered = None;
         self.last_step = Some(step);
         self.closed = false;
         self.ids.clear();
@@ -209,6 +222,15 @@ impl HostCoupling {
         self.forces.clear();
         self.forces.extend_from_slice(out);
         Ok(())
+    }
+
+    /// Renumber the host's steps: the next forces are at host step `step` (a host whose step
+    /// count was reset, the same fluid going on); that call closes the last MD step as the
+    /// next step would. Nothing before the first forces (the first call may be at any step).
+    pub fn continue_at(&mut self, step: u64) {
+        if self.last_step.is_some() {
+            self.renumbered = Some(step);
+        }
     }
 
     /// Close the MD step of the last force computation now (a host with an end-of-step hook,
@@ -277,6 +299,7 @@ impl HostCoupling {
         }
         self.coupling.set_counters(s.md_step, s.substep);
         self.last_step = s.last_step;
+        self.renumbered = None;
         self.closed = s.closed;
         self.ids = s.ids;
         self.forces = s.forces;

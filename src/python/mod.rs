@@ -9,7 +9,7 @@
 mod openmm;
 
 use std::borrow::Cow;
-use std::sync::{Mutex, MutexGuard, TryLockError};
+use std::sync::{Arc, Mutex, MutexGuard, TryLockError};
 use std::time::{Duration, Instant};
 
 use numpy::{
@@ -194,17 +194,22 @@ fn slice1<'a, T: numpy::Element + Copy>(a: &'a PyReadonlyArray1<'_, T>) -> Cow<'
 }
 
 /// A fluctuating D3Q19 lattice Boltzmann fluid (see the README for every keyword).
-#[pyclass(name = "Fluid", module = "fluctlb._native", frozen)]
+#[pyclass(name = "Fluid", module = "fluctlb._native", frozen, weakref)]
 pub struct PyFluid {
-    inner: Mutex<Fluid>,
+    /// Shared with the C handle of an OpenMM force (`openmm::openmm_fluid`), else its own.
+    inner: Arc<Mutex<Fluid>>,
     /// What couples particles to this fluid ("a Coupling", "a System"), if anything.
     coupled: Mutex<Option<&'static str>>,
 }
 
 impl PyFluid {
     fn new_from(inner: Fluid) -> Self {
+        Self::shared(Arc::new(Mutex::new(inner)))
+    }
+
+    fn shared(inner: Arc<Mutex<Fluid>>) -> Self {
         PyFluid {
-            inner: Mutex::new(inner),
+            inner,
             coupled: Mutex::new(None),
         }
     }
@@ -622,9 +627,8 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyCoupling>()?;
     m.add_class::<PySystem>()?;
     m.add_function(wrap_pyfunction!(effective_friction, m)?)?;
-    m.add_class::<openmm::PyHostCoupling>()?;
-    m.add_function(wrap_pyfunction!(openmm::openmm_register, m)?)?;
-    m.add_function(wrap_pyfunction!(openmm::openmm_callbacks, m)?)?;
+    m.add_function(wrap_pyfunction!(openmm::openmm_check, m)?)?;
+    m.add_function(wrap_pyfunction!(openmm::openmm_fluid, m)?)?;
     let vel: Vec<f64> = C.iter().flat_map(|c| c.map(f64::from)).collect();
     m.add(
         "D3Q19_VELOCITIES",

@@ -618,6 +618,7 @@ void FixLbFluct::observables(double *v8)
   }
   double kt = 0.0;
   check(fluctlb_solvent_observables(solvent, v8 + 1, nullptr, nullptr, nullptr), "observables");
+  // The engine adds the half kick velocity Verlet still owes (the step is for leapfrog hosts).
   check(fluctlb_solvent_total_momentum(solvent, 0, nlocal, ms.data(), vs.data(), v8 + 4),
         "momentum");
   check(fluctlb_solvent_fluid_stats(solvent, &kt, v8 + 7), "observables");

@@ -654,7 +654,11 @@ fn continue_at_renumbers_and_precision_is_checked() {
     // Renumbered: the next forces are at step 0 and close step 2 as step 3 would have.
     assert_eq!(unsafe { fluctlb_solvent_continue_at(h, 0) }, 0);
     assert_eq!(steps(), (1, 2, 0, 2));
-    assert_eq!(call(2, &mut f), 1, "the old last step is no longer repeated");
+    assert_eq!(
+        call(2, &mut f),
+        1,
+        "the old last step is no longer repeated"
+    );
     assert!(
         message(h).contains("step = 2: must be 0 (the next MD step)"),
         "{}",

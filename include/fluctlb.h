@@ -19,6 +19,14 @@ typedef enum FluctlbStatus {
   FLUCTLB_INTERNAL = 5,
 } FluctlbStatus;
 
+// Integrators a host may run ([`fluctlb_solvent_set_integrator`]).
+typedef enum FluctlbIntegrator {
+  // Velocity Verlet, forces between the two half kicks (LAMMPS, the native MD): the default.
+  FLUCTLB_VELOCITY_VERLET = 0,
+  // Leapfrog: the forces of step n kick v(n−½) to v(n+½) (OpenMM's `VerletIntegrator`).
+  FLUCTLB_LEAPFROG = 1,
+} FluctlbIntegrator;
+
 // Parameters of a solvent set by key, as text: the keys of the one schema (`fluid` keys of the
 // README table, `friction`, `dt`, `threads`), with its defaults. Opaque to C; one thread at a
 // time.
@@ -71,6 +79,8 @@ typedef struct FluctlbParams {
   double dt;
   // Worker threads (0: all cores).
   uint32_t threads;
+  // Storage of the populations: 0 f64, 1 f32.
+  int32_t precision;
 } FluctlbParams;
 
 #ifdef __cplusplus
@@ -79,7 +89,7 @@ extern "C" {
 
 // Fill `out` with the schema's defaults, those of [`fluctlb_params_new`]
 // (`FluidParams::default()`, `CouplingParams::default()`: a 16³ lattice in lattice units,
-// η = 1/6, athermal, Γ = dt = 1; all cores).
+// η = 1/6, athermal, Γ = dt = 1; all cores; f64 storage).
 //
 // # Safety
 // `out` is NULL or points to a writable `FluctlbParams`.
@@ -92,7 +102,8 @@ int32_t fluctlb_params_default(struct FluctlbParams *out);
 // `params` points to a `FluctlbParams`; `out` to a writable handle pointer.
 int32_t fluctlb_solvent_new(const struct FluctlbParams *params, struct FluctlbSolvent **out);
 
-// Release a handle (NULL is ignored).
+// Release a handle (NULL, and a pointer that is no live handle, e.g. one freed already, are
+// ignored).
 //
 // # Safety
 // `h` is NULL or a handle from [`fluctlb_solvent_new`] not yet freed.
@@ -157,15 +168,18 @@ int32_t fluctlb_solvent_last_forces(struct FluctlbSolvent *h,
                                     double *out);
 
 // Conserved momentum of fluid and particles into `out` (3 values): `mass` (n) and `v` (n×3)
-// of all host particles; `owed_half_kick` 1 for velocity Verlet (LAMMPS), 0 for leapfrog.
+// of all host particles, taken at host step `step` (the key of [`fluctlb_solvent_forces`]).
+// The engine adds the part of the last coupling kick the velocities still lack, by the
+// integrator of [`fluctlb_solvent_set_integrator`]: half of it for velocity Verlet (`step` is
+// not used), all of it for leapfrog if the forces of `step` were computed, else none.
 //
 // # Safety
 // As [`fluctlb_solvent_forces`]; `out` points to 3 writable values.
 int32_t fluctlb_solvent_total_momentum(struct FluctlbSolvent *h,
+                                       uint64_t step,
                                        size_t n,
                                        const double *mass,
                                        const double *v,
-                                       int32_t owed_half_kick,
                                        double *out);
 
 // Fluid observables: `momentum` (3 values: Σ(j + f/2) plus half the queued coupling momentum,
@@ -313,6 +327,49 @@ const char *fluctlb_params_last_error(const struct FluctlbParamBuilder *b);
 // # Safety
 // `b` is a live builder; `out` points to a writable handle pointer.
 int32_t fluctlb_solvent_new_from(struct FluctlbParamBuilder *b, struct FluctlbSolvent **out);
+
+// Tell the engine the host's integrator (`kind`: a [`FluctlbIntegrator`]), once, before the
+// first forces (velocity Verlet until then): it decides the part of the last coupling kick
+// that [`fluctlb_solvent_total_momentum`] adds. Changing it after forces were computed is
+// refused.
+//
+// # Safety
+// `h` is a live handle.
+int32_t fluctlb_solvent_set_integrator(struct FluctlbSolvent *h, int32_t kind);
+
+// Coupling forces of the next MD step, the engine counting the steps (0 for the first, then
+// one more per call): [`fluctlb_solvent_forces`] at the step after the last computation, for
+// hosts whose every force call is a new step (LAMMPS's `post_force`). Arguments as there.
+//
+// # Safety
+// As [`fluctlb_solvent_forces`].
+int32_t fluctlb_solvent_next_forces(struct FluctlbSolvent *h,
+                                    size_t n,
+                                    const double *x,
+                                    const double *v,
+                                    const uint64_t *ids,
+                                    const double *friction,
+                                    double *out);
+
+// The engine's step bookkeeping: `*last_step` the host step of the last force computation
+// and `*has_last` 1 (0 before the first, `*last_step` then 0); `*next_step` the step that
+// [`fluctlb_solvent_next_forces`] computes. Any pointer may be NULL.
+//
+// # Safety
+// `h` live; each non-null pointer writable.
+int32_t fluctlb_solvent_steps(struct FluctlbSolvent *h,
+                              int32_t *has_last,
+                              uint64_t *last_step,
+                              uint64_t *next_step);
+
+// Renumber the host's steps: the next forces are at host step `step` (e.g. OpenMM after
+// `Simulation.currentStep = step`: the same fluid goes on, nothing goes back); that call
+// closes the last MD step as the next step would. Before the first forces it does nothing
+// (the first call may be at any step).
+//
+// # Safety
+// `h` is a live handle.
+int32_t fluctlb_solvent_continue_at(struct FluctlbSolvent *h, uint64_t step);
 
 #ifdef __cplusplus
 }  // extern "C"

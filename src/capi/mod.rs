@@ -15,12 +15,12 @@
 use std::cell::RefCell;
 use std::ffi::{c_char, CString};
 use std::panic::{catch_unwind, resume_unwind, AssertUnwindSafe};
-use std::sync::{Mutex, MutexGuard};
+use std::sync::{Arc, Mutex, MutexGuard};
 
-use crate::coupling::{HostCoupling, Particles, SolventParams};
+use crate::coupling::{HostCoupling, Integrator, Particles, SolventParams};
 use crate::error::{Error, Result};
 use crate::fluid::boundaries::Face;
-use crate::fluid::{Fluid, GhostModes};
+use crate::fluid::{Fluid, GhostModes, Precision};
 use crate::rng::NoiseKind;
 use crate::schema::{self, Choice, Schema};
 
@@ -73,6 +73,8 @@ pub struct FluctlbParams {
     pub dt: f64,
     /// Worker threads (0: all cores).
     pub threads: u32,
+    /// Storage of the populations: 0 f64, 1 f32.
+    pub precision: i32,
 }
 
 /// Largest particle count `n` a call accepts (the noise keys hold 40 bits, and 3n f64 must be
@@ -96,7 +98,9 @@ pub struct FluctlbSolvent {
 }
 
 struct Solvent {
-    fluid: Fluid,
+    /// Shared with a Python `fluctlb.Fluid` when the handle is an OpenMM force's (the
+    /// extension's `openmm_fluid`); locked for the duration of each call, after the handle.
+    fluid: Arc<Mutex<Fluid>>,
     host: HostCoupling,
     pool: Option<rayon::ThreadPool>,
     last_error: CString,
@@ -109,6 +113,30 @@ struct Solvent {
 
 thread_local! {
     static LAST_ERROR: RefCell<CString> = RefCell::new(CString::default());
+}
+
+/// The addresses of the live handles, so that a handle a host's Python layer names (the
+/// OpenMM force's) is checked before use ([`shared_fluid`]). [`fluctlb_solvent_free`] takes
+/// its handle out, under this lock, before it drops it.
+static LIVE: Mutex<Vec<usize>> = Mutex::new(Vec::new());
+
+fn live() -> MutexGuard<'static, Vec<usize>> {
+    LIVE.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// The fluid of handle `h`, shared (the Python layer's `fluctlb.Fluid` of an OpenMM force), or
+/// `None` if `h` is no live handle.
+#[cfg_attr(not(feature = "python"), allow(dead_code))]
+pub(crate) fn shared_fluid(h: usize) -> Option<Arc<Mutex<Fluid>>> {
+    let live = live();
+    if h == 0 || !live.contains(&h) {
+        return None;
+    }
+    // SAFETY: `h` is live: it is in LIVE, which fluctlb_solvent_free leaves (under the lock
+    // held here) before freeing it.
+    let s = unsafe { &*(h as *const FluctlbSolvent) };
+    let inner = s.inner.lock().unwrap_or_else(|e| e.into_inner());
+    Some(Arc::clone(&inner.fluid))
 }
 
 fn c_string(s: String) -> CString {
@@ -137,7 +165,7 @@ fn lock<'a>(h: *const FluctlbSolvent) -> MutexGuard<'a, Solvent> {
 fn with_handle_as(
     h: *mut FluctlbSolvent,
     recovers: bool,
-    f: impl FnOnce(&mut Solvent) -> Result<()>,
+    f: impl FnOnce(&mut Solvent, &mut Fluid) -> Result<()>,
 ) -> i32 {
     if h.is_null() {
         LAST_ERROR.with(|e| *e.borrow_mut() = c_string("invalid parameter handle = NULL".into()));
@@ -150,7 +178,12 @@ fn with_handle_as(
             "this handle is unusable since an earlier call failed ({why}); restore a saved \
              state with fluctlb_solvent_load_state or free it"
         ))),
-        _ => match catch_unwind(AssertUnwindSafe(|| f(s))) {
+        _ => match catch_unwind(AssertUnwindSafe(|| {
+            let shared = Arc::clone(&s.fluid);
+            // A lock poisoned by a panic is taken over: `broken` says whether state is sound.
+            let mut fluid = shared.lock().unwrap_or_else(|e| e.into_inner());
+            f(s, &mut fluid)
+        })) {
             Ok(r) => {
                 if recovers && r.is_ok() {
                     s.broken = None;
@@ -173,7 +206,10 @@ fn with_handle_as(
     }
 }
 
-fn with_handle(h: *mut FluctlbSolvent, f: impl FnOnce(&mut Solvent) -> Result<()>) -> i32 {
+fn with_handle(
+    h: *mut FluctlbSolvent,
+    f: impl FnOnce(&mut Solvent, &mut Fluid) -> Result<()>,
+) -> i32 {
     with_handle_as(h, false, f)
 }
 
@@ -271,9 +307,10 @@ impl FluctlbParams {
         }
         let ghost = named::<GhostModes>("ghost", self.ghost, "0 (zero) or 1 (trt)")?;
         let noise = named::<NoiseKind>("noise", self.noise, "0 (gaussian) or 1 (uniform)")?;
+        let precision = named::<Precision>("precision", self.precision, "0 (f64) or 1 (f32)")?;
         let bulk = (!self.bulk_viscosity.is_nan()).then_some(self.bulk_viscosity);
         let threads = self.threads.to_string();
-        let pairs: [(&str, String); 14] = [
+        let pairs: [(&str, String); 15] = [
             ("shape", schema::text3(&self.shape)),
             ("agrid", schema::text(self.agrid)),
             ("tau", schema::text(self.tau)),
@@ -288,8 +325,8 @@ impl FluctlbParams {
             ("friction", schema::text(self.friction)),
             ("dt", schema::text(self.dt)),
             ("threads", threads),
+            ("precision", precision.into()),
         ];
-        // The struct has no size or version field to extend compatibly: f64 storage (default).
         SolventParams::default().with(pairs.iter().map(|(k, v)| (*k, v.as_str())))
     }
 }
@@ -309,7 +346,7 @@ fn build(p: &SolventParams) -> Result<Solvent> {
             .join("\n"),
     );
     Ok(Solvent {
-        fluid,
+        fluid: Arc::new(Mutex::new(fluid)),
         host,
         pool,
         last_error: CString::default(),
@@ -347,7 +384,7 @@ impl Solvent {
 
 /// Fill `out` with the schema's defaults, those of [`fluctlb_params_new`]
 /// (`FluidParams::default()`, `CouplingParams::default()`: a 16³ lattice in lattice units,
-/// η = 1/6, athermal, Γ = dt = 1; all cores).
+/// η = 1/6, athermal, Γ = dt = 1; all cores; f64 storage).
 ///
 /// # Safety
 /// `out` is NULL or points to a writable `FluctlbParams`.
@@ -379,6 +416,7 @@ pub unsafe extern "C" fn fluctlb_params_default(out: *mut FluctlbParams) -> i32 
             friction: c.friction,
             dt: c.dt,
             threads: d.threads as u32,
+            precision: code(f.precision),
         };
     }
     FLUCTLB_OK
@@ -418,8 +456,10 @@ pub unsafe extern "C" fn fluctlb_solvent_new(
     .unwrap_or_else(|p| Err(panic_message(p)));
     match r {
         Ok(b) => {
+            let raw = Box::into_raw(b);
+            live().push(raw as usize);
             // SAFETY: `out` was checked non-null inside the closure.
-            unsafe { *out = Box::into_raw(b) };
+            unsafe { *out = raw };
             FLUCTLB_OK
         }
         Err(e) => {
@@ -433,14 +473,25 @@ pub unsafe extern "C" fn fluctlb_solvent_new(
     }
 }
 
-/// Release a handle (NULL is ignored).
+/// Release a handle (NULL, and a pointer that is no live handle, e.g. one freed already, are
+/// ignored).
 ///
 /// # Safety
 /// `h` is NULL or a handle from [`fluctlb_solvent_new`] not yet freed.
 #[no_mangle]
 pub unsafe extern "C" fn fluctlb_solvent_free(h: *mut FluctlbSolvent) {
     if !h.is_null() {
-        // SAFETY: the handle came from Box::into_raw (contract); a panic in a destructor is
+        {
+            let mut live = live();
+            match live.iter().position(|&p| p == h as usize) {
+                Some(k) => {
+                    live.swap_remove(k);
+                }
+                // Not a live handle (freed twice?): leave it (never free what we did not make).
+                None => return,
+            }
+        }
+        // SAFETY: the handle came from Box::into_raw (it was live); a panic in a destructor is
         // caught rather than unwinding into C.
         let _ = catch_unwind(AssertUnwindSafe(|| drop(unsafe { Box::from_raw(h) })));
     }
@@ -485,7 +536,7 @@ pub unsafe extern "C" fn fluctlb_solvent_add_wall(
     face: i32,
     velocity: *const f64,
 ) -> i32 {
-    with_handle(h, |s| {
+    with_handle(h, |_, fluid| {
         let face = usize::try_from(face)
             .ok()
             .and_then(|i| Face::ALL.get(i).copied())
@@ -496,7 +547,7 @@ pub unsafe extern "C" fn fluctlb_solvent_add_wall(
             let v = slice("velocity", velocity, 3)?;
             [v[0], v[1], v[2]]
         };
-        s.fluid.add_wall(face, v)
+        fluid.add_wall(face, v)
     })
 }
 
@@ -520,7 +571,7 @@ pub unsafe extern "C" fn fluctlb_solvent_forces(
     friction: *const f64,
     out: *mut f64,
 ) -> i32 {
-    with_handle(h, |s| {
+    with_handle(h, |s, fluid| {
         let n = count(n)?;
         let xs = rows("x", x, n)?;
         let vs = rows("v", v, n)?;
@@ -533,7 +584,7 @@ pub unsafe extern "C" fn fluctlb_solvent_forces(
         let out = rows_mut("out", out, n)?;
         s.install(|s| {
             s.host.forces(
-                &mut s.fluid,
+                fluid,
                 step,
                 Particles {
                     positions: xs,
@@ -556,8 +607,8 @@ pub unsafe extern "C" fn fluctlb_solvent_forces(
 /// `h` is a live handle.
 #[no_mangle]
 pub unsafe extern "C" fn fluctlb_solvent_end_step(h: *mut FluctlbSolvent) -> i32 {
-    with_handle(h, |s| {
-        s.install(|s| s.host.end_step(&mut s.fluid))?;
+    with_handle(h, |s, fluid| {
+        s.install(|s| s.host.end_step(fluid))?;
         Ok(())
     })
 }
@@ -574,7 +625,7 @@ pub unsafe extern "C" fn fluctlb_solvent_last_forces(
     ids: *const u64,
     out: *mut f64,
 ) -> i32 {
-    with_handle(h, |s| {
+    with_handle(h, |s, _| {
         let n = count(n)?;
         let ids = slice("ids", ids, n)?;
         let out = rows_mut("out", out, n)?;
@@ -583,26 +634,28 @@ pub unsafe extern "C" fn fluctlb_solvent_last_forces(
 }
 
 /// Conserved momentum of fluid and particles into `out` (3 values): `mass` (n) and `v` (n×3)
-/// of all host particles; `owed_half_kick` 1 for velocity Verlet (LAMMPS), 0 for leapfrog.
+/// of all host particles, taken at host step `step` (the key of [`fluctlb_solvent_forces`]).
+/// The engine adds the part of the last coupling kick the velocities still lack, by the
+/// integrator of [`fluctlb_solvent_set_integrator`]: half of it for velocity Verlet (`step` is
+/// not used), all of it for leapfrog if the forces of `step` were computed, else none.
 ///
 /// # Safety
 /// As [`fluctlb_solvent_forces`]; `out` points to 3 writable values.
 #[no_mangle]
 pub unsafe extern "C" fn fluctlb_solvent_total_momentum(
     h: *mut FluctlbSolvent,
+    step: u64,
     n: usize,
     mass: *const f64,
     v: *const f64,
-    owed_half_kick: i32,
     out: *mut f64,
 ) -> i32 {
-    with_handle(h, |s| {
+    with_handle(h, |s, fluid| {
         let n = count(n)?;
         let m = slice("mass", mass, n)?;
         let vs = rows("v", v, n)?;
         let out = slice_mut("out", out, 3)?;
-        let owed = if owed_half_kick != 0 { 0.5 } else { 0.0 };
-        out.copy_from_slice(&s.host.total_momentum(&s.fluid, m, vs, owed)?);
+        out.copy_from_slice(&s.host.total_momentum(fluid, m, vs, Some(step))?);
         Ok(())
     })
 }
@@ -621,18 +674,18 @@ pub unsafe extern "C" fn fluctlb_solvent_observables(
     lb_steps: *mut u64,
     md_steps: *mut u64,
 ) -> i32 {
-    with_handle(h, |s| {
+    with_handle(h, |s, fluid| {
         if !momentum.is_null() {
             let m = slice_mut("momentum", momentum, 3)?;
-            m.copy_from_slice(&s.host.total_momentum(&s.fluid, &[], &[], 0.0)?);
+            m.copy_from_slice(&s.host.fluid_momentum(fluid));
         }
         if !kt.is_null() {
             // SAFETY: non-null, writable by contract.
-            unsafe { *kt = s.fluid.kinetic_temperature() };
+            unsafe { *kt = fluid.kinetic_temperature() };
         }
         if !lb_steps.is_null() {
             // SAFETY: as above.
-            unsafe { *lb_steps = s.fluid.steps_done() };
+            unsafe { *lb_steps = fluid.steps_done() };
         }
         if !md_steps.is_null() {
             // SAFETY: as above.
@@ -679,7 +732,7 @@ pub unsafe extern "C" fn fluctlb_solvent_check_frictions(
     n: usize,
     friction: *const f64,
 ) -> i32 {
-    with_handle(h, |s| {
+    with_handle(h, |s, _| {
         let g = slice("friction", friction, count(n)?)?;
         s.host.coupling().check_frictions(g)
     })
@@ -698,7 +751,7 @@ pub unsafe extern "C" fn fluctlb_solvent_save_state(
     data: *mut *const u8,
     len: *mut usize,
 ) -> i32 {
-    with_handle(h, |s| {
+    with_handle(h, |s, fluid| {
         if data.is_null() || len.is_null() {
             return Err(Error::param(
                 "data/len",
@@ -706,7 +759,7 @@ pub unsafe extern "C" fn fluctlb_solvent_save_state(
                 "must be writable pointers",
             ));
         }
-        s.state = crate::io::state::to_bytes(&s.fluid, Some(&s.host))?;
+        s.state = crate::io::state::to_bytes(fluid, Some(&s.host))?;
         // SAFETY: checked non-null, writable by contract.
         unsafe {
             *data = s.state.as_ptr();
@@ -731,9 +784,9 @@ pub unsafe extern "C" fn fluctlb_solvent_load_state(
     data: *const u8,
     len: usize,
 ) -> i32 {
-    with_handle_as(h, true, |s| {
+    with_handle_as(h, true, |s, fluid| {
         let bytes = slice("data", data, len)?;
-        crate::io::state::from_bytes(bytes, &mut s.fluid, Some(&mut s.host))
+        crate::io::state::from_bytes(bytes, fluid, Some(&mut s.host))
     })
 }
 
@@ -762,7 +815,7 @@ pub unsafe extern "C" fn fluctlb_solvent_node_load(
     node: *mut u64,
     particles: *mut u64,
 ) -> i32 {
-    with_handle(h, |s| {
+    with_handle(h, |s, fluid| {
         let xs = rows("x", x, n)?;
         let friction = if friction.is_null() {
             None
@@ -772,7 +825,7 @@ pub unsafe extern "C" fn fluctlb_solvent_node_load(
         let l = slice_mut("load", load, 1)?;
         let nd = slice_mut("node", node, 3)?;
         let np = slice_mut("particles", particles, 1)?;
-        let r = s.host.coupling().node_load(&s.fluid, xs, friction)?;
+        let r = s.host.coupling().node_load(fluid, xs, friction)?;
         l[0] = r.max;
         for k in 0..3 {
             nd[k] = r.node[k] as u64;
@@ -797,10 +850,10 @@ pub unsafe extern "C" fn fluctlb_solvent_fluid_stats(
     thermal_kt: *mut f64,
     mass: *mut f64,
 ) -> i32 {
-    with_handle(h, |s| {
-        let total = s.fluid.total_mass();
+    with_handle(h, |_, fluid| {
+        let total = fluid.total_mass();
         if !thermal_kt.is_null() {
-            let kt = s.fluid.thermal_kt();
+            let kt = fluid.thermal_kt();
             // SAFETY: non-null, writable by contract.
             unsafe { *thermal_kt = kt };
         }
@@ -819,7 +872,7 @@ pub unsafe extern "C" fn fluctlb_solvent_fluid_stats(
 /// `h` live; `out` writable.
 #[no_mangle]
 pub unsafe extern "C" fn fluctlb_solvent_threads(h: *mut FluctlbSolvent, out: *mut u32) -> i32 {
-    with_handle(h, |s| {
+    with_handle(h, |s, _| {
         let o = slice_mut("out", out, 1)?;
         o[0] = s.install(|_| rayon::current_num_threads()) as u32;
         Ok(())
@@ -833,7 +886,7 @@ pub unsafe extern "C" fn fluctlb_solvent_threads(h: *mut FluctlbSolvent, out: *m
 /// `h` is a live handle.
 #[no_mangle]
 pub unsafe extern "C" fn fluctlb_solvent_set_threads(h: *mut FluctlbSolvent, threads: u32) -> i32 {
-    with_handle(h, |s| {
+    with_handle(h, |s, _| {
         s.pool = thread_pool(threads as usize)?;
         Ok(())
     })
@@ -854,10 +907,10 @@ pub unsafe extern "C" fn fluctlb_solvent_effective_friction(
     box_l: f64,
     out: *mut f64,
 ) -> i32 {
-    with_handle(h, |s| {
+    with_handle(h, |s, fluid| {
         let o = slice_mut("out", out, 5)?;
         let e = crate::coupling::effective_friction(
-            s.fluid.params(),
+            fluid.params(),
             s.host.coupling().params(),
             crate::coupling::FrictionScan::default(),
         )?;
@@ -1041,8 +1094,10 @@ pub unsafe extern "C" fn fluctlb_solvent_new_from(
         let h = Box::new(FluctlbSolvent {
             inner: Mutex::new(s),
         });
+        let raw = Box::into_raw(h);
+        live().push(raw as usize);
         // SAFETY: checked non-null, writable by contract.
-        unsafe { *out = Box::into_raw(h) };
+        unsafe { *out = raw };
         Ok(())
     });
     if rc != FLUCTLB_OK && !b.is_null() {
@@ -1051,4 +1106,132 @@ pub unsafe extern "C" fn fluctlb_solvent_new_from(
         LAST_ERROR.with(|m| *m.borrow_mut() = msg);
     }
     rc
+}
+
+// ---- What both hosts need beyond the LAMMPS fix's first calls (issue 13 item 5): the host
+// ---- says its integrator once and the engine counts the steps and keeps the momentum books.
+
+/// Integrators a host may run ([`fluctlb_solvent_set_integrator`]).
+#[repr(C)]
+#[allow(non_camel_case_types, clippy::upper_case_acronyms)]
+pub enum FluctlbIntegrator {
+    /// Velocity Verlet, forces between the two half kicks (LAMMPS, the native MD): the default.
+    FLUCTLB_VELOCITY_VERLET = 0,
+    /// Leapfrog: the forces of step n kick v(n−½) to v(n+½) (OpenMM's `VerletIntegrator`).
+    FLUCTLB_LEAPFROG = 1,
+}
+
+/// Tell the engine the host's integrator (`kind`: a [`FluctlbIntegrator`]), once, before the
+/// first forces (velocity Verlet until then): it decides the part of the last coupling kick
+/// that [`fluctlb_solvent_total_momentum`] adds. Changing it after forces were computed is
+/// refused.
+///
+/// # Safety
+/// `h` is a live handle.
+#[no_mangle]
+pub unsafe extern "C" fn fluctlb_solvent_set_integrator(h: *mut FluctlbSolvent, kind: i32) -> i32 {
+    with_handle(h, |s, _| {
+        let kind = match kind {
+            0 => Integrator::VelocityVerlet,
+            1 => Integrator::Leapfrog,
+            k => {
+                return Err(Error::param(
+                    "integrator",
+                    k,
+                    "FLUCTLB_VELOCITY_VERLET (0) or FLUCTLB_LEAPFROG (1)",
+                ))
+            }
+        };
+        s.host.set_integrator(kind)
+    })
+}
+
+/// Coupling forces of the next MD step, the engine counting the steps (0 for the first, then
+/// one more per call): [`fluctlb_solvent_forces`] at the step after the last computation, for
+/// hosts whose every force call is a new step (LAMMPS's `post_force`). Arguments as there.
+///
+/// # Safety
+/// As [`fluctlb_solvent_forces`].
+#[no_mangle]
+pub unsafe extern "C" fn fluctlb_solvent_next_forces(
+    h: *mut FluctlbSolvent,
+    n: usize,
+    x: *const f64,
+    v: *const f64,
+    ids: *const u64,
+    friction: *const f64,
+    out: *mut f64,
+) -> i32 {
+    with_handle(h, |s, fluid| {
+        let n = count(n)?;
+        let xs = rows("x", x, n)?;
+        let vs = rows("v", v, n)?;
+        let ids = slice("ids", ids, n)?;
+        let friction = if friction.is_null() {
+            None
+        } else {
+            Some(slice("friction", friction, n)?)
+        };
+        let out = rows_mut("out", out, n)?;
+        s.install(|s| {
+            s.host.next_forces(
+                fluid,
+                Particles {
+                    positions: xs,
+                    velocities: vs,
+                    ids: Some(ids),
+                    friction,
+                    coupled: None,
+                },
+                out,
+            )
+        })
+    })
+}
+
+/// The engine's step bookkeeping: `*last_step` the host step of the last force computation
+/// and `*has_last` 1 (0 before the first, `*last_step` then 0); `*next_step` the step that
+/// [`fluctlb_solvent_next_forces`] computes. Any pointer may be NULL.
+///
+/// # Safety
+/// `h` live; each non-null pointer writable.
+#[no_mangle]
+pub unsafe extern "C" fn fluctlb_solvent_steps(
+    h: *mut FluctlbSolvent,
+    has_last: *mut i32,
+    last_step: *mut u64,
+    next_step: *mut u64,
+) -> i32 {
+    with_handle(h, |s, _| {
+        let last = s.host.last_step();
+        let next = s.host.next_step()?;
+        if !has_last.is_null() {
+            // SAFETY: non-null, writable by contract.
+            unsafe { *has_last = i32::from(last.is_some()) };
+        }
+        if !last_step.is_null() {
+            // SAFETY: as above.
+            unsafe { *last_step = last.unwrap_or(0) };
+        }
+        if !next_step.is_null() {
+            // SAFETY: as above.
+            unsafe { *next_step = next };
+        }
+        Ok(())
+    })
+}
+
+/// Renumber the host's steps: the next forces are at host step `step` (e.g. OpenMM after
+/// `Simulation.currentStep = step`: the same fluid goes on, nothing goes back); that call
+/// closes the last MD step as the next step would. Before the first forces it does nothing
+/// (the first call may be at any step).
+///
+/// # Safety
+/// `h` is a live handle.
+#[no_mangle]
+pub unsafe extern "C" fn fluctlb_solvent_continue_at(h: *mut FluctlbSolvent, step: u64) -> i32 {
+    with_handle(h, |s, _| {
+        s.host.continue_at(step);
+        Ok(())
+    })
 }

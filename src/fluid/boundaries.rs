@@ -102,6 +102,7 @@ impl Walls {
     }
 
     /// Whether local node `p` of `sub` (one outside the block on split axes: a ghost) is solid.
+    #[inline]
     pub fn is_solid_at(&self, sub: &Subdomain, p: [isize; 3]) -> bool {
         let n = sub.block.shape;
         if !sub.is_split() {

@@ -626,18 +626,17 @@ impl Fluid {
     fn set_f(&mut self, p: [isize; 3], i: usize, v: f64) {
         let k = self.idx_at(p, i);
         let n = self.sub.block.shape.map(|n| n as isize);
-        let mut at = vec![k];
-        if self.halo[0] == 0 {
-            let nx = n[0] as usize;
-            if p[0] == n[0] - 1 {
-                at.push(k - nx);
-            }
-            if p[0] == 0 {
-                at.push(k + nx);
-            }
-        }
+        // The node and, on an owned x axis, its periodic images.
+        let nx = n[0] as usize;
+        let own_x = self.halo[0] == 0;
+        let at = [
+            Some(k),
+            (own_x && p[0] == n[0] - 1).then(|| k - nx),
+            (own_x && p[0] == 0).then(|| k + nx),
+        ];
+        let at = at.into_iter().flatten();
         let rest = self.rest(i);
-        for &k in &at {
+        for k in at.clone() {
             self.f.set(k, v, rest);
         }
         if self.sub.is_split() {
@@ -1065,10 +1064,11 @@ impl Fluid {
     ) {
         let [nx, ny, _] = self.sub.block.shape;
         let row = y + ny * z;
+        let st = self.source_row_starts(y, z);
         for i in 0..Q {
             // The x ghosts hold the periodic images (or the x neighbour's populations): one
             // plain copy per direction.
-            let s0 = (self.source_row_start(i, y, z) + XPAD)
+            let s0 = (st[i] + XPAD)
                 .wrapping_sub(C[i][0] as usize)
                 .wrapping_sub(base);
             S::get_row(
@@ -1162,10 +1162,8 @@ impl Fluid {
         z: usize,
     ) -> ([&'g [S]; Q], [usize; Q]) {
         let sx = self.sx;
-        let rows = per_direction!(|i: usize| {
-            let s = self.source_row_start(i, y, z);
-            &f[s..s + sx]
-        });
+        let st = self.source_row_starts(y, z);
+        let rows = per_direction!(|i: usize| &f[st[i]..st[i] + sx]);
         (rows, C.map(|c| (XPAD as i32 - c[0]) as usize))
     }
 
@@ -1357,8 +1355,7 @@ impl Fluid {
     #[inline(always)]
     fn prefetch_next<S: Store>(&self, f: &[S], y: usize, z: usize) {
         if y + 1 < self.sub.block.shape[1] {
-            for i in 0..Q {
-                let s = self.source_row_start(i, y + 1, z);
+            for s in self.source_row_starts(y + 1, z) {
                 prefetch_row(&f[s..s + self.sx]);
             }
         }

@@ -571,6 +571,25 @@ pub unsafe extern "C" fn fluctlb_solvent_forces(
     friction: *const f64,
     out: *mut f64,
 ) -> i32 {
+    // SAFETY: forwarded from the caller.
+    unsafe { forces_at(h, Some(step), n, x, v, ids, friction, out) }
+}
+
+/// [`fluctlb_solvent_forces`] at host step `step`, or at the engine's next step (`None`).
+///
+/// # Safety
+/// As [`fluctlb_solvent_forces`].
+#[allow(clippy::too_many_arguments)]
+unsafe fn forces_at(
+    h: *mut FluctlbSolvent,
+    step: Option<u64>,
+    n: usize,
+    x: *const f64,
+    v: *const f64,
+    ids: *const u64,
+    friction: *const f64,
+    out: *mut f64,
+) -> i32 {
     with_handle(h, |s, fluid| {
         let n = count(n)?;
         let xs = rows("x", x, n)?;
@@ -582,6 +601,10 @@ pub unsafe extern "C" fn fluctlb_solvent_forces(
             Some(slice("friction", friction, n)?)
         };
         let out = rows_mut("out", out, n)?;
+        let step = match step {
+            Some(step) => step,
+            None => s.host.next_step()?,
+        };
         s.install(|s| {
             s.host.forces(
                 fluid,
@@ -1162,31 +1185,8 @@ pub unsafe extern "C" fn fluctlb_solvent_next_forces(
     friction: *const f64,
     out: *mut f64,
 ) -> i32 {
-    with_handle(h, |s, fluid| {
-        let n = count(n)?;
-        let xs = rows("x", x, n)?;
-        let vs = rows("v", v, n)?;
-        let ids = slice("ids", ids, n)?;
-        let friction = if friction.is_null() {
-            None
-        } else {
-            Some(slice("friction", friction, n)?)
-        };
-        let out = rows_mut("out", out, n)?;
-        s.install(|s| {
-            s.host.next_forces(
-                fluid,
-                Particles {
-                    positions: xs,
-                    velocities: vs,
-                    ids: Some(ids),
-                    friction,
-                    coupled: None,
-                },
-                out,
-            )
-        })
-    })
+    // SAFETY: forwarded from the caller.
+    unsafe { forces_at(h, None, n, x, v, ids, friction, out) }
 }
 
 /// The engine's step bookkeeping: `*last_step` the host step of the last force computation

@@ -309,3 +309,45 @@ fn bad_input_on_one_rank_fails_every_rank() {
         assert!(save.contains("checkpoint of a split fluid"), "{save}");
     }
 }
+
+/// A run that goes unstable inside one rank's block stops every rank at the same step with the
+/// message of the undivided run (the same global node named).
+#[test]
+fn instability_in_one_block_is_reported_alike_by_every_rank() {
+    let run = |parts: [usize; 3]| -> Vec<String> {
+        let d = Decomposition::even(SHAPE, parts).unwrap();
+        let ranks = in_process(d.len());
+        std::thread::scope(|s| {
+            let hs: Vec<_> = ranks
+                .into_iter()
+                .map(|t| {
+                    let d = &d;
+                    s.spawn(move || {
+                        let sub = d.subdomain(t.rank()).unwrap();
+                        let o = sub.block.offset;
+                        let p = FluidParams {
+                            shape: SHAPE,
+                            ..Default::default()
+                        };
+                        let mut f = Fluid::new_subdomain(p, sub, Box::new(t)).unwrap();
+                        // One supersonic node at global (9, 7, 2).
+                        f.set_equilibrium(|x, y, z| {
+                            let hot = [x + o[0], y + o[1], z + o[2]] == [9, 7, 2];
+                            (1.0, [if hot { 0.9 } else { 0.0 }, 0.0, 0.0])
+                        })
+                        .unwrap();
+                        f.run(5).unwrap_err().to_string()
+                    })
+                })
+                .collect();
+            hs.into_iter().map(|h| h.join().unwrap()).collect()
+        })
+    };
+    let whole = run([1, 1, 1]);
+    assert!(whole[0].contains("node (9, 7, 2)"), "{}", whole[0]);
+    for parts in [[2, 2, 1], [3, 2, 2]] {
+        for (r, e) in run(parts).iter().enumerate() {
+            assert_eq!(e, &whole[0], "parts {parts:?}, rank {r}");
+        }
+    }
+}

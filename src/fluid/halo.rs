@@ -11,12 +11,13 @@
 //! owner writes the others itself (bounce-back next to a wall or solid stores at the source).
 //! An axis that is not split keeps its periodic wrap inside the block (no copies).
 
-use super::{Fluid, Grid, StepStats, XPAD};
+use super::{Culprits, Fluid, Grid, NodeReport, StepStats, XPAD};
 use crate::comm::{as_bytes, as_bytes_mut, fill_halo, Reduce, Transport};
 use crate::error::Result;
 use crate::lattice::d3q19::{C, Q};
 use crate::lattice::memory::Pod;
 use crate::lattice::subdomain::Subdomain;
+use crate::lattice::Block;
 
 /// What the ghost layers hold, in increasing need of an exchange.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
@@ -271,4 +272,61 @@ pub(super) fn ghost_mask(
     }
     fill_halo(sub, comm, &mut m, 1, MASK_TAG)?;
     Ok(m.into_iter().map(|v| v != 0).collect())
+}
+
+/// The culprits of the whole lattice from every rank's own (`local`): the first non-finite node
+/// in global order, the lowest density, the fastest node (ties: the first in global order),
+/// the same on every rank. Collective.
+pub(super) fn reduce_culprits(
+    comm: &dyn Transport,
+    block: &Block,
+    local: Culprits,
+) -> Result<Culprits> {
+    let index = |n: &NodeReport| {
+        let [gx, gy, _] = block.global;
+        (n.xyz[0] + gx * (n.xyz[1] + gy * n.xyz[2])) as f64
+    };
+    let u2 = |n: &NodeReport| n.u.iter().map(|v| v * v).sum::<f64>();
+    // The report of the node with global index `at` (exact: every other rank adds zeros).
+    let share = |n: Option<NodeReport>, at: f64| -> Result<Option<NodeReport>> {
+        if at == f64::INFINITY {
+            return Ok(None);
+        }
+        let mine = n.filter(|n| index(n) == at);
+        let mut v = [0.0; 7];
+        if let Some(n) = mine {
+            v = [
+                n.xyz[0] as f64,
+                n.xyz[1] as f64,
+                n.xyz[2] as f64,
+                n.rho,
+                n.u[0],
+                n.u[1],
+                n.u[2],
+            ];
+        }
+        comm.all_reduce(&mut v, Reduce::Sum)?;
+        Ok(Some(NodeReport {
+            xyz: [v[0] as usize, v[1] as usize, v[2] as usize],
+            rho: v[3],
+            u: [v[4], v[5], v[6]],
+        }))
+    };
+    // The first node, in global order, of those whose key is extreme (`best` by `op`).
+    let pick = |n: Option<NodeReport>, key: &dyn Fn(&NodeReport) -> f64, op: Reduce| {
+        let mut k = [n.as_ref().map_or(f64::NAN, key)];
+        comm.all_reduce(&mut k, op)?;
+        let mut at = [n
+            .filter(|n| key(n) == k[0])
+            .map_or(f64::INFINITY, |n| index(&n))];
+        comm.all_reduce(&mut at, Reduce::Min)?;
+        share(n, at[0])
+    };
+    let mut first = [local.non_finite.as_ref().map_or(f64::INFINITY, index)];
+    comm.all_reduce(&mut first, Reduce::Min)?;
+    Ok(Culprits {
+        non_finite: share(local.non_finite, first[0])?,
+        lowest_density: pick(local.lowest_density, &|n| n.rho, Reduce::Min)?,
+        fastest: pick(local.fastest, &u2, Reduce::Max)?,
+    })
 }

@@ -993,9 +993,21 @@ impl Fluid {
         None
     }
 
-    /// Find the nodes behind a failed stability check of the step just done, re-read from the
-    /// populations that step collided (slow; only on failure).
+    /// The nodes behind a failed stability check of the step just done, over the whole lattice:
+    /// of a split fluid every rank names the same nodes (collective; every rank fails the same
+    /// check, the verdict being reduced).
     fn culprits(&self) -> Culprits {
+        let local = self.local_culprits();
+        if !self.sub.is_split() {
+            return local;
+        }
+        // A failing transport leaves this rank's own culprits.
+        halo::reduce_culprits(&*self.comm, &self.sub.block, local).unwrap_or(local)
+    }
+
+    /// [`Fluid::culprits`] of this block, re-read from the populations that step collided (slow;
+    /// only on failure).
+    fn local_culprits(&self) -> Culprits {
         let [nx, ny, nz] = self.sub.block.shape;
         let mut buf = vec![0.0; Q * nx];
         let mut c = Culprits::default();

@@ -201,6 +201,14 @@ int32_t fluctlb_solvent_observables(struct FluctlbSolvent *h,
 // `box_l` points to 3 values, `out` to 3 writable ones.
 int32_t fluctlb_grid_shape(const double *box_l, double agrid, uint64_t *out);
 
+// ΓΔt/m of a particle (friction Γ, MD step `dt`, mass `m`) into `*ratio` (if not NULL);
+// [`FLUCTLB_OK`] if its explicit velocity update is stable (ratio below 2), else an
+// invalid-parameter status (`fluctlb_last_error(NULL)` says why; the host names the particle).
+//
+// # Safety
+// `ratio` is NULL or writable.
+int32_t fluctlb_velocity_update_ratio(double friction, double dt, double mass, double *ratio);
+
 // Check `n` per-particle (or per-type) frictions as the coupling will at each step: finite,
 // > 0 and Γτ/(ρa³) ≤ 2; the error names `friction[i]`.
 //

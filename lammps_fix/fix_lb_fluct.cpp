@@ -475,8 +475,9 @@ void FixLbFluct::init()
   create();
 }
 
-// friction*dt/m < 2 for every coupled atom, else its velocity update is unstable (the native
-// MD's check): per type with per-type masses, per atom with per-atom masses.
+// friction*dt/m < 2 for every coupled atom, else its velocity update is unstable (the engine's
+// check, fluctlb_velocity_update_ratio): per type with per-type masses, per atom with per-atom
+// masses.
 void FixLbFluct::check_masses()
 {
   double dt = update->dt;
@@ -489,8 +490,8 @@ void FixLbFluct::check_masses()
     double m = atom->rmass ? atom->rmass[i] : atom->mass[t];
     if (!atom->rmass && seen[t]) continue;
     seen[t] = 1;
-    double r = g * dt / m;
-    if (!(r < 2.0)) {
+    double r = 0.0;
+    if (fluctlb_velocity_update_ratio(g, dt, m, &r) != FLUCTLB_OK) {
       std::string who = atom->rmass
           ? fmt::format("atom {} (type {}, per-atom mass {})", (long long) atom->tag[i], t, m)
           : fmt::format("atom type {} (mass {})", t, m);

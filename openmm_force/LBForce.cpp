@@ -62,6 +62,7 @@ struct Engine {
   decltype(&fluctlb_solvent_set_integrator) set_integrator = nullptr;
   decltype(&fluctlb_solvent_forces) forces = nullptr;
   decltype(&fluctlb_solvent_steps) steps = nullptr;
+  decltype(&fluctlb_velocity_update_ratio) velocity_update_ratio = nullptr;
   bool ready = false;
 };
 Engine engine;
@@ -365,8 +366,8 @@ class LBForceImpl : public CustomCPPForceImpl {
         throw OpenMMException(who + " = " + num(m) +
                               ": must be > 0 to couple it (a massless particle does not move: "
                               "leave it out with particles=)");
-      double r = g * dt / m;
-      if (r >= 2.0)
+      double r = 0.0;
+      if (api().velocity_update_ratio(g, dt, m, &r) != FLUCTLB_OK)
         throw OpenMMException(who + " = " + num(m) + " amu: friction*dt/mass = " + num(g) + "*" +
                               num(dt) + "/" + num(m) + " = " + fixed3(r) +
                               " must be below 2 (the particle update is unstable): a heavier "
@@ -505,6 +506,7 @@ extern "C" __attribute__((visibility("default"))) int fluctlb_openmm_init(const 
     get(e.set_integrator, "fluctlb_solvent_set_integrator");
     get(e.forces, "fluctlb_solvent_forces");
     get(e.steps, "fluctlb_solvent_steps");
+    get(e.velocity_update_ratio, "fluctlb_velocity_update_ratio");
     // The handle stays open: the extension lives as long as the process.
     if (!ok) return 1;
     e.ready = true;

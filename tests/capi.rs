@@ -841,3 +841,35 @@ fn builder_names_bad_keys_and_values_and_keeps_its_state() {
         fluctlb_params_free(null_mut());
     }
 }
+
+/// The one velocity-update check both hosts call: ΓΔt/m below 2 is stable, at or above 2 (or
+/// NaN) refused with a message; the ratio comes back either way.
+#[test]
+fn velocity_update_ratio_is_the_engines_check() {
+    let mut r = 0.0;
+    assert_eq!(
+        unsafe { fluctlb_velocity_update_ratio(5.0, 0.01, 0.5, &mut r) },
+        0
+    );
+    assert_eq!(r, 0.1);
+    assert_eq!(
+        unsafe { fluctlb_velocity_update_ratio(5.0, 0.01, 0.02, &mut r) },
+        1
+    );
+    assert_eq!(r, 2.5);
+    let msg = unsafe { std::ffi::CStr::from_ptr(fluctlb_last_error(null())) }
+        .to_string_lossy()
+        .into_owned();
+    assert!(
+        msg.contains("friction*dt/mass = 5*0.01/0.02 = 2.5"),
+        "{msg}"
+    );
+    assert_eq!(
+        unsafe { fluctlb_velocity_update_ratio(1.0, 2.0, 1.0, null_mut()) },
+        1
+    );
+    assert_eq!(
+        unsafe { fluctlb_velocity_update_ratio(f64::NAN, 1.0, 1.0, null_mut()) },
+        1
+    );
+}

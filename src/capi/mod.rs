@@ -744,6 +744,39 @@ pub unsafe extern "C" fn fluctlb_grid_shape(box_l: *const f64, agrid: f64, out: 
     }
 }
 
+/// ΓΔt/m of a particle (friction Γ, MD step `dt`, mass `m`) into `*ratio` (if not NULL);
+/// [`FLUCTLB_OK`] if its explicit velocity update is stable (ratio below 2), else an
+/// invalid-parameter status (`fluctlb_last_error(NULL)` says why; the host names the particle).
+///
+/// # Safety
+/// `ratio` is NULL or writable.
+#[no_mangle]
+pub unsafe extern "C" fn fluctlb_velocity_update_ratio(
+    friction: f64,
+    dt: f64,
+    mass: f64,
+    ratio: *mut f64,
+) -> i32 {
+    let (r, stable) = crate::coupling::velocity_update(friction, dt, mass);
+    if !ratio.is_null() {
+        // SAFETY: non-null, writable by contract.
+        unsafe { *ratio = r };
+    }
+    if stable {
+        return FLUCTLB_OK;
+    }
+    let e = Error::param(
+        "friction*dt/mass",
+        format!("{friction}*{dt}/{mass} = {r}"),
+        format!(
+            "must be below {} (the particle's velocity update is unstable)",
+            crate::coupling::VELOCITY_UPDATE_REFUSE
+        ),
+    );
+    LAST_ERROR.with(|m| *m.borrow_mut() = c_string(e.to_string()));
+    e.code()
+}
+
 /// Check `n` per-particle (or per-type) frictions as the coupling will at each step: finite,
 /// > 0 and Γτ/(ρa³) ≤ 2; the error names `friction[i]`.
 ///

@@ -51,6 +51,18 @@ pub const FRICTION_REFUSE: f64 = 2.0;
 /// Γτ/(ρa³) above which a warning says that the particle temperature will be off.
 pub const FRICTION_WARN: f64 = 0.3;
 
+/// ΓΔt/m at and above which a particle's explicit velocity update v ← v (1 − ΓΔt/m) + … is
+/// unstable (|1 − ΓΔt/m| ≥ 1).
+pub const VELOCITY_UPDATE_REFUSE: f64 = 2.0;
+
+/// ΓΔt/m of a particle of mass `mass` with friction Γ at MD step `dt`, and whether its velocity
+/// update is stable (below [`VELOCITY_UPDATE_REFUSE`]; a NaN ratio is not). The one check every
+/// host applies (native MD, LAMMPS, OpenMM).
+pub fn velocity_update(friction: f64, dt: f64, mass: f64) -> (f64, bool) {
+    let r = friction * dt / mass;
+    (r, r < VELOCITY_UPDATE_REFUSE)
+}
+
 /// The most loaded node of [`Coupling::node_load`].
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct NodeLoad {
@@ -144,6 +156,8 @@ struct Scratch {
     by_id: Vec<usize>,
     /// The deposit's buckets.
     buckets: Buckets,
+    /// Of a split fluid: the node velocities of the block and its ghost layer.
+    halo_velocities: Vec<[f64; 3]>,
 }
 
 impl Clone for Coupling {

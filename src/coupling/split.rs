@@ -190,9 +190,10 @@ impl Coupling {
             .collect();
         // 3. The node velocities of the block and its ghost layer.
         fluid.refresh_ghosts()?;
-        let u_own = fluid.node_velocities().to_vec();
         let ext = map.ext.shape;
-        let mut u = vec![[0.0; 3]; ext.iter().product()];
+        let mut u = std::mem::take(&mut sc.halo_velocities);
+        u.resize(ext.iter().product(), [0.0; 3]);
+        let u_own = fluid.node_velocities();
         let [nx, ny, nz] = sub.block.shape;
         let h = map.halo;
         for z in 0..nz {
@@ -222,6 +223,7 @@ impl Coupling {
         let mut f = vec![[0.0; 3]; n];
         let (spread, planes) = (&mut sc.spread, &mut sc.planes);
         let any_walls = fluid.in_pool(|| ctx.forces(spread, &mut f, planes, &u, true));
+        sc.halo_velocities = u;
         // 5. −FΔt onto the own nodes (the ghosts' share is the neighbours'), in id order.
         // (The ghosts' entries of the force field are left to the next step to clear.)
         let (spread, planes, buckets) = (&sc.spread, &sc.planes, &mut sc.buckets);

@@ -338,8 +338,8 @@ impl System {
                 ));
             }
         }
-        let r = self.friction() * self.dt / mass;
-        if r >= 2.0 {
+        let (r, stable) = crate::coupling::velocity_update(self.friction(), self.dt, mass);
+        if !stable {
             return Err(Error::param(
                 format!("mass[{i}]"),
                 mass,

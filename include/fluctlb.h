@@ -202,7 +202,7 @@ int32_t fluctlb_solvent_observables(struct FluctlbSolvent *h,
 int32_t fluctlb_grid_shape(const double *box_l, double agrid, uint64_t *out);
 
 // ΓΔt/m of a particle (friction Γ, MD step `dt`, mass `m`) into `*ratio` (if not NULL);
-// [`FLUCTLB_OK`] if its explicit velocity update is stable (ratio below 2), else an
+// `FLUCTLB_OK` (0) if its explicit velocity update is stable (ratio below 2), else an
 // invalid-parameter status (`fluctlb_last_error(NULL)` says why; the host names the particle).
 //
 // # Safety

@@ -745,7 +745,7 @@ pub unsafe extern "C" fn fluctlb_grid_shape(box_l: *const f64, agrid: f64, out: 
 }
 
 /// ΓΔt/m of a particle (friction Γ, MD step `dt`, mass `m`) into `*ratio` (if not NULL);
-/// [`FLUCTLB_OK`] if its explicit velocity update is stable (ratio below 2), else an
+/// `FLUCTLB_OK` (0) if its explicit velocity update is stable (ratio below 2), else an
 /// invalid-parameter status (`fluctlb_last_error(NULL)` says why; the host names the particle).
 ///
 /// # Safety

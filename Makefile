@@ -11,6 +11,22 @@
 #   make openmm-force  the compiled part of fluctlb.openmm.LBForce, installed into .venv
 
 CARGO ?= cargo
+
+# The pinned Rust toolchain (rust-toolchain.toml), installed by rustup with rustfmt and clippy.
+# Where rustup cannot fetch it (an offline machine), an installed toolchain of the same version
+# stands in; any other version is refused.
+PINNED := $(shell sed -n 's/^channel *= *"\(.*\)"/\1/p' rust-toolchain.toml)
+ifneq ($(shell command -v rustup),)
+ifneq ($(shell rustup toolchain install >/dev/null 2>&1 && echo ok),ok)
+STANDIN := $(shell for t in $$(rustup toolchain list | cut -d' ' -f1); do \
+	rustc +$$t -V 2>/dev/null | grep -q "^rustc $(PINNED) " && echo $$t && break; done)
+ifeq ($(STANDIN),)
+$(error rustup could not install Rust $(PINNED) (rust-toolchain.toml) and no installed toolchain is that version)
+endif
+$(info rustup could not install Rust $(PINNED) (rust-toolchain.toml): using $(STANDIN), the same version)
+export RUSTUP_TOOLCHAIN := $(STANDIN)
+endif
+endif
 BIN   := target/release/fluctlb
 VENV  := .venv
 PY    := $(VENV)/bin/python

@@ -127,8 +127,9 @@ pub fn copy_bandwidth(threads: usize, mib: usize, repeats: usize) -> f64 {
 /// Cost of the particle coupling: ns per particle per MD step of `Coupling::forces`
 /// (interpolation, friction, noise, spreading) for `n` random particles in a thermal `size`³
 /// fluid; ms per LB step of the node velocities the coupling needs once per LB step, as the
-/// time of a step followed by [`Fluid::node_velocities`] less that of a step alone (a step
-/// after a full pass computes most of the next pass itself, see [`Fluid::step`]); and ms per
+/// time of a step followed by the coupling's full velocity pass
+/// ([`crate::coupling::NodeVelocities::all`]) less that of a step alone (a step lent the
+/// buffer computes most of the next pass itself, see [`Fluid::step`]); and ms per
 /// step alone. Each the best of three segments of `min_seconds`/3 (the two step timings in
 /// alternating segments of half that).
 pub fn coupling_cost(
@@ -188,18 +189,22 @@ pub fn coupling_cost(
     let mut fluid = Fluid::new(fluid.params().clone())?;
     fluid.set_threads(threads)?;
     let (mut with_pass, mut alone) = (f64::INFINITY, f64::INFINITY);
+    // The coupling's velocity cache, lending its buffer to each next step as the coupling does.
+    let mut nv = crate::coupling::NodeVelocities::new();
     for _ in 0..3 {
         for pass in [true, false] {
             // One step into the mode: whether a step fuses the pass depends on the last one.
             fluid.step()?;
             if pass {
-                fluid.node_velocities();
+                nv.all(&mut fluid);
+                nv.lend(&mut fluid);
             }
             let (mut steps, t) = (0u64, Instant::now());
             while t.elapsed().as_secs_f64() < min_seconds / 6.0 {
                 fluid.step()?;
                 if pass {
-                    std::hint::black_box(fluid.node_velocities());
+                    std::hint::black_box(nv.all(&mut fluid));
+                    nv.lend(&mut fluid);
                 }
                 steps += 1;
             }

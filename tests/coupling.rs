@@ -3,6 +3,7 @@
 //! k = τ/Δt = 1, 2, 5.
 
 use fluctlb::analysis::block_mean_stderr;
+use fluctlb::coupling::NodeVelocities;
 use fluctlb::{Coupling, CouplingParams, Fluid, FluidParams, NoiseKind, Particles, System};
 
 fn fluid(shape: [usize; 3], kt: f64, seed: u64) -> Fluid {
@@ -423,7 +424,8 @@ fn sparse_node_velocities_equal_the_full_pass() {
             f.step().unwrap();
         }
         if precompute {
-            f.node_velocities(); // the full pass: the coupling then uses it
+            // The full pass (fluid_velocity fills the coupling's cache): the coupling then uses it.
+            c.fluid_velocity(&mut f, &[[6.0, 5.0, 7.0]]).unwrap();
         }
         let mut got = vec![[0.0; 3]; 40];
         c.forces(&mut f, plain(&few, &v[..40]), &mut got).unwrap();
@@ -470,22 +472,25 @@ fn fused_node_velocities_equal_the_separate_pass() {
                     push(&mut f, s);
                     f.step().unwrap();
                 }
-                f.node_velocities().to_vec()
+                NodeVelocities::new().all(&mut f).to_vec()
             })
             .collect();
         for &k in &variants {
             for threads in [1, 2, 3, 5] {
                 // Asked for after every step: from the second step on, fused.
                 let mut f = make(precision, threads, k);
+                let mut nv = NodeVelocities::new();
                 for s in 0..steps {
                     push(&mut f, s);
                     f.step().unwrap();
-                    let fused = f.node_velocities();
+                    let fused = nv.all(&mut f);
                     assert!(fused.iter().flatten().any(|&u| u != 0.0));
                     assert!(
                         fused == &separate[s][..],
                         "{precision:?}, {k:?}, {threads} threads, step {s}"
                     );
+                    // As the coupling does after each full pass: the next step fills most.
+                    nv.lend(&mut f);
                 }
             }
         }

@@ -20,6 +20,7 @@ use super::split::SplitMap;
 use super::Particles;
 use crate::fluid::boundaries::Walls;
 use crate::fluid::simd::KernelVariant;
+use crate::fluid::ForceField;
 use crate::lattice::Block;
 use crate::rng::{self, NoiseKind, Stream};
 
@@ -496,35 +497,28 @@ fn add_to_plane(
 }
 
 /// Add every coupled particle's −FΔt (`Spread::m`, lattice momentum) with its stencil weights to
-/// the force field `ff` (layout ((z·3 + α)·ny + y)·nx + x) in the order of the module docs;
-/// `planes` as [`Ctx::forces`] wrote them, `by_id` lists the particle indices in increasing id
-/// (`None`: ids are the indices). Returns the boundary corners' share, summed in id order, if
-/// `any_walls` (else there is none).
+/// the force field `ff` in the order of the module docs (the stencils' node indices count in
+/// its ghosted shape); `planes` as [`Ctx::forces`] wrote them, `by_id` lists the particle
+/// indices in increasing id (`None`: ids are the indices). Returns the boundary corners' share,
+/// summed in id order, if `any_walls` (else there is none).
 pub(super) fn deposit(
-    shape: [usize; 3],
     spread: &[Spread],
     planes: &[[usize; 2]],
     by_id: Option<&[usize]>,
     any_walls: bool,
     buckets: &mut Buckets,
-    ff: &mut [f64],
+    ff: &mut ForceField,
 ) -> [f64; 3] {
-    let [nx, ny, nz] = shape;
-    let plane = nx * ny;
-    buckets.fill(nz, planes, by_id);
+    buckets.fill(ff.ghosted_shape()[2], planes, by_id);
     let buckets = &*buckets;
-    ff.par_chunks_mut(3 * plane)
-        .enumerate()
-        .for_each(|(k, ffk)| {
-            let (fx, f) = ffk.split_at_mut(plane);
-            let (fy, fz) = f.split_at_mut(plane);
-            for t in 0..buckets.segments() {
-                for &e in buckets.plane(t, k) {
-                    let (i, h0, h1) = from_entry(e);
-                    add_to_plane(&spread[i], (h0, h1), fx, fy, fz);
-                }
+    ff.par_planes_mut().for_each(|(k, [fx, fy, fz])| {
+        for t in 0..buckets.segments() {
+            for &e in buckets.plane(t, k) {
+                let (i, h0, h1) = from_entry(e);
+                add_to_plane(&spread[i], (h0, h1), fx, fy, fz);
             }
-        });
+        }
+    });
     let mut to_walls = [0.0; 3];
     if any_walls {
         let mut wall_share = |s: &Spread| s.add_boundary_share(&mut to_walls);

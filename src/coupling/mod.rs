@@ -29,6 +29,7 @@ pub mod interpolation;
 mod kernel;
 mod params;
 mod split;
+pub mod velocities;
 
 use std::sync::Mutex;
 
@@ -44,6 +45,7 @@ pub use host::{conserved_momentum, HostCoupling, Integrator};
 use interpolation::{interpolate, stencil, Stencil};
 use kernel::{Buckets, Ctx, Spread};
 pub use params::SolventParams;
+pub use velocities::NodeVelocities;
 
 /// Γτ/(ρa³) above which the explicit coupling is refused (it diverges near 2 for a particle
 /// on a node, where Σ w² = 1).
@@ -158,6 +160,8 @@ struct Scratch {
     buckets: Buckets,
     /// Of a split fluid: the node velocities of the block and its ghost layer.
     halo_velocities: Vec<[f64; 3]>,
+    /// The node velocities of the fluid's block.
+    velocities: NodeVelocities,
 }
 
 impl Clone for Coupling {
@@ -469,16 +473,16 @@ impl Coupling {
         sc: &mut Scratch,
     ) -> Result<()> {
         let n = p.positions.len();
-        let shape = fluid.shape();
         sc.spread.resize(n, Spread::default());
         sc.planes.resize(n, [0; 2]);
         // Stencils, interpolation, noise and forces (order independent, so in parallel), from
         // the fluid velocity at the stencil nodes: all nodes in one pass, or for few particles
         // only those nodes (the same values either way).
-        let any_walls = if (8 * n) as f64 >= SPARSE_VELOCITIES * fluid.block().len() as f64 {
-            fluid.node_velocities();
+        let dense = (8 * n) as f64 >= SPARSE_VELOCITIES * fluid.block().len() as f64;
+        let any_walls = if dense {
+            sc.velocities.all(fluid);
             let fl: &Fluid = fluid;
-            let u_nodes = fl.cached_node_velocities();
+            let u_nodes = sc.velocities.values();
             let (spread, planes) = (&mut sc.spread, &mut sc.planes);
             fl.in_pool(|| self.ctx(fl, p).forces(spread, out, planes, u_nodes, true))
         } else {
@@ -486,9 +490,9 @@ impl Coupling {
             sc.needed.resize(8 * n, 0);
             let (spread, needed) = (&mut sc.spread, &mut sc.needed);
             fl.in_pool(|| self.ctx(fl, p).stencils(spread, needed));
-            fluid.node_velocities_at(&sc.needed);
+            sc.velocities.at(fluid, &sc.needed);
             let fl: &Fluid = fluid;
-            let u_nodes = fl.cached_node_velocities();
+            let u_nodes = sc.velocities.values();
             let (spread, planes) = (&mut sc.spread, &mut sc.planes);
             fl.in_pool(|| self.ctx(fl, p).forces(spread, out, planes, u_nodes, false))
         };
@@ -503,10 +507,14 @@ impl Coupling {
             ..
         } = sc;
         let to_walls = fluid.with_pending_force_field(|ff| {
-            kernel::deposit(shape, spread, planes, by_id, any_walls, buckets, ff)
+            kernel::deposit(spread, planes, by_id, any_walls, buckets, ff)
         });
         if to_walls != [0.0; 3] {
             fluid.add_boundary_momentum(to_walls);
+        }
+        if dense {
+            // The next LB step computes most of the next velocities (Fluid::step).
+            sc.velocities.lend(fluid);
         }
         Ok(())
     }
@@ -550,7 +558,8 @@ impl Coupling {
             .iter()
             .map(|r| stencil(&block, fluid.walls(), [r[0] / a, r[1] / a, r[2] / a]))
             .collect();
-        let u_nodes = fluid.node_velocities();
+        let mut guard = self.scratch.lock().unwrap_or_else(|e| e.into_inner());
+        let u_nodes = guard.velocities.all(fluid);
         Ok(stencils
             .iter()
             .map(|st| interpolate(st, u_nodes).map(|u| u * self.u_from_lattice))

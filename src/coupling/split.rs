@@ -193,7 +193,7 @@ impl Coupling {
         let ext = map.ext.shape;
         let mut u = std::mem::take(&mut sc.halo_velocities);
         u.resize(ext.iter().product(), [0.0; 3]);
-        let u_own = fluid.node_velocities();
+        let u_own = sc.velocities.all(fluid);
         let [nx, ny, nz] = sub.block.shape;
         let h = map.halo;
         for z in 0..nz {
@@ -228,7 +228,8 @@ impl Coupling {
         // (The ghosts' entries of the force field are left to the next step to clear.)
         let (spread, planes, buckets) = (&sc.spread, &sc.planes, &mut sc.buckets);
         fluid.with_pending_force_field(|ff| {
-            kernel::deposit(ext, spread, planes, None, false, buckets, ff)
+            debug_assert_eq!(ff.ghosted_shape(), ext);
+            kernel::deposit(spread, planes, None, false, buckets, ff)
         });
         // The boundary corners' momentum, counted by the first corner's rank.
         if any_walls {
@@ -240,6 +241,7 @@ impl Coupling {
             }
             fluid.add_boundary_momentum(to_walls);
         }
+        sc.velocities.lend(fluid);
         // 6. The forces back to the ranks that passed the particles.
         let mut back = vec![Vec::<u8>::new(); send.len()];
         for (((w, from), fi), _) in recs.iter().zip(&f).zip(0..) {

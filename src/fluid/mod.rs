@@ -24,6 +24,7 @@
 
 pub mod boundaries;
 pub mod collision;
+mod force;
 mod halo;
 pub mod modes;
 pub mod observables;
@@ -42,9 +43,11 @@ use crate::lattice::{memory, Block};
 use crate::rng::{self, Stream};
 use boundaries::{Face, LinkTable, Source, Walls};
 use collision::{collide, Relaxation, NOISY};
+pub use force::ForceField;
 pub use params::{FluidParams, GhostModes, LatticeParams, Precision};
 use simd::{KernelVariant, LaneVec, Lanes, Store, LANES};
 pub(crate) use state::FluidState;
+pub(crate) use velocities::LentVelocities;
 use velocities::{VelocityScratch, VelocitySource};
 
 /// A fluctuating lattice Boltzmann fluid on one block (subdomain) of a periodic lattice.
@@ -74,25 +77,16 @@ pub struct Fluid {
     /// Extra per-node force for the next step (lattice momentum), layout ((z·3 + α)·ny + y)·nx + x
     /// over the block and its ghost layer ([`Fluid::ff_at`]; the step reads the owned nodes);
     /// allocated on first use (particle coupling), cleared by every step.
-    force_field: Option<Vec<f64>>,
+    force_field: Option<ForceField>,
     walls: Walls,
     links: LinkTable,
-    /// Hydrodynamic node velocities (j + f_body/2)/ρ in lattice units, computed on demand for
-    /// the particle coupling; dropped whenever the populations change.
-    velocity_cache: Option<Vec<[f64; 3]>>,
-    /// Bumped whenever the populations change; the cache is valid for all nodes if
-    /// `velocity_full` equals it, and for node k if `velocity_stamp[k]` does.
-    velocity_epoch: u64,
-    velocity_full: u64,
-    /// (epoch, slab): the last step computed the velocities of the planes inside its slabs of
-    /// `slab` planes (see [`Fluid::step`]); valid while the epoch is `velocity_epoch`.
-    velocity_fused: Option<(u64, usize)>,
-    velocity_stamp: Vec<u64>,
-    velocity_todo: Vec<usize>,
-    velocity_vals: Vec<[f64; 3]>,
-    /// The per-node forces applied in the last step (same layout as `force_field`); the
-    /// coupling's predictor of the coming step's force (see `node_velocities`).
-    last_force_field: Option<Vec<f64>>,
+    /// A velocity buffer lent to the next step ([`Fluid::lend_velocities`]).
+    velocity_out: LentVelocities,
+    /// Changes whenever the populations change ([`Fluid::version`]).
+    version: u64,
+    /// The per-node forces applied by the last step that had any (same layout as
+    /// `force_field`; [`Fluid::applied_force`]).
+    last_force_field: Option<ForceField>,
     /// Momentum (lattice units) the walls and solids have received since the fluid was made:
     /// by bounce-back, and from particles coupled next to them (the boundary corners of the
     /// coupling stencil). Fluid + particles + this is conserved.
@@ -105,6 +99,13 @@ pub struct Fluid {
     kernel: KernelVariant,
     /// Whether the step writes its grid with streaming stores (see [`streaming_stores`]).
     stream_stores: bool,
+}
+
+/// A new [`Fluid::version`]: one counter for every fluid of the process, so that a value is
+/// never taken twice.
+fn next_version() -> u64 {
+    static VERSION: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
+    VERSION.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
 }
 
 /// Offset of node x = 0 in a stored direction row; the periodic images (ghosts) of x = nx − 1
@@ -388,13 +389,8 @@ impl Fluid {
             force_field: None,
             walls,
             links,
-            velocity_cache: None,
-            velocity_epoch: 1,
-            velocity_full: 0,
-            velocity_fused: None,
-            velocity_stamp: Vec::new(),
-            velocity_todo: Vec::new(),
-            velocity_vals: Vec::new(),
+            velocity_out: LentVelocities::None,
+            version: next_version(),
             last_force_field: None,
             boundary_momentum: [0.0; 3],
             steps_done: 0,
@@ -539,7 +535,7 @@ impl Fluid {
     }
 
     fn rebuild_geometry(&mut self) -> Result<()> {
-        self.velocity_epoch += 1;
+        self.version = next_version();
         self.links = self.walls.build_links(&self.sub, self.lp.rho);
         let w = self.check_flow()?;
         self.warnings.extend(w);
@@ -695,7 +691,7 @@ impl Fluid {
     /// Set the pre-collision populations n_i(x, t) of local fluid node (x, y, z) (lattice
     /// units, mass per node). Writing to a solid node is refused.
     pub fn set_populations_at(&mut self, x: usize, y: usize, z: usize, n: &[f64; Q]) -> Result<()> {
-        self.velocity_epoch += 1;
+        self.version = next_version();
         let node = self.sub.block.node(x, y, z);
         if self.walls.is_solid(node) {
             return Err(Error::param(
@@ -766,49 +762,27 @@ impl Fluid {
     pub(crate) fn node_force(&self, x: usize, y: usize, z: usize) -> [f64; 3] {
         let mut f = self.lp.force;
         if let Some(ff) = &self.force_field {
-            for (a, fa) in f.iter_mut().enumerate() {
-                *fa += ff[self.ff_at(x, y, z, a)];
+            for (fa, g) in f.iter_mut().zip(ff.at(x, y, z)) {
+                *fa += g;
             }
         }
         f
     }
 
-    /// Shape of the per-node force fields: the block and its ghost layer.
-    #[inline]
-    pub(crate) fn ff_shape(&self) -> [usize; 3] {
-        std::array::from_fn(|a| self.sub.block.shape[a] + 2 * self.halo[a])
-    }
-
-    /// Length of a per-node force field (3 components per node of [`Fluid::ff_shape`]).
-    #[inline]
-    pub(super) fn ff_len(&self) -> usize {
-        3 * self.ff_shape().iter().product::<usize>()
-    }
-
-    /// Index of component a of local node (x, y, z) in a per-node force field.
-    #[inline]
-    pub(super) fn ff_at(&self, x: usize, y: usize, z: usize, a: usize) -> usize {
-        self.ff_row(y, z, a) + x
-    }
-
-    /// Index of component a of local node (0, y, z) (a row of nx values).
-    #[inline]
-    pub(super) fn ff_row(&self, y: usize, z: usize, a: usize) -> usize {
-        let [hx, hy, hz] = self.halo;
-        let [fx, fy, _] = self.ff_shape();
-        (((z + hz) * 3 + a) * fy + y + hy) * fx + hx
+    /// A zero per-node force field over the block and its ghost layer.
+    pub(crate) fn zero_force_field(&self) -> ForceField {
+        ForceField::zeros(self.sub.block.shape, self.halo)
     }
 
     /// Add a force (MD units) to node (x, y, z) for the next step only; the particle coupling
     /// spreads its forces this way. Cleared by [`Fluid::step`].
     pub fn add_node_force(&mut self, x: usize, y: usize, z: usize, force: [f64; 3]) {
-        let len = self.ff_len();
-        let at: [usize; 3] = std::array::from_fn(|a| self.ff_at(x, y, z, a));
+        let zero = self.force_field.is_none().then(|| self.zero_force_field());
         let u = self.lp.units;
-        let ff = self.force_field.get_or_insert_with(|| vec![0.0; len]);
-        for (a, &fa) in force.iter().enumerate() {
-            ff[at[a]] += u.force_to_lattice(fa);
-        }
+        let ff = self
+            .force_field
+            .get_or_insert_with(|| zero.expect("made if none"));
+        ff.add(x, y, z, force.map(|fa| u.force_to_lattice(fa)));
     }
 
     /// Total momentum (MD units) queued for the next step by [`Fluid::add_node_force`]; half of
@@ -821,8 +795,8 @@ impl Fluid {
             for z in 0..nz {
                 for (a, pa) in p.iter_mut().enumerate() {
                     for y in 0..ny {
-                        let r = self.ff_row(y, z, a);
-                        for v in &ff[r..r + nx] {
+                        let r = ff.row(y, z, a);
+                        for v in &ff.as_slice()[r..r + nx] {
                             *pa += v;
                         }
                     }
@@ -862,17 +836,16 @@ impl Fluid {
     /// 100 k_BT (no thermal fluctuation: ρu²/k_BT is χ²₃), or (c) the peak ρu² grew in each of
     /// the last 8 steps, by 8× in all (a growing mode; thermal peaks are stationary).
     ///
-    /// If [`Fluid::node_velocities`] was called after the last step (the particle coupling
-    /// does, once per LB step), this step also computes most of them for the populations it
-    /// writes, while those are in cache: each thread steps one slab of planes and computes the
-    /// velocities of the planes inside it once their neighbours are written; the next
-    /// [`Fluid::node_velocities`] does the slabs' first and last planes. Same values.
+    /// Given a velocity buffer (the particle coupling lends one after each full velocity pass,
+    /// [`crate::coupling::NodeVelocities::lend`]), this step also computes most of the
+    /// velocities of the populations it writes, while those are in cache: each thread steps one
+    /// slab of planes and computes the velocities of the planes inside it once their neighbours
+    /// are written; the lender's next pass does the slabs' first and last planes. Same values.
     pub fn step(&mut self) -> Result<()> {
         self.refresh_ghosts()?;
-        // The coupling asked for all node velocities after the last step: it will after this
-        // one.
         // Not with x or y ghosts: those of the new grid are filled after the step.
-        let fuse = self.velocity_full == self.velocity_epoch && self.halo[..2] == [0, 0];
+        let fuse =
+            matches!(self.velocity_out, LentVelocities::Lent { .. }) && self.halo[..2] == [0, 0];
         let (stats, fused) = match self.pool.take() {
             Some(pool) => {
                 let s = pool.install(|| self.step_kernel(fuse));
@@ -885,13 +858,23 @@ impl Fluid {
         // The neighbours' new boundary populations, for the next step and the velocities.
         self.exchange_ghosts(false)?;
         let stats = self.reduce_stats(stats)?;
-        self.velocity_epoch += 1;
-        self.velocity_fused = fused.map(|slab| (self.velocity_epoch, slab));
+        self.version = next_version();
+        if let Some((owner, u, slab)) = fused {
+            let version = self.version;
+            self.velocity_out = LentVelocities::Filled {
+                owner,
+                u,
+                version,
+                slab,
+            };
+        }
         self.add_boundary_momentum(stats.wall);
         if let Some(ff) = self.force_field.take() {
-            let mut old = self.last_force_field.replace(ff).unwrap_or_default();
-            old.resize(self.ff_len(), 0.0);
-            old.fill(0.0);
+            let mut old = match self.last_force_field.replace(ff) {
+                Some(old) => old,
+                None => self.zero_force_field(),
+            };
+            old.clear();
             self.force_field = Some(old);
         }
         let step = self.steps_done;
@@ -1019,8 +1002,11 @@ impl Fluid {
                     let n: [f64; Q] = std::array::from_fn(|i| buf[i * nx + x]);
                     let m = modes::to_modes(&n);
                     let f = |a: usize| {
-                        let k = self.ff_at(x, y, z, a);
-                        self.lp.force[a] + self.last_force_field.as_ref().map_or(0.0, |ff| ff[k])
+                        self.lp.force[a]
+                            + self
+                                .last_force_field
+                                .as_ref()
+                                .map_or(0.0, |ff| ff.at(x, y, z)[a])
                     };
                     let rho = m[0];
                     let u = std::array::from_fn(|a| (m[1 + a] + 0.5 * f(a)) / rho);
@@ -1180,17 +1166,24 @@ impl Fluid {
     }
 
     /// The step's kernel on the current thread pool; with `fuse`, also the node velocities
-    /// of the new populations inside slabs of planes, one slab per thread (`Some(slab)`: the
-    /// planes per slab; `None` if the slabs are too thin to have an inside).
-    fn step_kernel(&mut self, fuse: bool) -> (StepStats, Option<usize>) {
+    /// of the new populations inside slabs of planes, one slab per thread, into the lent
+    /// buffer (returned with its owner and the planes per slab; `None` if the slabs are too
+    /// thin to have an inside: the buffer stays lent, untouched).
+    #[allow(clippy::type_complexity)]
+    fn step_kernel(&mut self, fuse: bool) -> (StepStats, Option<(u64, Vec<[f64; 3]>, usize)>) {
         let [_, _, nz] = self.sub.block.shape;
         let slab = Some(nz.div_ceil(rayon::current_num_threads())).filter(|&s| fuse && s >= 3);
-        let mut v = slab.map(|_| {
-            let mut v = std::mem::take(&mut self.velocity_cache).unwrap_or_default();
-            v.resize(self.sub.block.len(), [0.0; 3]);
-            v
-        });
-        let vel = slab.zip(v.as_deref_mut());
+        let mut v = match (slab, std::mem::take(&mut self.velocity_out)) {
+            (Some(_), LentVelocities::Lent { owner, mut u }) => {
+                u.resize(self.sub.block.len(), [0.0; 3]);
+                Some((owner, u))
+            }
+            (_, other) => {
+                self.velocity_out = other;
+                None
+            }
+        };
+        let vel = slab.zip(v.as_mut().map(|(_, u)| u.as_mut_slice()));
         let mut next = std::mem::take(&mut self.f_next);
         let stats = match (&self.f, &mut next) {
             (Grid::F64(f), Grid::F64(n)) => self.step_rows(f, n, vel),
@@ -1198,18 +1191,18 @@ impl Fluid {
             _ => unreachable!("both grids have the fluid's precision"),
         };
         self.f_next = next;
-        if v.is_some() {
-            self.velocity_cache = v;
-        }
-        (stats, slab)
+        (
+            stats,
+            v.zip(slab).map(|((owner, u), slab)| (owner, u, slab)),
+        )
     }
 
     /// One step from grid `f` into grid `next`, both of storage type S. With `vel = (slab,
     /// v)`, the planes are stepped in slabs of `slab` consecutive planes, one task each, and
-    /// each task computes the node velocities ([`Fluid::node_velocities`]) of the planes
+    /// each task computes the node velocities ([`Fluid::velocities_into`]) of the planes
     /// inside its slab into `v` once their source planes (the plane and its two neighbours,
     /// all in the slab) are written, while they are in cache; the slabs' first and last
-    /// planes are left to [`Fluid::node_velocities`].
+    /// planes are left to [`Fluid::velocities_into`].
     fn step_rows<S: Store>(
         &self,
         f: &[S],
@@ -1237,10 +1230,7 @@ impl Fluid {
                 .collect(),
             Some((slab, v)) => {
                 // The force of this step is the velocities' f_last (see `step`).
-                let last = this
-                    .force_field
-                    .as_deref()
-                    .or(this.last_force_field.as_deref());
+                let last = this.force_field.as_ref().or(this.last_force_field.as_ref());
                 let per_slab: Vec<Vec<StepStats>> = next
                     .par_chunks_mut(slab * plane)
                     .zip(v.par_chunks_mut(slab * nx * ny))
@@ -1306,8 +1296,8 @@ impl Fluid {
             } = scratch;
             let frow: [&[f64]; 3] = match &this.force_field {
                 Some(ff) => std::array::from_fn(|a| {
-                    let o = this.ff_row(y, z, a);
-                    &ff[o..o + nx]
+                    let o = ff.row(y, z, a);
+                    &ff.as_slice()[o..o + nx]
                 }),
                 None => std::array::from_fn(|a| &zero_force[a * nx..(a + 1) * nx]),
             };

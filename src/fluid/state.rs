@@ -1,7 +1,7 @@
 //! The fluid's dynamic state in a layout-independent form (global node order), taken and
 //! restored for checkpoints; the checkpoint format (`io::state`) only serialises it.
 
-use super::Fluid;
+use super::{Fluid, ForceField};
 use crate::lattice::d3q19::Q;
 
 /// The dynamic state of a fluid, as saved and restored in checkpoints; arrays in
@@ -31,14 +31,15 @@ impl Fluid {
                 }
             }
         }
-        let fields = |ff: &Option<Vec<f64>>| {
+        let fields = |ff: &Option<ForceField>| {
             ff.as_ref().map(|ff| {
                 let mut out = vec![0.0; 3 * nodes];
                 for z in 0..nz {
                     for a in 0..3 {
                         for y in 0..ny {
                             for x in 0..nx {
-                                out[((z * ny + y) * nx + x) * 3 + a] = ff[self.ff_at(x, y, z, a)];
+                                out[((z * ny + y) * nx + x) * 3 + a] =
+                                    ff.as_slice()[ff.index(x, y, z, a)];
                             }
                         }
                     }
@@ -71,15 +72,15 @@ impl Fluid {
         }
         self.fill_ghosts(&mut f);
         self.f = f;
-        let len = self.ff_len();
         let fields = |ff: Option<Vec<f64>>| {
             ff.map(|ff| {
-                let mut out = vec![0.0; len];
+                let mut out = self.zero_force_field();
                 for z in 0..nz {
                     for a in 0..3 {
                         for y in 0..ny {
                             for x in 0..nx {
-                                out[self.ff_at(x, y, z, a)] = ff[((z * ny + y) * nx + x) * 3 + a];
+                                let k = out.index(x, y, z, a);
+                                out.as_mut_slice()[k] = ff[((z * ny + y) * nx + x) * 3 + a];
                             }
                         }
                     }
@@ -92,7 +93,7 @@ impl Fluid {
         self.last_force_field = last;
         self.steps_done = s.steps;
         self.boundary_momentum = s.boundary_momentum;
-        self.velocity_epoch += 1;
+        self.version = super::next_version();
         if self.sub.is_split() {
             self.ghosts = self.ghosts.max(super::halo::Ghosts::Stale);
         }

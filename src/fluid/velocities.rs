@@ -1,5 +1,6 @@
-//! The node velocities the particle coupling interpolates (coupling/mod.rs, docs/physics.md §7):
-//! u = (j + (f_body + f_last)/2)/ρ of the pulled populations, once per LB step.
+//! The fluid's hydrodynamic velocity under a given per-node force g, u = (j + (f_body + g)/2)/ρ
+//! of the pulled populations (Guo forcing, docs/physics.md §4): the observable the particle
+//! coupling interpolates (which g it takes is the coupling's rule, `coupling::velocities`).
 //!
 //! The full pass reads every population once, row by row like the step (rows away from walls
 //! in place, the ±x directions through the x ghosts that hold the periodic images, rows next to a wall
@@ -7,16 +8,16 @@
 //! a time (vector adds, no gathers). Every variant performs the same IEEE operations in the same
 //! order: ρ = Σ_i n_i and j = Σ_i c_i n_i in direction order (a term with c_iα = 0 adds an exact
 //! zero and is skipped; ±n_i adds exactly c_iα n_i), so the values are bitwise the same for any
-//! variant, any thread count, and the sparse pass. A step that follows a full pass computes
-//! the planes inside its slabs itself, from the grid it is writing ([`Fluid::step`]); the
-//! pass then does the rest.
+//! variant, any thread count, and the single-node form. A step given a buffer
+//! ([`Fluid::lend_velocities`]) computes the planes inside its slabs itself, from the grid it is
+//! writing, with g the force it applied ([`Fluid::step`]); the caller's pass then does the rest.
 
 use rayon::prelude::*;
 
 #[cfg(target_arch = "x86_64")]
 use super::simd::Lanes256;
 use super::simd::{KernelVariant, LaneVec, Lanes, Real, Store, LANES};
-use super::{Fluid, Grid, XPAD};
+use super::{Fluid, ForceField, Grid, XPAD};
 use crate::lattice::d3q19::{C, OPP, Q};
 
 /// Row scratch of the velocity pass, one per thread.
@@ -41,13 +42,13 @@ impl VelocityScratch {
 pub(super) struct VelocitySource<'a, S> {
     pub(super) f: &'a [S],
     pub(super) base: usize,
-    pub(super) last: Option<&'a [f64]>,
+    pub(super) last: Option<&'a ForceField>,
     pub(super) prefetch: bool,
 }
 
 impl<'a, S> VelocitySource<'a, S> {
     /// A whole grid, read after the step.
-    fn grid(f: &'a [S], last: Option<&'a [f64]>) -> Self {
+    fn grid(f: &'a [S], last: Option<&'a ForceField>) -> Self {
         VelocitySource {
             f,
             base: 0,
@@ -57,8 +58,25 @@ impl<'a, S> VelocitySource<'a, S> {
     }
 }
 
+/// A velocity buffer lent to the fluid's steps ([`Fluid::lend_velocities`]).
+#[derive(Default)]
+pub(crate) enum LentVelocities {
+    #[default]
+    None,
+    /// No step since: the values are as the lender left them.
+    Lent { owner: u64, u: Vec<[f64; 3]> },
+    /// A step filled the planes inside its slabs of `slab` planes with the velocities of the
+    /// populations of `version`; the other planes hold what they held.
+    Filled {
+        owner: u64,
+        u: Vec<[f64; 3]>,
+        version: u64,
+        slab: usize,
+    },
+}
+
 /// Whether plane z lies inside a slab of `slab` planes (not its first or last plane): a step
-/// that fuses the velocity pass computes those ([`Fluid::step`]).
+/// given a buffer computes those ([`Fluid::step`]).
 fn inside_slab(z: usize, slab: usize, nz: usize) -> bool {
     let z0 = z - z % slab;
     z > z0 && z + 1 < (z0 + slab).min(nz)
@@ -198,67 +216,83 @@ impl Fluid {
         }
     }
 
-    /// The per-node momentum (lattice units) queued for the next step, layout
-    /// ((z·3 + α)·ny + y)·nx + x, allocated on first use, handed to `op` on the fluid's thread
-    /// pool: the particle coupling adds to it.
+    /// The per-node momentum (lattice units) queued for the next step, over the block and its
+    /// ghost layer, allocated on first use, handed to `op` on the fluid's thread pool: the
+    /// particle coupling adds to it.
     pub(crate) fn with_pending_force_field<R: Send>(
         &mut self,
-        op: impl FnOnce(&mut [f64]) -> R + Send,
+        op: impl FnOnce(&mut ForceField) -> R + Send,
     ) -> R {
-        let len = self.ff_len();
-        let ff = self.force_field.get_or_insert_with(|| vec![0.0; len]);
+        let zero = self.force_field.is_none().then(|| self.zero_force_field());
+        let ff = self
+            .force_field
+            .get_or_insert_with(|| zero.expect("made if none"));
         match &self.pool {
             Some(pool) => pool.install(|| op(ff)),
             None => op(ff),
         }
     }
 
-    /// The node velocities last computed by [`Fluid::node_velocities`] (all nodes) or
-    /// [`Fluid::node_velocities_at`] (those nodes; others may be stale); empty before.
-    pub(crate) fn cached_node_velocities(&self) -> &[[f64; 3]] {
-        self.velocity_cache.as_deref().unwrap_or(&[])
+    /// Changes whenever the populations change (a step, [`Fluid::set_populations_at`], a new
+    /// solid mask, a restored state), and never takes a value twice in a process, whatever the
+    /// fluid: a value computed from the populations stays valid while this is unchanged.
+    pub fn version(&self) -> u64 {
+        self.version
     }
 
-    /// Velocity of every local node as the particle coupling sees it, lattice units (0 on solid
-    /// nodes), computed once per LB step on first use (mostly by the step itself if the last
-    /// step's were asked for, see [`Fluid::step`]): u = (j + (f_body + f_last)/2)/ρ, where
-    /// f_last is the per-node force applied in the previous step. The hydrodynamic velocity
-    /// proper, (j + f/2)/ρ, needs the force of the *coming* step, which the particles are still
-    /// computing; the last one predicts it. Every particle of an MD step sees the same fluid,
-    /// whatever the order in which the particles are coupled. (Measured in `tests/coupling.rs`:
-    /// without the f_last term the particle temperature runs 1.7 % hot at Γτ/(ρa³) = 0.1; with
-    /// it, within 0.2 %.)
-    pub fn node_velocities(&mut self) -> &[[f64; 3]] {
-        if self.velocity_full != self.velocity_epoch {
-            let [nx, ny, nz] = self.sub.block.shape;
-            // The planes the last step computed already (see `step`), if it did.
-            let fused = match self.velocity_fused {
-                Some((e, slab)) if e == self.velocity_epoch => Some(slab),
-                _ => None,
-            };
-            // Reuse the buffer of the last step: no allocation per LB step.
-            let mut v = std::mem::take(&mut self.velocity_cache).unwrap_or_default();
-            v.resize(self.sub.block.len(), [0.0; 3]);
-            let this = &*self;
-            let last = self.last_force_field.as_deref();
-            let fill = |s: &mut VelocityScratch, (z, plane): (usize, &mut [[f64; 3]])| match &this.f
+    /// The per-node force (lattice momentum) that the last step with one applied (`None`
+    /// before any): the particle coupling's predictor of the coming step's force.
+    pub fn applied_force(&self) -> Option<&ForceField> {
+        self.last_force_field.as_ref()
+    }
+
+    /// Lend `u` (a buffer of [`Block::len`](crate::lattice::Block::len) velocities, or one to
+    /// be resized) to the next step, which fills the planes inside its slabs with the
+    /// velocities of the populations it writes, g being the force it applies (the values of
+    /// [`Fluid::velocities_into`] with [`Fluid::applied_force`] after that step). `owner`
+    /// names the lender; only it gets the buffer back ([`Fluid::take_velocities`]).
+    pub(crate) fn lend_velocities(&mut self, owner: u64, u: Vec<[f64; 3]>) {
+        self.velocity_out = LentVelocities::Lent { owner, u };
+    }
+
+    /// The buffer `owner` lent, as the steps since left it ([`LentVelocities`]), if it is the
+    /// last one lent.
+    pub(crate) fn take_velocities(&mut self, owner: u64) -> LentVelocities {
+        match &self.velocity_out {
+            LentVelocities::Lent { owner: o, .. } | LentVelocities::Filled { owner: o, .. }
+                if *o == owner =>
             {
-                Grid::F64(f) => this.velocity_plane_in(VelocitySource::grid(f, last), z, s, plane),
-                Grid::F32(f) => this.velocity_plane_in(VelocitySource::grid(f, last), z, s, plane),
-            };
-            this.in_pool(|| {
-                v.par_chunks_mut(nx * ny)
-                    .enumerate()
-                    .filter(|(z, _)| !fused.is_some_and(|slab| inside_slab(*z, slab, nz)))
-                    .for_each_init(|| VelocityScratch::new(nx), fill)
-            });
-            self.velocity_cache = Some(v);
-            self.velocity_full = self.velocity_epoch;
+                std::mem::take(&mut self.velocity_out)
+            }
+            _ => LentVelocities::None,
         }
-        self.velocity_cache.as_deref().expect("just filled")
     }
 
-    /// The coupling velocities of plane z into `out` (nx·ny nodes) from `src`.
+    /// u = (j + (f_body + g)/2)/ρ (lattice units; 0 on solid nodes) of every local node into
+    /// `out` (resized to [`Block::len`](crate::lattice::Block::len)), g the per-node force
+    /// `g` (none: 0), except the planes inside slabs of `skip` planes, which a step filled
+    /// ([`LentVelocities::Filled`]).
+    pub(crate) fn velocities_into(
+        &self,
+        g: Option<&ForceField>,
+        skip: Option<usize>,
+        out: &mut Vec<[f64; 3]>,
+    ) {
+        let [nx, ny, nz] = self.sub.block.shape;
+        out.resize(self.sub.block.len(), [0.0; 3]);
+        let fill = |s: &mut VelocityScratch, (z, plane): (usize, &mut [[f64; 3]])| match &self.f {
+            Grid::F64(f) => self.velocity_plane_in(VelocitySource::grid(f, g), z, s, plane),
+            Grid::F32(f) => self.velocity_plane_in(VelocitySource::grid(f, g), z, s, plane),
+        };
+        self.in_pool(|| {
+            out.par_chunks_mut(nx * ny)
+                .enumerate()
+                .filter(|(z, _)| !skip.is_some_and(|slab| inside_slab(*z, slab, nz)))
+                .for_each_init(|| VelocityScratch::new(nx), fill)
+        });
+    }
+
+    /// The velocities of plane z into `out` (nx·ny nodes) from `src`.
     pub(super) fn velocity_plane_in<S: Store>(
         &self,
         src: VelocitySource<S>,
@@ -272,7 +306,7 @@ impl Fluid {
         }
     }
 
-    /// The coupling velocities of row (y, z) into `out` (see [`Fluid::velocity_plane_in`]).
+    /// The velocities of row (y, z) into `out` (see [`Fluid::velocity_plane_in`]).
     #[inline(always)]
     fn velocity_row_in<S: Store>(
         &self,
@@ -314,8 +348,8 @@ impl Fluid {
         }
         let last = last.map(|ff| {
             std::array::from_fn(|a| {
-                let b = self.ff_row(y, z, a);
-                &ff[b..b + nx]
+                let b = ff.row(y, z, a);
+                &ff.as_slice()[b..b + nx]
             })
         });
         let body = self.lp.force;
@@ -333,45 +367,9 @@ impl Fluid {
         }
     }
 
-    /// [`Fluid::node_velocities`] computed only at the local nodes `nodes` (each once, however
-    /// often listed): the particle coupling uses it when its stencils cover few nodes. Entries
-    /// of other nodes may be stale. Bitwise the same values as the full pass.
-    pub(crate) fn node_velocities_at(&mut self, nodes: &[usize]) -> &[[f64; 3]] {
-        if self.velocity_full != self.velocity_epoch {
-            let len = self.sub.block.len();
-            let e = self.velocity_epoch;
-            let mut v = std::mem::take(&mut self.velocity_cache).unwrap_or_default();
-            v.resize(len, [0.0; 3]);
-            self.velocity_stamp.resize(len, 0);
-            let mut todo = std::mem::take(&mut self.velocity_todo);
-            todo.clear();
-            for &k in nodes {
-                if self.velocity_stamp[k] != e {
-                    self.velocity_stamp[k] = e;
-                    todo.push(k);
-                }
-            }
-            let mut vals = std::mem::take(&mut self.velocity_vals);
-            let this = &*self;
-            this.in_pool(|| {
-                todo.par_iter()
-                    .with_min_len(64)
-                    .map(|&k| this.node_velocity(k))
-                    .collect_into_vec(&mut vals)
-            });
-            for (&k, u) in todo.iter().zip(&vals) {
-                v[k] = *u;
-            }
-            self.velocity_cache = Some(v);
-            self.velocity_todo = todo;
-            self.velocity_vals = vals;
-        }
-        self.velocity_cache.as_deref().expect("just filled")
-    }
-
-    /// The coupling velocity of one local node, as the row pass of [`Fluid::node_velocities`]
-    /// computes it (same operations in the same order).
-    fn node_velocity(&self, k: usize) -> [f64; 3] {
+    /// The velocity of [`Fluid::velocities_into`] of one local node k, with the same
+    /// operations in the same order (so bitwise the same value).
+    pub(crate) fn velocity_at(&self, k: usize, g: Option<&ForceField>) -> [f64; 3] {
         if self.walls.is_solid(k) {
             return [0.0; 3];
         }
@@ -398,11 +396,7 @@ impl Fluid {
             j[2] += cz * n[i];
         }
         let body = self.lp.force;
-        let last = |a: usize| {
-            self.last_force_field
-                .as_ref()
-                .map_or(0.0, |ff| ff[self.ff_at(x, y, z, a)])
-        };
+        let last = |a: usize| g.map_or(0.0, |ff| ff.as_slice()[ff.index(x, y, z, a)]);
         let inv = 1.0 / rho;
         std::array::from_fn(|a| (j[a] + 0.5 * (body[a] + last(a))) * inv)
     }

@@ -561,6 +561,8 @@ impl System {
                 let x = self.positions[i][a] + dx;
                 self.positions[i][a] = if walled[a] {
                     self.reflect(i, a, x)?
+                } else if (0.0..self.box_l[a]).contains(&x) {
+                    x // rem_euclid's value, without its (software) fmod: most steps stay inside
                 } else {
                     x.rem_euclid(self.box_l[a])
                 };

@@ -75,6 +75,34 @@ pub fn agree<T>(comm: &dyn Transport, r: Result<T>) -> Result<T> {
     }
 }
 
+/// `bytes` of every rank, at `root` (in rank order; empty on the other ranks). Collective;
+/// tags `tag` and `tag + 1` (over [`Transport::all_to_all`]).
+pub fn gather(comm: &dyn Transport, bytes: Vec<u8>, root: usize, tag: u32) -> Result<Vec<Vec<u8>>> {
+    let mut send = vec![Vec::new(); comm.size()];
+    send[root] = bytes;
+    let got = comm.all_to_all(&send, tag)?;
+    Ok(if comm.rank() == root { got } else { Vec::new() })
+}
+
+/// `send[r]` of `root` to every rank r (the other ranks' `send` is ignored). Collective; tags
+/// `tag` and `tag + 1` (over [`Transport::all_to_all`]).
+pub fn scatter(
+    comm: &dyn Transport,
+    mut send: Vec<Vec<u8>>,
+    root: usize,
+    tag: u32,
+) -> Result<Vec<u8>> {
+    let n = comm.size();
+    if comm.rank() != root {
+        send.clear();
+    }
+    // Every rank enters the exchange with n messages, root's too (no rank left waiting).
+    send.resize(n, Vec::new());
+    send.truncate(n);
+    let mut got = comm.all_to_all(&send, tag)?;
+    Ok(std::mem::take(&mut got[root]))
+}
+
 /// Fill the ghost layer of a per-node field of `sub` from the neighbours: `field` holds
 /// `comps` values per node of the block and its ghost layer (one node deep on each split axis;
 /// x fastest, components innermost). Along x, y, z in turn, each layer spanning the ghosts of

@@ -3,6 +3,7 @@
 
 use super::Fluid;
 use crate::lattice::d3q19::Q;
+use crate::lattice::Block;
 
 /// The dynamic state of a fluid, as saved and restored in checkpoints; arrays in
 /// global node order x + nx (y + ny z), node-major.
@@ -94,7 +95,78 @@ impl Fluid {
         self.boundary_momentum = s.boundary_momentum;
         self.velocity_epoch += 1;
         if self.sub.is_split() {
-            self.ghosts = self.ghosts.max(super::halo::Ghosts::Stale);
+            // The ghosts hold the old neighbours' values, and any written into them before are
+            // void: the next step or velocity pass exchanges the new ones (forward only).
+            self.ghost_writes.clear();
+            self.ghosts = super::halo::Ghosts::Stale;
+        }
+    }
+}
+
+/// The (offset in the global array, offset in the block's array) of each x-row of `block`, in
+/// units of nodes.
+fn rows(block: &Block) -> impl Iterator<Item = (usize, usize)> + '_ {
+    let [bx, by, bz] = block.shape;
+    let [gx, gy, _] = block.global;
+    let [ox, oy, oz] = block.offset;
+    (0..bz).flat_map(move |z| {
+        (0..by).map(move |y| (((z + oz) * gy + y + oy) * gx + ox, (z * by + y) * bx))
+    })
+}
+
+impl FluidState {
+    /// The state of a whole lattice of shape `global` with no node filled in yet (zeros).
+    pub(crate) fn empty(global: [usize; 3], steps: u64, boundary_momentum: [f64; 3]) -> Self {
+        FluidState {
+            shape: global,
+            steps,
+            boundary_momentum,
+            populations: vec![0.0; Q * global.iter().product::<usize>()],
+            force_field: None,
+            last_force_field: None,
+        }
+    }
+
+    /// The part of this state of the whole lattice (shape `block.global`) on `block`, in the
+    /// block's node order; `steps` and `boundary_momentum` are the caller's to set.
+    pub(crate) fn cut(&self, block: &Block) -> FluidState {
+        debug_assert_eq!(self.shape, block.global);
+        let bx = block.shape[0];
+        let cut = |v: &[f64], per: usize| {
+            let mut out = vec![0.0; per * block.len()];
+            for (g, l) in rows(block) {
+                out[per * l..per * (l + bx)].copy_from_slice(&v[per * g..per * (g + bx)]);
+            }
+            out
+        };
+        FluidState {
+            shape: block.shape,
+            steps: self.steps,
+            boundary_momentum: [0.0; 3],
+            populations: cut(&self.populations, Q),
+            force_field: self.force_field.as_deref().map(|f| cut(f, 3)),
+            last_force_field: self.last_force_field.as_deref().map(|f| cut(f, 3)),
+        }
+    }
+
+    /// Copy `part`, the state of `block`, into this state of the whole lattice; a force field
+    /// that only some blocks have is zero on the others (as on an undivided lattice).
+    pub(crate) fn paste(&mut self, block: &Block, part: &FluidState) {
+        debug_assert_eq!((self.shape, part.shape), (block.global, block.shape));
+        let (bx, nodes) = (block.shape[0], self.populations.len() / Q);
+        let paste = |into: &mut [f64], v: &[f64], per: usize| {
+            for (g, l) in rows(block) {
+                into[per * g..per * (g + bx)].copy_from_slice(&v[per * l..per * (l + bx)]);
+            }
+        };
+        paste(&mut self.populations, &part.populations, Q);
+        for (into, v) in [
+            (&mut self.force_field, &part.force_field),
+            (&mut self.last_force_field, &part.last_force_field),
+        ] {
+            if let Some(v) = v {
+                paste(into.get_or_insert_with(|| vec![0.0; 3 * nodes]), v, 3);
+            }
         }
     }
 }

@@ -282,7 +282,10 @@ fn bad_input_on_one_rank_fails_every_rank() {
                     let e_ids = c.forces(&mut f, q, &mut out).unwrap_err().to_string();
                     // Still in step: the failed calls left every rank able to go on.
                     f.run(3).unwrap();
-                    let e_save = fluctlb::io::state::to_bytes(&f, None)
+                    // A split fluid is saved alone (tests/checkpoint_split.rs), not with its
+                    // host coupling yet.
+                    let host = fluctlb::coupling::HostCoupling::new(&f, Default::default());
+                    let e_save = fluctlb::io::state::to_bytes(&f, Some(&host.unwrap()))
                         .unwrap_err()
                         .to_string();
                     [e_mask, e_nan, e_ids, e_save]

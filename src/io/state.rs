@@ -23,15 +23,30 @@
 //! Post- rather than pre-collision: the pre-collision form is a streaming of the stored values
 //! that is not invertible bitwise at a moving wall ((n* + δ) − δ ≠ n* in floating point), so a
 //! run restarted from it would not continue bitwise. Both are layout- and decomposition-free.
+//!
+//! A fluid split over subdomains saves and loads the same file, collectively. Save: rank 0
+//! gathers every rank's solid mask (for the header's count and hash of the global mask) and
+//! block, places the blocks by their offsets and writes. Load: rank 0 reads and checks the file
+//! against the whole lattice and sends each rank its block, or its refusal to all (rank 0
+//! reads, not every rank: one reader, one copy of the whole state in memory, no shared file
+//! system needed, and one verdict by construction). The file is the undivided run's byte for
+//! byte except the boundary momentum: each block counts its own walls' and solids' share, and
+//! the file holds their sum in rank order (the undivided sum to round-off; it does not enter
+//! the dynamics); a loaded state gives it to rank 0 (the others start from zero), so a save
+//! right after a load writes the file loaded, on any split.
 
+use std::borrow::Cow;
 use std::fs::File;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+use crate::comm::{self, Transport};
 use crate::coupling::host::HostState;
 use crate::coupling::HostCoupling;
 use crate::error::{Error, Result};
 use crate::fluid::{Fluid, FluidState, GhostModes, Precision};
+use crate::lattice::subdomain::Subdomain;
+use crate::lattice::Block;
 use crate::rng::NoiseKind;
 
 const MAGIC: &[u8; 8] = b"FLUCTLBS";
@@ -95,6 +110,13 @@ fn fnv1a(bytes: &[u8]) -> u64 {
     h
 }
 
+/// The number of solid nodes of a mask (one byte per node, 1 solid) and its FNV-1a hash, 0
+/// without solid nodes (an empty mask and an all-fluid mask are the same geometry).
+fn mask_stats(mask: &[u8]) -> (u64, u64) {
+    let count = mask.iter().filter(|&&s| s != 0).count() as u64;
+    (count, if count > 0 { fnv1a(mask) } else { 0 })
+}
+
 /// The parameters a state belongs to, as stored in the file.
 #[derive(PartialEq)]
 struct Header {
@@ -119,8 +141,8 @@ struct Header {
 impl Header {
     fn of(fluid: &Fluid) -> Header {
         let p = fluid.params();
-        let solid = &fluid.walls().solid;
-        let mask: Vec<u8> = solid.iter().map(|&s| s as u8).collect();
+        let mask: Vec<u8> = fluid.walls().solid.iter().map(|&s| s as u8).collect();
+        let (solid_count, solid_hash) = mask_stats(&mask);
         Header {
             shape: fluid.shape().map(|n| n as u64),
             agrid: p.agrid,
@@ -144,13 +166,8 @@ impl Header {
                 Precision::F32 => 1,
             },
             faces: fluid.walls().faces,
-            solid_count: solid.iter().filter(|&&s| s).count() as u64,
-            // An empty mask and an all-fluid mask are the same geometry.
-            solid_hash: if solid.iter().any(|&s| s) {
-                fnv1a(&mask)
-            } else {
-                0
-            },
+            solid_count,
+            solid_hash,
         }
     }
 
@@ -316,6 +333,11 @@ impl R<'_> {
         }
         Ok(n as usize)
     }
+    /// A string of u64 length and UTF-8 bytes.
+    fn text(&mut self) -> Result<String> {
+        let n = usize::try_from(self.u64()?).unwrap_or(usize::MAX);
+        Ok(String::from_utf8_lossy(self.take(n)?).into_owned())
+    }
     fn u64s(&mut self, n: usize) -> Result<Vec<u64>> {
         (0..n).map(|_| self.u64()).collect()
     }
@@ -391,11 +413,17 @@ fn write_atomic(path: &Path, bytes: &[u8], stop_after: Option<usize>) -> Result<
 
 /// Write the state of `fluid` (and of `host`, if given) to `path`, atomically: a kill or an
 /// error during the save leaves a previous file at `path` as it was.
+///
+/// A fluid split over subdomains is saved collectively: every rank calls it (rank 0's `path`
+/// is the one written); rank 0 gathers the blocks and writes the file of the whole lattice
+/// (see [`to_bytes`]). The call fails on every rank if it fails on one, with rank 0's message
+/// where its write failed. The host coupling of a split fluid is not saved yet (refused).
 pub fn save(path: &Path, fluid: &Fluid, host: Option<&HostCoupling>) -> Result<()> {
-    write_atomic(path, &to_bytes(fluid, host)?, None)
+    save_with(path, fluid, host, None)
 }
 
-/// A save killed after `bytes` bytes of the temporary file, for tests of [`save`].
+/// A save killed after `bytes` bytes of the temporary file, for tests of [`save`] (of a split
+/// fluid: rank 0's write is killed, and every rank fails).
 #[doc(hidden)]
 pub fn save_interrupted(
     path: &Path,
@@ -403,38 +431,338 @@ pub fn save_interrupted(
     host: Option<&HostCoupling>,
     bytes: usize,
 ) -> Result<()> {
-    write_atomic(path, &to_bytes(fluid, host)?, Some(bytes))
+    save_with(path, fluid, host, Some(bytes))
 }
 
-/// The state as bytes (for a host's own restart file: LAMMPS `write_restart`).
+fn save_with(
+    path: &Path,
+    fluid: &Fluid,
+    host: Option<&HostCoupling>,
+    stop_after: Option<usize>,
+) -> Result<()> {
+    if !fluid.subdomain().is_split() {
+        let bytes = write_state(&Header::of(fluid), &fluid.state(), part_of(host));
+        return write_atomic(path, &bytes, stop_after);
+    }
+    let bytes = split_bytes(fluid, host)?;
+    let comm = fluid.comm();
+    let written = match comm.rank() {
+        0 => write_atomic(path, &bytes, stop_after),
+        _ => Ok(()),
+    };
+    root_verdict(comm, written)
+}
+
+/// The state as bytes (for a host's own restart file: LAMMPS `write_restart`): those of
+/// [`save`]'s file.
+///
+/// Of a split fluid, collective: rank 0 gets the bytes of the whole lattice's state, every
+/// other rank an empty `Vec` (the host writes rank 0's, as LAMMPS does its global fix data).
+/// They are the bytes the undivided run writes at the same step, up to the boundary momentum,
+/// which each block sums for itself (see the module doc); so a state saved on some number of
+/// ranks restarts on any other.
 pub fn to_bytes(fluid: &Fluid, host: Option<&HostCoupling>) -> Result<Vec<u8>> {
-    undivided(fluid)?;
-    Ok(write_state(fluid, host.map_or(Part::None, Part::Host)))
+    if fluid.subdomain().is_split() {
+        return split_bytes(fluid, host);
+    }
+    Ok(write_state(
+        &Header::of(fluid),
+        &fluid.state(),
+        part_of(host),
+    ))
+}
+
+fn part_of(host: Option<&HostCoupling>) -> Part<'_> {
+    host.map_or(Part::None, Part::Host)
 }
 
 /// Write the state of a native MD system: its `fluid` and the particle record, atomically.
 pub(crate) fn save_particles(path: &Path, fluid: &Fluid, rec: &ParticleRecord) -> Result<()> {
-    undivided(fluid)?;
-    write_atomic(path, &write_state(fluid, Part::Particles(rec)), None)
+    whole_with(fluid, "particles")?;
+    let bytes = write_state(&Header::of(fluid), &fluid.state(), Part::Particles(rec));
+    write_atomic(path, &bytes, None)
 }
 
-/// Checkpoints hold a whole lattice; a fluid split over subdomains has only its block.
-fn undivided(fluid: &Fluid) -> Result<()> {
+/// A checkpoint of a fluid split over subdomains holds the fluid alone (a split host coupling
+/// or MD system has no checkpoint yet): refused with `what`, a part that goes with the fluid.
+fn whole_with(fluid: &Fluid, what: &str) -> Result<()> {
     let sub = fluid.subdomain();
     if sub.is_split() {
         return Err(Error::param(
-            "checkpoint of a split fluid",
+            format!("checkpoint of a split fluid with {what}"),
             format!("subdomain {} of {:?}", sub.rank, sub.parts),
-            "is not supported yet: save and load whole (undivided) fluids",
+            "is not supported yet: save and load a split fluid alone, or whole (undivided) \
+             fluids with it",
         ));
     }
     Ok(())
 }
 
-fn write_state(fluid: &Fluid, part: Part) -> Vec<u8> {
+/// A split fluid's refusal of a host part, the same on every rank (none left waiting for one
+/// that refused). Collective.
+fn split_alone(fluid: &Fluid, host: bool) -> Result<()> {
+    let r = match host {
+        true => whole_with(fluid, "a host coupling"),
+        false => Ok(()),
+    };
+    comm::agree(fluid.comm(), r)
+}
+
+/// Message tags of the collective save and load (each over `all_to_all`: it and the next).
+const MASK_TAG: u32 = 400;
+const GATHER_TAG: u32 = 402;
+const SCATTER_TAG: u32 = 404;
+const VERDICT_TAG: u32 = 406;
+
+/// The block of `rank` in the decomposition of `sub` (x fastest over the grid of parts).
+fn block_of(sub: &Subdomain, rank: usize) -> Block {
+    let p = sub.parts;
+    let c = [rank % p[0], (rank / p[0]) % p[1], rank / (p[0] * p[1])];
+    Block {
+        global: sub.block.global,
+        offset: std::array::from_fn(|a| sub.cuts[a][c[a]]),
+        shape: std::array::from_fn(|a| sub.cuts[a][c[a] + 1] - sub.cuts[a][c[a]]),
+    }
+}
+
+/// The solid mask of this block, one byte per node (empty: no solid node), for
+/// [`global_header`].
+fn mask_bytes(fluid: &Fluid) -> Vec<u8> {
+    fluid.walls().solid.iter().map(|&s| u8::from(s)).collect()
+}
+
+/// The header of the whole lattice of a split `fluid`, on rank 0, from every rank's
+/// [`mask_bytes`] (rank order): the global shape, and the count and hash of the global mask.
+fn global_header(fluid: &Fluid, masks: &[Vec<u8>]) -> Result<Header> {
+    let sub = fluid.subdomain();
+    let global = sub.block.global;
+    let mut mask = vec![0u8; global.iter().product()];
+    for (r, m) in masks.iter().enumerate() {
+        let b = block_of(sub, r);
+        if m.is_empty() {
+            continue;
+        }
+        if m.len() != b.len() {
+            return Err(Error::Internal(format!(
+                "checkpoint of a split fluid: rank {r} has a solid mask of {} nodes, its block {}",
+                m.len(),
+                b.len()
+            )));
+        }
+        for z in 0..b.shape[2] {
+            for y in 0..b.shape[1] {
+                for x in 0..b.shape[0] {
+                    mask[b.global_index(x, y, z) as usize] = m[b.node(x, y, z)];
+                }
+            }
+        }
+    }
+    let mut h = Header::of(fluid);
+    h.shape = global.map(|n| n as u64);
+    (h.solid_count, h.solid_hash) = mask_stats(&mask);
+    Ok(h)
+}
+
+/// Append the arrays and counters of a fluid state (no shape: the reader knows it).
+fn put_state(w: &mut W, s: &FluidState) {
+    w.u64(s.steps);
+    for v in s.boundary_momentum {
+        w.f64(v);
+    }
+    w.f64s(&s.populations);
+    w.opt_f64s(s.force_field.as_deref());
+    w.opt_f64s(s.last_force_field.as_deref());
+}
+
+/// Read a state of [`put_state`] of a block of `shape`.
+fn get_state(r: &mut R, shape: [usize; 3]) -> Result<FluidState> {
+    let nodes = shape.iter().product::<usize>();
+    Ok(FluidState {
+        shape,
+        steps: r.u64()?,
+        boundary_momentum: [r.f64()?, r.f64()?, r.f64()?],
+        populations: r.f64s(19 * nodes)?,
+        force_field: r.opt_f64s(3 * nodes)?,
+        last_force_field: r.opt_f64s(3 * nodes)?,
+    })
+}
+
+/// The file of a split fluid's state on rank 0 (empty elsewhere), that of the whole lattice:
+/// every rank's block gathered at rank 0 and placed by its offset, the header of the global
+/// lattice (its solid mask gathered). The boundary momentum, which every block counts for its
+/// own walls and solid nodes, is their sum in rank order (of those not zero; the undivided
+/// run's to round-off, not bitwise: it sums over the nodes in another order); a state loaded
+/// into a split fluid gives its momentum to rank 0, so that a save right after writes the same
+/// bytes. Collective; fails on every rank if it does on one.
+fn split_bytes(fluid: &Fluid, host: Option<&HostCoupling>) -> Result<Vec<u8>> {
+    split_alone(fluid, host.is_some())?;
+    let (sub, comm) = (fluid.subdomain(), fluid.comm());
+    let masks = comm::gather(comm, mask_bytes(fluid), 0, MASK_TAG)?;
     let mut w = W::default();
-    let s = fluid.state();
-    let h = Header::of(fluid);
+    for n in sub.block.offset.iter().chain(&sub.block.shape) {
+        w.u64(*n as u64);
+    }
+    put_state(&mut w, &fluid.state());
+    let blocks = comm::gather(comm, w.0, 0, GATHER_TAG)?;
+    let bytes = match comm.rank() {
+        0 => global_header(fluid, &masks).and_then(|h| {
+            let whole = assemble(sub, blocks)?;
+            Ok(write_state(&h, &whole, Part::None))
+        }),
+        _ => Ok(Vec::new()),
+    };
+    root_verdict(comm, bytes)
+}
+
+/// The state of the whole lattice from the gathered blocks of [`split_bytes`] (rank order).
+fn assemble(sub: &Subdomain, blocks: Vec<Vec<u8>>) -> Result<FluidState> {
+    let path = Path::new("<gathered blocks>");
+    let mut whole = FluidState::empty(sub.block.global, 0, [0.0; 3]);
+    for (rank, bytes) in blocks.into_iter().enumerate() {
+        let b = block_of(sub, rank);
+        let mut r = R {
+            b: &bytes,
+            pos: 0,
+            path,
+        };
+        let at = [r.u64()?, r.u64()?, r.u64()?, r.u64()?, r.u64()?, r.u64()?];
+        let part = get_state(&mut r, b.shape)?;
+        let steps = if rank == 0 { part.steps } else { whole.steps };
+        if at.map(|n| n as usize) != [b.offset, b.shape].concat()[..] || part.steps != steps {
+            return Err(Error::Internal(format!(
+                "checkpoint of a split fluid: rank {rank} holds block at {:?} of shape {:?} \
+                 after {} steps, the decomposition's is at {:?} of shape {:?} (rank 0 after {} \
+                 steps)",
+                &at[..3],
+                &at[3..],
+                part.steps,
+                b.offset,
+                b.shape,
+                steps
+            )));
+        }
+        whole.steps = steps;
+        for (m, v) in whole
+            .boundary_momentum
+            .iter_mut()
+            .zip(part.boundary_momentum)
+        {
+            if rank == 0 || v != 0.0 {
+                *m += v;
+            }
+        }
+        whole.paste(&b, &part);
+    }
+    Ok(whole)
+}
+
+/// Rank 0's verdict on every rank: its error (rebuilt on the other ranks, the same variant and
+/// message), or, where rank 0 succeeded, each rank's own result, an error on every rank if it
+/// is one on any ([`comm::agree`]). Collective.
+fn root_verdict<T>(comm: &dyn Transport, r: Result<T>) -> Result<T> {
+    let msg = match (&r, comm.rank()) {
+        (Err(e), 0) => encode_error(e),
+        _ => Vec::new(),
+    };
+    let got = comm::scatter(comm, vec![msg; comm.size()], 0, VERDICT_TAG)?;
+    if !got.is_empty() {
+        return match r {
+            Err(e) if comm.rank() == 0 => Err(e),
+            _ => Err(decode_error(&got)),
+        };
+    }
+    comm::agree(comm, r)
+}
+
+/// The kinds of I/O error an error of another rank keeps ([`encode_error`]; others: `Other`).
+const IO_KINDS: [std::io::ErrorKind; 12] = {
+    use std::io::ErrorKind::*;
+    [
+        Other,
+        NotFound,
+        PermissionDenied,
+        AlreadyExists,
+        UnexpectedEof,
+        InvalidData,
+        InvalidInput,
+        Interrupted,
+        WriteZero,
+        StorageFull,
+        ReadOnlyFilesystem,
+        IsADirectory,
+    ]
+};
+
+/// An error as bytes (never empty), for [`decode_error`] on another rank.
+fn encode_error(e: &Error) -> Vec<u8> {
+    let mut w = W::default();
+    let text = |w: &mut W, t: &str| {
+        w.u64(t.len() as u64);
+        w.bytes(t.as_bytes());
+    };
+    w.bytes(&[e.code() as u8]);
+    match e {
+        Error::InvalidParameter { name, value, valid } => {
+            for t in [name, value, valid] {
+                text(&mut w, t);
+            }
+        }
+        Error::Unstable { step, reason } => {
+            w.u64(*step);
+            text(&mut w, reason);
+        }
+        Error::Config(t) | Error::Internal(t) => text(&mut w, t),
+        Error::Io { path, source } => {
+            let kind = IO_KINDS.iter().position(|&k| k == source.kind());
+            w.bytes(&[kind.unwrap_or(0) as u8]);
+            text(&mut w, path);
+            text(&mut w, &source.to_string());
+        }
+    }
+    w.0
+}
+
+/// The error of [`encode_error`]: the same variant, and the same message.
+fn decode_error(b: &[u8]) -> Error {
+    let mut r = R {
+        b,
+        pos: 0,
+        path: Path::new("<error of rank 0>"),
+    };
+    let decode = |r: &mut R| -> Result<Error> {
+        Ok(match r.u8()? {
+            1 => Error::InvalidParameter {
+                name: r.text()?,
+                value: r.text()?,
+                valid: r.text()?,
+            },
+            2 => Error::Unstable {
+                step: r.u64()?,
+                reason: r.text()?,
+            },
+            3 => Error::Config(r.text()?),
+            4 => {
+                let kind = IO_KINDS.get(r.u8()? as usize).copied();
+                let path = r.text()?;
+                let kind = kind.unwrap_or(std::io::ErrorKind::Other);
+                Error::Io {
+                    path,
+                    source: std::io::Error::new(kind, r.text()?),
+                }
+            }
+            _ => Error::Internal(r.text()?),
+        })
+    };
+    decode(&mut r).unwrap_or_else(|e| {
+        Error::Internal(format!(
+            "an error of rank 0 that did not arrive whole ({e})"
+        ))
+    })
+}
+
+/// The file of state `s` (of the whole lattice) with header `h`.
+fn write_state(h: &Header, s: &FluidState, part: Part) -> Vec<u8> {
+    let mut w = W::default();
     let version = if h.precision == 0 {
         VERSION
     } else {
@@ -528,18 +856,89 @@ fn write_state(fluid: &Fluid, part: Part) -> Vec<u8> {
     w.0
 }
 
-/// Restore a state from bytes of [`to_bytes`]; as [`load`].
+/// Restore a state from bytes of [`to_bytes`]; as [`load`]. Into a split fluid, collective:
+/// rank 0's `bytes` are read (those of the other ranks are not: they may be empty, or the
+/// same bytes, as LAMMPS's `read_restart` gives every rank).
 pub fn from_bytes(bytes: &[u8], fluid: &mut Fluid, host: Option<&mut HostCoupling>) -> Result<()> {
-    load_from(bytes, Path::new("<restart data>"), fluid, host)
+    let path = Path::new("<restart data>");
+    if fluid.subdomain().is_split() {
+        return load_split(fluid, host.is_some(), path, || Ok(Cow::Borrowed(bytes)));
+    }
+    load_from(bytes, path, fluid, host)
 }
 
 /// Restore a state written by [`save`] into `fluid` (and `host`), which must have been built
 /// with the same parameters, walls and solid mask (and the same τ/Δt). Refused, with nothing
 /// changed, if the file is truncated, corrupted, followed by other bytes, of another format
 /// version, or does not fit.
+///
+/// Into a split fluid, collective (every rank calls it): rank 0 reads its `path` (no shared
+/// file system needed, one reader, one copy of the whole state in memory), checks it against
+/// the whole lattice and sends each rank its block; a refusal reaches every rank with rank 0's
+/// message, and changes no rank's state. The state may have been saved on any number of ranks.
 pub fn load(path: &Path, fluid: &mut Fluid, host: Option<&mut HostCoupling>) -> Result<()> {
+    if fluid.subdomain().is_split() {
+        return load_split(fluid, host.is_some(), path, || {
+            std::fs::read(path).map(Cow::Owned).map_err(io_error(path))
+        });
+    }
     let bytes = std::fs::read(path).map_err(io_error(path))?;
     load_from(&bytes, path, fluid, host)
+}
+
+/// [`load`] into a split fluid; `read` gives rank 0 the bytes. Collective.
+fn load_split<'a>(
+    fluid: &mut Fluid,
+    host: bool,
+    path: &Path,
+    read: impl FnOnce() -> Result<Cow<'a, [u8]>>,
+) -> Result<()> {
+    split_alone(fluid, host)?;
+    let (sub, comm) = (fluid.subdomain(), fluid.comm());
+    let masks = comm::gather(comm, mask_bytes(fluid), 0, MASK_TAG)?;
+    let n = comm.size();
+    // Rank 0: each rank's block (tag 0), or the refusal for all (tag 1).
+    let send = match comm.rank() {
+        0 => {
+            let blocks = global_header(fluid, &masks).and_then(|h| {
+                let (whole, _) = read_state(&read()?, path, &h)?;
+                Ok((0..n)
+                    .map(|rank| {
+                        let mut part = whole.cut(&block_of(sub, rank));
+                        if rank == 0 {
+                            part.boundary_momentum = whole.boundary_momentum;
+                        }
+                        let mut w = W(vec![0]);
+                        put_state(&mut w, &part);
+                        w.0
+                    })
+                    .collect())
+            });
+            blocks.unwrap_or_else(|e| {
+                let mut m = vec![1];
+                m.extend(encode_error(&e));
+                vec![m; n]
+            })
+        }
+        _ => Vec::new(),
+    };
+    let mine = comm::scatter(comm, send, 0, SCATTER_TAG)?;
+    let state = match mine.split_first() {
+        Some((0, b)) => {
+            let mut r = R {
+                b,
+                pos: 0,
+                path: Path::new("<block of rank 0>"),
+            };
+            get_state(&mut r, sub.block.shape)
+        }
+        Some((_, e)) => Err(decode_error(e)),
+        None => Err(Error::Internal("no block from rank 0".into())),
+    };
+    // Applied on every rank or on none.
+    let state = comm::agree(comm, state)?;
+    fluid.set_state(state);
+    Ok(())
 }
 
 /// Check the envelope (magic, version, length, checksum) of `b`.
@@ -619,7 +1018,7 @@ fn load_from(
     fluid: &mut Fluid,
     host: Option<&mut HostCoupling>,
 ) -> Result<()> {
-    let (state, part) = read_state(b, path, fluid)?;
+    let (state, part) = read_state(b, path, &Header::of(fluid))?;
     // Everything is read and checked; now apply.
     match (host, part) {
         (Some(h), ReadPart::Host(hs)) => h.set_state(hs).map_err(|e| bad(path, e))?,
@@ -638,8 +1037,9 @@ pub(crate) fn load_particles(
     fluid: &mut Fluid,
     fits: impl FnOnce(&ParticleRecord) -> std::result::Result<(), String>,
 ) -> Result<ParticleRecord> {
+    whole_with(fluid, "particles")?;
     let bytes = std::fs::read(path).map_err(io_error(path))?;
-    let (state, part) = read_state(&bytes, path, fluid)?;
+    let (state, part) = read_state(&bytes, path, &Header::of(fluid))?;
     let ReadPart::Particles(rec) = part else {
         return Err(bad(
             path,
@@ -653,9 +1053,9 @@ pub(crate) fn load_particles(
     Ok(rec)
 }
 
-/// Parse and check a state file for `fluid`, changing nothing.
-fn read_state(b: &[u8], path: &Path, fluid: &Fluid) -> Result<(FluidState, ReadPart)> {
-    undivided(fluid)?;
+/// Parse and check a state file for a fluid (of the whole lattice) whose header is `expect`,
+/// changing nothing.
+fn read_state(b: &[u8], path: &Path, expect: &Header) -> Result<(FluidState, ReadPart)> {
     verify(b, path)?;
     let mut r = R {
         b: &b[..b.len() - 8],
@@ -697,10 +1097,11 @@ fn read_state(b: &[u8], path: &Path, fluid: &Fluid) -> Result<(FluidState, ReadP
         solid_count: r.u64()?,
         solid_hash: r.u64()?,
     };
-    if let Some(d) = header.difference(&Header::of(fluid)) {
+    if let Some(d) = header.difference(expect) {
         return Err(bad(path, d));
     }
-    let nodes = fluid.shape().iter().product::<usize>();
+    let shape = expect.shape.map(|n| n as usize);
+    let nodes = shape.iter().product::<usize>();
     let steps = r.u64()?;
     let boundary_momentum = [r.f64()?, r.f64()?, r.f64()?];
     let populations = r.f64s(19 * nodes)?;
@@ -759,7 +1160,7 @@ fn read_state(b: &[u8], path: &Path, fluid: &Fluid) -> Result<(FluidState, ReadP
         ));
     }
     let state = FluidState {
-        shape: fluid.shape(),
+        shape,
         steps,
         boundary_momentum,
         populations,

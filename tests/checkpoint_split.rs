@@ -14,33 +14,14 @@ use fluctlb::coupling::HostCoupling;
 use fluctlb::io::state;
 use fluctlb::lattice::subdomain::Decomposition;
 use fluctlb::lattice::Block;
-use fluctlb::{Face, Fluid, FluidParams, GhostModes, NoiseKind, Precision};
+use fluctlb::{Face, Fluid, FluidParams, Precision};
 
-const SHAPE: [usize; 3] = [12, 10, 9];
+mod split_setup;
+use split_setup::{params, solid, solid_mask, SHAPE};
+
 /// LB steps before the save and after it.
 const N: u64 = 20;
 const M: u64 = 15;
-
-fn params(precision: Precision) -> FluidParams {
-    FluidParams {
-        shape: SHAPE,
-        viscosity: 0.13,
-        kt: 1e-4,
-        seed: 17,
-        force_density: [2e-5, -1e-5, 0.0],
-        ghost_modes: GhostModes::Trt,
-        noise: NoiseKind::Gaussian,
-        precision,
-        ..Default::default()
-    }
-}
-
-/// Solid sphere of radius 2.6 nodes, cut by the faces of the 2×1×1 and 3×2×2 splits.
-fn solid(g: [usize; 3]) -> bool {
-    let c = [5.2, 4.6, 4.1];
-    let d2: f64 = (0..3).map(|a| (g[a] as f64 - c[a]).powi(2)).sum();
-    d2 < 2.6 * 2.6
-}
 
 /// A shear wave plus a density ripple by global node; `other` a different state (overwritten
 /// by a load).
@@ -75,15 +56,7 @@ fn build(s: Setup, d: &Decomposition, t: Box<dyn Transport>, other: bool) -> Flu
     if s.walls {
         f.add_wall(Face::ZLo, [0.0; 3]).unwrap();
         f.add_wall(Face::ZHi, [0.02, 0.0, 0.0]).unwrap();
-        let mut mask = vec![false; b.len()];
-        for z in 0..b.shape[2] {
-            for y in 0..b.shape[1] {
-                for x in 0..b.shape[0] {
-                    mask[b.node(x, y, z)] = solid(glob(x, y, z));
-                }
-            }
-        }
-        f.set_solid(mask).unwrap();
+        f.set_solid(solid_mask(&b)).unwrap();
     }
     f.set_equilibrium(|x, y, z| initial(glob(x, y, z), other))
         .unwrap();

@@ -9,11 +9,11 @@
 
 use fluctlb::comm::{in_process, Transport};
 use fluctlb::lattice::subdomain::Decomposition;
-use fluctlb::{
-    Coupling, CouplingParams, Face, Fluid, FluidParams, GhostModes, NoiseKind, Particles, Precision,
-};
+use fluctlb::{Coupling, CouplingParams, Face, Fluid, FluidParams, Particles, Precision};
 
-const SHAPE: [usize; 3] = [12, 10, 9];
+mod split_setup;
+use split_setup::{params, solid_mask, SHAPE};
+
 const STEPS: u64 = 60;
 /// MD steps per LB step, MD time step, particle mass.
 const K: u64 = 2;
@@ -42,27 +42,6 @@ fn particles() -> Vec<Particle> {
             (1000 + 7 * k as u64, r, v)
         })
         .collect()
-}
-
-fn params(precision: Precision) -> FluidParams {
-    FluidParams {
-        shape: SHAPE,
-        viscosity: 0.13,
-        kt: 1e-4,
-        seed: 17,
-        force_density: [2e-5, -1e-5, 0.0],
-        ghost_modes: GhostModes::Trt,
-        noise: NoiseKind::Gaussian,
-        precision,
-        ..Default::default()
-    }
-}
-
-/// Solid sphere of radius 2.6 nodes around a point near a corner of the middle parts.
-fn solid(g: [usize; 3]) -> bool {
-    let c = [5.2, 4.6, 4.1];
-    let d2: f64 = (0..3).map(|a| (g[a] as f64 - c[a]).powi(2)).sum();
-    d2 < 2.6 * 2.6
 }
 
 /// A shear wave plus a density ripple, by global node.
@@ -94,15 +73,7 @@ fn run_part(
     f.add_wall(Face::ZLo, [0.0; 3]).unwrap();
     f.add_wall(Face::ZHi, [0.02, 0.0, 0.0]).unwrap();
     let glob = |x: usize, y: usize, z: usize| [x + b.offset[0], y + b.offset[1], z + b.offset[2]];
-    let mut mask = vec![false; b.len()];
-    for z in 0..b.shape[2] {
-        for y in 0..b.shape[1] {
-            for x in 0..b.shape[0] {
-                mask[b.node(x, y, z)] = solid(glob(x, y, z));
-            }
-        }
-    }
-    f.set_solid(mask).unwrap();
+    f.set_solid(solid_mask(&b)).unwrap();
     f.set_equilibrium(|x, y, z| initial(glob(x, y, z))).unwrap();
     let c = Coupling::new(
         &f,

@@ -800,13 +800,7 @@ fn write_state(h: &Header, s: &FluidState, part: Part) -> Vec<u8> {
     }
     w.u64(h.solid_count);
     w.u64(h.solid_hash);
-    w.u64(s.steps);
-    for v in s.boundary_momentum {
-        w.f64(v);
-    }
-    w.f64s(&s.populations);
-    w.opt_f64s(s.force_field.as_deref());
-    w.opt_f64s(s.last_force_field.as_deref());
+    put_state(&mut w, s);
     match part {
         Part::None => w.bytes(&[0]),
         Part::Host(h) => {

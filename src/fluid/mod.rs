@@ -74,9 +74,9 @@ pub struct Fluid {
     f_next: Grid,
     /// Stride of one direction row: [`XPAD`] + nx + ghost, rounded up to a cache line.
     sx: usize,
-    /// Extra per-node force for the next step (lattice momentum), layout ((z·3 + α)·ny + y)·nx + x
-    /// over the block and its ghost layer ([`Fluid::ff_at`]; the step reads the owned nodes);
-    /// allocated on first use (particle coupling), cleared by every step.
+    /// Extra per-node force for the next step (lattice momentum) over the block and its ghost
+    /// layer (the step reads the owned nodes); allocated on first use (particle coupling),
+    /// cleared by every step.
     force_field: Option<ForceField>,
     walls: Walls,
     links: LinkTable,

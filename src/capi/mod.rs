@@ -1268,3 +1268,44 @@ pub unsafe extern "C" fn fluctlb_solvent_continue_at(h: *mut FluctlbSolvent, ste
         Ok(())
     })
 }
+
+/// A communicator supplied by the host (its MPI library, its communicator), for a fluid split
+/// over ranks: the engine loads no MPI of its own. The engine calls the functions from the
+/// thread that calls into it, one at a time; each returns 0 on success, any other value on
+/// failure (reported as an internal error naming the call and the value). Wrapped by
+/// `comm::host::HostTransport`. A host over MPI: `sendrecv` is `MPI_Sendrecv` of bytes, and
+/// `allgather` `MPI_Allgather` of `len` bytes from each rank into `recv` (`size * len` bytes,
+/// rank order).
+#[repr(C)]
+#[derive(Clone, Copy, Debug)]
+pub struct FluctlbTransport {
+    /// Passed to every function (the host's communicator, say).
+    pub ctx: *mut std::ffi::c_void,
+    /// This process's rank, 0 <= rank < size.
+    pub rank: i32,
+    /// Number of ranks.
+    pub size: i32,
+    /// Send `send_len` bytes to rank `to` and receive `recv_len` bytes from rank `from`, both
+    /// with tag `tag` (0 <= tag < 32768).
+    pub sendrecv: Option<
+        unsafe extern "C" fn(
+            ctx: *mut std::ffi::c_void,
+            send: *const u8,
+            send_len: usize,
+            to: i32,
+            recv: *mut u8,
+            recv_len: usize,
+            from: i32,
+            tag: i32,
+        ) -> i32,
+    >,
+    /// Gather `len` bytes of every rank, in rank order, into `recv` on every rank.
+    pub allgather: Option<
+        unsafe extern "C" fn(
+            ctx: *mut std::ffi::c_void,
+            send: *const u8,
+            len: usize,
+            recv: *mut u8,
+        ) -> i32,
+    >,
+}

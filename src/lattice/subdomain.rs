@@ -80,6 +80,40 @@ impl Decomposition {
         Ok(Decomposition { global, cuts })
     }
 
+    /// The parts per axis for `ranks` subdomains of `global` that exchange the fewest ghost
+    /// nodes: of the products px·py·pz = ranks (each at most the nodes along its axis), the
+    /// least summed cut area Σ_{a split} p_a · (nodes / n_a) (the ghost nodes exchanged per
+    /// step); among equals the fewest split axes (fewer messages), then the most parts along
+    /// z, then y (their layers are contiguous in memory). None if no product fits.
+    pub fn dims(global: [usize; 3], ranks: usize) -> Option<[usize; 3]> {
+        let nodes: usize = global.iter().product();
+        let mut best: Option<(usize, [usize; 3])> = None;
+        for px in (1..=ranks).filter(|p| ranks % p == 0) {
+            for py in (1..=ranks / px).filter(|p| (ranks / px) % p == 0) {
+                let p = [px, py, ranks / px / py];
+                if (0..3).any(|a| p[a] > global[a]) {
+                    continue;
+                }
+                let area: usize = (0..3)
+                    .filter(|&a| p[a] > 1)
+                    .map(|a| p[a] * (nodes / global[a]))
+                    .sum();
+                let split = |q: [usize; 3]| q.iter().filter(|&&k| k > 1).count();
+                let better = match best {
+                    None => true,
+                    Some((b, q)) => {
+                        (area, split(p)) < (b, split(q))
+                            || ((area, split(p)) == (b, split(q)) && [p[2], p[1]] > [q[2], q[1]])
+                    }
+                };
+                if better {
+                    best = Some((area, p));
+                }
+            }
+        }
+        best.map(|b| b.1)
+    }
+
     /// Parts per axis.
     pub fn parts(&self) -> [usize; 3] {
         std::array::from_fn(|a| self.cuts[a].len() - 1)
@@ -198,6 +232,19 @@ mod tests {
             }
         }
         assert!(covered.iter().all(|&c| c == 1));
+    }
+
+    #[test]
+    fn dims_cut_the_least_area() {
+        assert_eq!(Decomposition::dims([64; 3], 1), Some([1, 1, 1]));
+        assert_eq!(Decomposition::dims([64; 3], 2), Some([1, 1, 2]));
+        // Slabs and pencils cut as much at 4 and 8 ranks; slabs need fewer messages.
+        assert_eq!(Decomposition::dims([64; 3], 4), Some([1, 1, 4]));
+        assert_eq!(Decomposition::dims([64; 3], 8), Some([1, 2, 4]));
+        assert_eq!(Decomposition::dims([64; 3], 64), Some([4, 4, 4]));
+        assert_eq!(Decomposition::dims([64, 16, 16], 4), Some([4, 1, 1]));
+        assert_eq!(Decomposition::dims([12, 10, 9], 3), Some([3, 1, 1]));
+        assert_eq!(Decomposition::dims([4, 4, 4], 7), None);
     }
 
     #[test]

@@ -2,6 +2,10 @@
 //! of byte buffers and all-reductions of a few numbers. [`Serial`] is the one-rank
 //! transport; [`InProcess`] runs several subdomains in one process (one thread each), the
 //! reference an MPI transport is held to: the same run, bit for bit, on any split.
+//! [`host::HostTransport`] is a transport the host supplies as a table of C functions (its
+//! MPI library, its communicator); the Python module has one over an mpi4py communicator.
+
+pub mod host;
 
 use std::sync::mpsc::{channel, Receiver, Sender};
 use std::sync::Mutex;
@@ -256,31 +260,149 @@ impl Transport for InProcess {
         for to in (0..n).filter(|&r| r != self.rank) {
             self.send(to, REDUCE_TAG, as_bytes(v).to_vec())?;
         }
-        let mine = v.to_vec();
-        v.fill(match op {
-            Reduce::Sum => 0.0,
-            Reduce::Min => f64::INFINITY,
-            Reduce::Max => f64::NEG_INFINITY,
-        });
+        let m = v.len();
+        let mut all = vec![0.0; n * m];
         for r in 0..n {
-            let part = if r == self.rank {
-                mine.clone()
+            let part = &mut all[r * m..(r + 1) * m];
+            if r == self.rank {
+                part.copy_from_slice(v);
             } else {
-                let b = self.recv(r, REDUCE_TAG)?;
-                let mut p = vec![0.0; v.len()];
-                as_bytes_mut(&mut p).copy_from_slice(&b);
-                p
-            };
-            for (x, y) in v.iter_mut().zip(part) {
-                *x = match op {
-                    Reduce::Sum => *x + y,
-                    Reduce::Min => x.min(y),
-                    Reduce::Max => x.max(y),
-                };
+                as_bytes_mut(part).copy_from_slice(&self.recv(r, REDUCE_TAG)?);
             }
         }
+        combine_in_rank_order(v, &all, op);
         Ok(())
     }
+}
+
+/// `v` (m values) set to the element-wise reduction of `all`, the m values of each rank one
+/// after the other in rank order, combined in that order from the identity of `op`: the
+/// all-reduction every transport gives (the same bits on every rank, any transport).
+pub fn combine_in_rank_order(v: &mut [f64], all: &[f64], op: Reduce) {
+    v.fill(match op {
+        Reduce::Sum => 0.0,
+        Reduce::Min => f64::INFINITY,
+        Reduce::Max => f64::NEG_INFINITY,
+    });
+    if v.is_empty() {
+        return;
+    }
+    for part in all.chunks_exact(v.len()) {
+        for (x, &y) in v.iter_mut().zip(part) {
+            *x = match op {
+                Reduce::Sum => *x + y,
+                Reduce::Min => x.min(y),
+                Reduce::Max => x.max(y),
+            };
+        }
+    }
+}
+
+/// Tag of the messages of [`agree_same`].
+const AGREE_TAG: u32 = 400;
+/// Tags of [`gather_bytes`].
+const GATHER_TAG: u32 = 402;
+
+/// Like [`agree`], but every rank returns the same error: that of the lowest rank whose error
+/// names a cause (not merely that another rank failed), sent to all. Collective.
+pub fn agree_same<T>(comm: &dyn Transport, r: Result<T>) -> Result<T> {
+    let (n, me) = (comm.size(), comm.rank());
+    // The lowest failing rank with a cause (key: its rank), else the lowest failing one (n +
+    // rank); 2n: every rank succeeded.
+    let key = match &r {
+        Ok(_) => 2 * n,
+        Err(e) if is_other_ranks_failure(e) => n + me,
+        Err(_) => me,
+    };
+    let mut k = [key as f64];
+    comm.all_reduce(&mut k, Reduce::Min)?;
+    if k[0] as usize >= 2 * n {
+        return r;
+    }
+    let from = k[0] as usize % n;
+    let mut send = vec![Vec::new(); n];
+    if me == from {
+        let bytes = encode_error(r.as_ref().err().expect("the chosen rank failed"));
+        send.iter_mut().for_each(|s| s.clone_from(&bytes));
+    }
+    let got = comm.all_to_all(&send, AGREE_TAG)?;
+    Err(decode_error(&got[from]))
+}
+
+/// Whether `e` is the error [`agree`] gives the ranks that did not fail themselves.
+fn is_other_ranks_failure(e: &Error) -> bool {
+    matches!(e, Error::InvalidParameter { name, .. } if name == "the call on another rank")
+}
+
+/// An error as bytes: its code, a step and its texts, each text 8 bytes of length then UTF-8.
+fn encode_error(e: &Error) -> Vec<u8> {
+    let (step, texts): (u64, Vec<String>) = match e {
+        Error::InvalidParameter { name, value, valid } => {
+            (0, vec![name.clone(), value.clone(), valid.clone()])
+        }
+        Error::Unstable { step, reason } => (*step, vec![reason.clone()]),
+        Error::Config(m) | Error::Internal(m) => (0, vec![m.clone()]),
+        Error::Io { path, source } => (0, vec![path.clone(), source.to_string()]),
+    };
+    let mut out = vec![e.code() as u8];
+    out.extend(step.to_le_bytes());
+    for t in texts {
+        out.extend((t.len() as u64).to_le_bytes());
+        out.extend(t.as_bytes());
+    }
+    out
+}
+
+/// The error of [`encode_error`]'s bytes (an I/O error keeps its message, not its kind).
+fn decode_error(b: &[u8]) -> Error {
+    let bad = || Error::Internal(format!("a rank failed; its error arrived damaged ({b:?})"));
+    if b.len() < 9 {
+        return bad();
+    }
+    let step = u64::from_le_bytes(b[1..9].try_into().expect("8 bytes"));
+    let mut texts = Vec::new();
+    let mut at = 9;
+    while at + 8 <= b.len() {
+        let len = u64::from_le_bytes(b[at..at + 8].try_into().expect("8 bytes")) as usize;
+        at += 8;
+        match b.get(at..at.saturating_add(len)) {
+            Some(t) => texts.push(String::from_utf8_lossy(t).into_owned()),
+            None => return bad(),
+        }
+        at += len;
+    }
+    let mut t = texts.into_iter();
+    let mut next = || t.next().unwrap_or_default();
+    match b[0] {
+        1 => Error::InvalidParameter {
+            name: next(),
+            value: next(),
+            valid: next(),
+        },
+        2 => Error::Unstable {
+            step,
+            reason: next(),
+        },
+        3 => Error::Config(next()),
+        4 => Error::Io {
+            path: next(),
+            source: std::io::Error::other(next()),
+        },
+        5 => Error::Internal(next()),
+        _ => bad(),
+    }
+}
+
+/// `bytes` of every rank at rank `root` (in rank order; `None` elsewhere). Collective.
+pub fn gather_bytes(
+    comm: &dyn Transport,
+    bytes: &[u8],
+    root: usize,
+) -> Result<Option<Vec<Vec<u8>>>> {
+    let mut send = vec![Vec::new(); comm.size()];
+    send[root] = bytes.to_vec();
+    let got = comm.all_to_all(&send, GATHER_TAG)?;
+    Ok((comm.rank() == root).then_some(got))
 }
 
 /// The bytes of a slice of plain numbers.
@@ -323,6 +445,53 @@ mod tests {
             assert_eq!(got, &vec![((r + 2) % 3) as u8, 7]);
             assert_eq!(v, &vec![0.1 + 0.2 + 0.30000000000000004, 3.0]);
             assert_eq!(v[0].to_bits(), out[0].1[0].to_bits());
+        }
+    }
+
+    #[test]
+    fn agree_same_gives_every_rank_the_cause() {
+        let ranks = in_process(4);
+        let out: Vec<(String, String, bool)> = std::thread::scope(|s| {
+            let hs: Vec<_> = ranks
+                .iter()
+                .map(|t| {
+                    s.spawn(move || {
+                        let r = t.rank();
+                        let mine: Result<()> = match r {
+                            1 => agree(t, Ok(())),
+                            2 => Err(Error::param("mask", "shape (3, 4)", "must be (4, 4)")),
+                            3 => Err(Error::Unstable {
+                                step: 7,
+                                reason: "LB step 7: boom".into(),
+                            }),
+                            _ => Ok(()),
+                        };
+                        // Rank 1 took part in an `agree` of its own: pair it on the others.
+                        let mine = if r == 1 { mine } else { agree(t, mine) };
+                        let e = agree_same(t, mine).unwrap_err();
+                        let last = agree_same(t, Ok(())).is_ok();
+                        let unstable = agree_same(
+                            t,
+                            if r == 3 {
+                                Err(Error::Unstable {
+                                    step: 9,
+                                    reason: "x".into(),
+                                })
+                            } else {
+                                Ok(())
+                            },
+                        )
+                        .unwrap_err();
+                        (e.to_string(), format!("{unstable:?}"), last)
+                    })
+                })
+                .collect();
+            hs.into_iter().map(|h| h.join().unwrap()).collect()
+        });
+        for (e, u, ok) in &out {
+            assert_eq!(e, "invalid parameter mask = shape (3, 4): must be (4, 4)");
+            assert_eq!(u, "Unstable { step: 9, reason: \"x\" }");
+            assert!(ok);
         }
     }
 }

@@ -1,0 +1,176 @@
+//! The transport of a fluid split over the ranks of an mpi4py communicator: the communicator's
+//! own `Sendrecv` and `Allgather` (so the MPI library is the one mpi4py loaded, the host's),
+//! called with the GIL taken back inside the engine's step (which runs with it released).
+//! Messages go over a duplicate of the user's communicator, so they never meet the user's own.
+
+use std::sync::Arc;
+
+use pyo3::prelude::*;
+
+use crate::comm::host::MAX_TAG;
+use crate::comm::{combine_in_rank_order, Reduce, Transport};
+use crate::error::{Error, Result};
+
+/// The duplicated communicator, its rank and size.
+pub(super) struct MpiComm {
+    comm: Py<PyAny>,
+    rank: usize,
+    size: usize,
+}
+
+/// A [`Transport`] over an [`MpiComm`] shared with the Python layer.
+#[derive(Clone)]
+pub(super) struct PyTransport(pub(super) Arc<MpiComm>);
+
+/// Rank and size of an mpi4py-like communicator (`Get_rank`, `Get_size`); a `TypeError` if it
+/// is none.
+pub(super) fn rank_size(comm: &Bound<'_, PyAny>) -> PyResult<(usize, usize)> {
+    let get = |m: &str| -> PyResult<usize> {
+        comm.call_method0(m)
+            .and_then(|v| v.extract())
+            .map_err(|e| {
+                let ty = comm
+                    .get_type()
+                    .name()
+                    .map(|n| n.to_string())
+                    .unwrap_or_else(|_| "?".into());
+                pyo3::exceptions::PyTypeError::new_err(format!(
+                    "comm must be an mpi4py communicator (e.g. MPI.COMM_WORLD) or None; got \
+                     {ty} ({m}: {e})"
+                ))
+            })
+    };
+    Ok((get("Get_rank")?, get("Get_size")?))
+}
+
+impl PyTransport {
+    /// A transport over a duplicate of `comm` (collective: `Dup` on every rank).
+    pub(super) fn dup(comm: &Bound<'_, PyAny>) -> PyResult<Self> {
+        let (rank, size) = rank_size(comm)?;
+        let dup = comm.call_method0("Dup")?;
+        Ok(PyTransport(Arc::new(MpiComm {
+            comm: dup.unbind(),
+            rank,
+            size,
+        })))
+    }
+}
+
+impl Drop for MpiComm {
+    fn drop(&mut self) {
+        // Free the duplicate unless MPI has been finalised (at exit); errors are of no use here.
+        Python::attach(|py| {
+            let c = self.comm.bind(py);
+            let live = py
+                .import("mpi4py.MPI")
+                .and_then(|m| m.call_method0("Is_finalized"))
+                .and_then(|v| v.extract::<bool>())
+                .map(|fin| !fin)
+                .unwrap_or(false);
+            if live {
+                let _ = c.call_method0("Free");
+            }
+        });
+    }
+}
+
+/// A memoryview of `len` bytes at `ptr` (read-only unless `write`), released after `f`.
+///
+/// # Safety
+/// `ptr` is valid for `len` bytes (for writes if `write`) while `f` runs.
+unsafe fn with_view<'py, R>(
+    py: Python<'py>,
+    ptr: *const u8,
+    len: usize,
+    write: bool,
+    f: impl FnOnce(&Bound<'py, PyAny>) -> PyResult<R>,
+) -> PyResult<R> {
+    let flags = if write {
+        pyo3::ffi::PyBUF_WRITE
+    } else {
+        pyo3::ffi::PyBUF_READ
+    };
+    // SAFETY: the memory is valid as the caller promises; a zero length needs no memory.
+    let view = unsafe {
+        Bound::from_owned_ptr_or_err(
+            py,
+            pyo3::ffi::PyMemoryView_FromMemory(ptr as *mut _, len as isize, flags),
+        )
+    }?;
+    let r = f(&view);
+    // Released, the view no longer reaches the memory even if someone kept it.
+    let released = view.call_method0("release");
+    let r = r?;
+    released?;
+    Ok(r)
+}
+
+fn mpi_err(call: &str, e: PyErr) -> Error {
+    Error::Internal(format!("mpi4py transport: {call} failed: {e}"))
+}
+
+impl Transport for PyTransport {
+    fn rank(&self) -> usize {
+        self.0.rank
+    }
+    fn size(&self) -> usize {
+        self.0.size
+    }
+    fn sendrecv(
+        &self,
+        send: &[u8],
+        to: usize,
+        recv: &mut [u8],
+        from: usize,
+        tag: u32,
+    ) -> Result<()> {
+        if tag > MAX_TAG || to >= self.0.size || from >= self.0.size {
+            return Err(Error::Internal(format!(
+                "mpi4py transport: sendrecv to {to}, from {from}, tag {tag} of {} ranks",
+                self.0.size
+            )));
+        }
+        let (rlen, rptr) = (recv.len(), recv.as_mut_ptr());
+        Python::attach(|py| {
+            // SAFETY: both buffers live through the call; Sendrecv is blocking and keeps no
+            // reference (the views are released after it).
+            unsafe {
+                with_view(py, send.as_ptr(), send.len(), false, |s| {
+                    with_view(py, rptr, rlen, true, |r| {
+                        self.0
+                            .comm
+                            .bind(py)
+                            .call_method1("Sendrecv", (s, to, tag, r, from, tag))
+                            .map(drop)
+                    })
+                })
+            }
+        })
+        .map_err(|e| mpi_err(&format!("Sendrecv (to {to}, from {from}, tag {tag})"), e))
+    }
+    fn all_reduce(&self, v: &mut [f64], op: Reduce) -> Result<()> {
+        let mut all = vec![0.0f64; v.len() * self.0.size];
+        {
+            let send = crate::comm::as_bytes(v);
+            let recv = crate::comm::as_bytes_mut(&mut all);
+            let (rlen, rptr) = (recv.len(), recv.as_mut_ptr());
+            Python::attach(|py| {
+                // SAFETY: as in `sendrecv`.
+                unsafe {
+                    with_view(py, send.as_ptr(), send.len(), false, |s| {
+                        with_view(py, rptr, rlen, true, |r| {
+                            self.0
+                                .comm
+                                .bind(py)
+                                .call_method1("Allgather", (s, r))
+                                .map(drop)
+                        })
+                    })
+                }
+            })
+            .map_err(|e| mpi_err("Allgather", e))?;
+        }
+        combine_in_rank_order(v, &all, op);
+        Ok(())
+    }
+}

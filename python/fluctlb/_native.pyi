@@ -1,7 +1,7 @@
 """Type stub of the native module fluctlb._native (pyo3). Units: MD units throughout."""
 
 import os
-from typing import final
+from typing import Any, final
 
 import numpy as np
 import numpy.typing as npt
@@ -31,6 +31,10 @@ class Fluid:
     def __new__(
         cls,
         shape: tuple[int, int, int],
+        # Not engine parameters: an mpi4py communicator splits the lattice into one block per
+        # rank, `decomposition` parts along x, y, z (default: the cut of least area).
+        comm: Any = None,
+        decomposition: tuple[int, int, int] | None = None,
         *,
         agrid: float = 1.0,
         tau: float = 1.0,
@@ -47,7 +51,17 @@ class Fluid:
     ) -> Self: ...
     def step(self, n: int = 1, progress: bool = False) -> None: ...
     @property
-    def shape(self) -> tuple[int, int, int]: ...
+    def shape(self) -> tuple[int, int, int]: ...  # the whole lattice
+    # Of a split fluid (comm): this rank's block; the fields below are of this block, the
+    # totals of the whole lattice, and every call but the getters is collective.
+    @property
+    def local_shape(self) -> tuple[int, int, int]: ...
+    @property
+    def local_offset(self) -> tuple[int, int, int]: ...
+    @property
+    def decomposition(self) -> tuple[int, int, int]: ...
+    # The whole field on rank root (None elsewhere): "density", "velocity", "populations", ...
+    def gather(self, name: str, root: int = 0) -> npt.NDArray[np.float64] | None: ...
     @property
     def steps_done(self) -> int: ...
     @property

@@ -88,8 +88,8 @@ impl Decomposition {
     pub fn dims(global: [usize; 3], ranks: usize) -> Option<[usize; 3]> {
         let nodes: usize = global.iter().product();
         let mut best: Option<(usize, [usize; 3])> = None;
-        for px in (1..=ranks).filter(|p| ranks % p == 0) {
-            for py in (1..=ranks / px).filter(|p| (ranks / px) % p == 0) {
+        for px in (1..=ranks).filter(|&p| ranks.is_multiple_of(p)) {
+            for py in (1..=ranks / px).filter(|&p| (ranks / px).is_multiple_of(p)) {
                 let p = [px, py, ranks / px / py];
                 if (0..3).any(|a| p[a] > global[a]) {
                     continue;

@@ -6,6 +6,7 @@
 //! The classes are `frozen` and keep their engine object in a `Mutex`: a call while another
 //! thread holds it (a `step` or `run` with the GIL released) raises `BusyError`, not a panic.
 
+mod mpi;
 mod openmm;
 
 use std::borrow::Cow;
@@ -18,10 +19,12 @@ use numpy::{
 };
 use pyo3::prelude::*;
 
+use crate::comm::{self, Reduce};
 use crate::coupling::{Coupling, CouplingParams, Particles};
 use crate::error::Error;
 use crate::fluid::{Fluid, FluidParams};
 use crate::lattice::d3q19::{C, Q, W};
+use crate::lattice::subdomain::Decomposition;
 use crate::schema::{Schema, Threads};
 use crate::Face;
 
@@ -102,6 +105,45 @@ fn for_a_while(
     Ok(done)
 }
 
+/// `n` steps of a split fluid: in chunks of ~0.1 s whose length the ranks agree on (the
+/// slowest rank's), checking for Ctrl-C between them; a Ctrl-C on any rank stops every rank
+/// after the same step (`KeyboardInterrupt` on all), so that none waits for another.
+fn split_steps(
+    py: Python<'_>,
+    fluid: &mut Fluid,
+    n: u64,
+    bar: &indicatif::ProgressBar,
+) -> PyResult<()> {
+    let (mut left, mut chunk) = (n, 1u64);
+    while left > 0 {
+        let k = chunk.min(left);
+        let t = Instant::now();
+        let r = py.detach(|| (0..k).try_for_each(|_| fluid.step()));
+        agreed(fluid, r).map_err(to_pyerr)?;
+        left -= k;
+        bar.inc(k);
+        let per_step = t.elapsed().as_secs_f64() / k as f64;
+        let want = (SIGNAL_CHECK.as_secs_f64() / per_step.max(1e-9)).clamp(1.0, 1e6);
+        let interrupt = py.check_signals().err();
+        let mut v = [want.floor(), -f64::from(u8::from(interrupt.is_some()))];
+        fluid
+            .comm()
+            .all_reduce(&mut v, Reduce::Min)
+            .map_err(to_pyerr)?;
+        if v[1] < 0.0 {
+            bar.finish_and_clear();
+            return Err(interrupt.unwrap_or_else(|| {
+                pyo3::exceptions::PyKeyboardInterrupt::new_err(
+                    "interrupted on another rank (every rank stopped after the same step)",
+                )
+            }));
+        }
+        chunk = v[0] as u64;
+    }
+    bar.finish_and_clear();
+    Ok(())
+}
+
 /// An integer in 0 ..= 2^64 − 1 from any Python object, or a `ParameterError` naming `name`
 /// with the value as given.
 fn u64_arg(name: &str, obj: &Bound<'_, PyAny>, valid: &str) -> PyResult<u64> {
@@ -174,6 +216,236 @@ fn set_keywords<T: Schema>(
         }
     }
     Ok(params)
+}
+
+/// [`set_keywords`] with the engine's error (for a split fluid, whose ranks agree on it).
+fn keywords_checked<T: Schema>(
+    mut params: T,
+    kwargs: Option<&Bound<'_, pyo3::types::PyDict>>,
+) -> crate::error::Result<T> {
+    if let Some(kw) = kwargs {
+        for (k, v) in kw.iter() {
+            let key: String = k.extract().map_err(|e| from_py("keyword", e))?;
+            let text = text_of(&v).map_err(|e| from_py(&key, e))?;
+            params.set(&key, &text)?;
+        }
+    }
+    Ok(params)
+}
+
+/// A Python error (a value that does not convert) as the engine's, for [`agreed`].
+fn from_py(name: &str, e: PyErr) -> Error {
+    Error::param(name, "refused", e.to_string())
+}
+
+/// On a split fluid, `r` agreed by every rank: each gets the same error, that of the rank
+/// that saw the cause (so no rank goes on to a collective call the others skip). Collective
+/// there; `r` itself on one block.
+fn agreed<T>(f: &Fluid, r: crate::error::Result<T>) -> crate::error::Result<T> {
+    if f.subdomain().is_split() {
+        comm::agree_same(f.comm(), r)
+    } else {
+        r
+    }
+}
+
+/// On a split fluid, `v` summed over the ranks (in rank order: the same bits on every rank).
+fn summed<const N: usize>(f: &Fluid, mut v: [f64; N]) -> PyResult<[f64; N]> {
+    if f.subdomain().is_split() {
+        f.comm().all_reduce(&mut v, Reduce::Sum).map_err(to_pyerr)?;
+    }
+    Ok(v)
+}
+
+/// Three whole numbers (a decomposition) from a Python sequence.
+fn three(name: &str, obj: &Bound<'_, PyAny>) -> crate::error::Result<[usize; 3]> {
+    obj.extract::<(usize, usize, usize)>()
+        .map(|(a, b, c)| [a, b, c])
+        .map_err(|_| {
+            let shown = obj
+                .str()
+                .map(|s| s.to_string())
+                .unwrap_or_else(|_| "?".into());
+            Error::param(
+                name,
+                shown,
+                "must be three whole numbers >= 1 (parts along x, y, z)",
+            )
+        })
+}
+
+/// Which block of a per-node array a call got: the local block of a split fluid, or the whole
+/// lattice (of which this rank takes its block). `what` names the argument.
+fn block_or_whole(
+    f: &Fluid,
+    what: &str,
+    shape: &[usize],
+    comps: &[usize],
+) -> crate::error::Result<[usize; 3]> {
+    let b = f.block();
+    let local: Vec<usize> = b.shape.iter().chain(comps).copied().collect();
+    let whole: Vec<usize> = b.global.iter().chain(comps).copied().collect();
+    if shape == local.as_slice() {
+        Ok([0; 3])
+    } else if shape == whole.as_slice() {
+        Ok(b.offset)
+    } else {
+        let fmt = |v: &[usize]| {
+            v.iter()
+                .map(|x| x.to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        let valid = if local == whole {
+            format!("must have shape ({})", fmt(&local))
+        } else {
+            format!(
+                "must have the shape of this rank's block ({}) or of the whole lattice ({})",
+                fmt(&local),
+                fmt(&whole)
+            )
+        };
+        Err(Error::param(what, format!("shape {shape:?}"), valid))
+    }
+}
+
+/// The field `name` of this rank's block, flat (x slowest), with its per-node shape.
+fn local_field(f: &Fluid, name: &str) -> crate::error::Result<(Vec<f64>, Vec<usize>)> {
+    Ok(match name {
+        "density" => (f.density_field(), vec![]),
+        "velocity" => (f.velocity_field(), vec![3]),
+        "pressure_tensor" => (f.pressure_tensor_field(), vec![3, 3]),
+        "pressure_tensor_raw" => (f.pressure_tensor_raw_field(), vec![3, 3]),
+        "populations" => (local_populations(f), vec![Q]),
+        other => {
+            return Err(Error::param(
+                "field",
+                format!("\"{other}\""),
+                "one of \"density\", \"velocity\", \"pressure_tensor\", \
+                 \"pressure_tensor_raw\", \"populations\"",
+            ))
+        }
+    })
+}
+
+/// Pre-collision populations of this rank's block, (nx, ny, nz, 19) flat.
+fn local_populations(f: &Fluid) -> Vec<f64> {
+    let [nx, ny, nz] = f.shape();
+    let mut out = vec![0.0; nx * ny * nz * Q];
+    for x in 0..nx {
+        for y in 0..ny {
+            for z in 0..nz {
+                let n = f.populations_at(x, y, z);
+                let o = ((x * ny + y) * nz + z) * Q;
+                out[o..o + Q].copy_from_slice(&n);
+            }
+        }
+    }
+    out
+}
+
+/// The blocks of every rank (`local`, x slowest, `comps` values a node) put together at rank
+/// `root` as the whole lattice; `None` elsewhere. Collective.
+fn gather_field(
+    f: &Fluid,
+    local: &[f64],
+    comps: usize,
+    root: usize,
+) -> crate::error::Result<Option<Vec<f64>>> {
+    let sub = f.subdomain();
+    let Some(parts) = comm::gather_bytes(f.comm(), comm::as_bytes(local), root)? else {
+        return Ok(None);
+    };
+    let d = Decomposition::from_cuts(sub.block.global, sub.cuts.clone(), sub.parts)?;
+    let [_, gy, gz] = sub.block.global;
+    let mut out = vec![0.0; sub.block.global.iter().product::<usize>() * comps];
+    for (r, bytes) in parts.iter().enumerate() {
+        let b = d.subdomain(r)?.block;
+        let [nx, ny, nz] = b.shape;
+        if bytes.len() != nx * ny * nz * comps * 8 {
+            return Err(Error::Internal(format!(
+                "gather: rank {r} sent {} B for a block of {nx} x {ny} x {nz}",
+                bytes.len()
+            )));
+        }
+        let mut v = vec![0.0f64; nx * ny * nz * comps];
+        comm::as_bytes_mut(&mut v).copy_from_slice(bytes);
+        let o = b.offset;
+        // One run of nz nodes at a time (z fastest in both).
+        let run = nz * comps;
+        for x in 0..nx {
+            for y in 0..ny {
+                let src = (x * ny + y) * run;
+                let dst = (((x + o[0]) * gy + y + o[1]) * gz + o[2]) * comps;
+                out[dst..dst + run].copy_from_slice(&v[src..src + run]);
+            }
+        }
+    }
+    Ok(Some(out))
+}
+
+/// A fluid over the ranks of an mpi4py communicator: every rank makes its block, the ranks
+/// agreeing on the outcome (and on the shape and decomposition, checked). Collective.
+fn split_fluid(
+    comm: &Bound<'_, PyAny>,
+    shape: &Bound<'_, PyAny>,
+    decomposition: Option<&Bound<'_, PyAny>>,
+    kwargs: Option<&Bound<'_, pyo3::types::PyDict>>,
+) -> PyResult<Fluid> {
+    let t = mpi::PyTransport::dup(comm)?;
+    let (rank, size) = (comm::Transport::rank(&t), comm::Transport::size(&t));
+    let parsed = (|| {
+        let mut p = (FluidParams::default(), Threads::default());
+        p.set("shape", &text_of(shape).map_err(|e| from_py("shape", e))?)?;
+        let (params, threads) = keywords_checked(p, kwargs)?;
+        let parts = match decomposition {
+            Some(d) if !d.is_none() => three("decomposition", d)?,
+            _ => Decomposition::dims(params.shape, size).ok_or_else(|| {
+                Error::param(
+                    "comm",
+                    format!("{size} ranks"),
+                    format!(
+                        "a shape {:?} cannot be cut into {size} blocks of at least one node",
+                        params.shape
+                    ),
+                )
+            })?,
+        };
+        if parts.iter().product::<usize>() != size {
+            return Err(Error::param(
+                "decomposition",
+                format!("{parts:?}"),
+                format!("the parts must multiply to the {size} ranks of comm"),
+            ));
+        }
+        Ok((params, threads, parts))
+    })();
+    let (params, threads, parts) = comm::agree_same(&t, parsed).map_err(to_pyerr)?;
+    // Every rank must cut the same lattice the same way.
+    let key: Vec<f64> = params
+        .shape
+        .iter()
+        .chain(&parts)
+        .map(|&v| v as f64)
+        .collect();
+    let (mut lo, mut hi) = (key.clone(), key);
+    let same = comm::Transport::all_reduce(&t, &mut lo, Reduce::Min)
+        .and_then(|()| comm::Transport::all_reduce(&t, &mut hi, Reduce::Max));
+    same.map_err(to_pyerr)?;
+    if lo != hi {
+        return Err(param_err(
+            "shape and decomposition",
+            "differ between ranks",
+            "every rank of comm must make the fluid with the same shape and decomposition",
+        ));
+    }
+    let made = (|| {
+        let sub = Decomposition::even(params.shape, parts)?.subdomain(rank)?;
+        let mut f = Fluid::new_subdomain(params, sub, Box::new(t.clone()))?;
+        f.set_threads(threads.0)?;
+        Ok(f)
+    })();
+    comm::agree_same(&t, made).map_err(to_pyerr)
 }
 
 /// The defaults of the schema's keys as text: `{"fluid": {...}, "coupling": {...}}` (for the
@@ -297,12 +569,42 @@ impl PyFluid {
 impl PyFluid {
     /// `shape` and the keywords of the one schema (README, "Units"), parsed by the engine with
     /// its defaults.
+    ///
+    /// `comm` (an mpi4py communicator of several ranks) splits the lattice into one block per
+    /// rank, `decomposition` parts along x, y, z (default: the cut of least area); every rank
+    /// makes the fluid with the same arguments. A communicator of one rank is no split.
     #[new]
-    #[pyo3(signature = (shape, **kwargs))]
+    #[pyo3(signature = (shape, comm=None, decomposition=None, **kwargs))]
     fn new(
         shape: &Bound<'_, PyAny>,
+        comm: Option<&Bound<'_, PyAny>>,
+        decomposition: Option<&Bound<'_, PyAny>>,
         kwargs: Option<&Bound<'_, pyo3::types::PyDict>>,
     ) -> PyResult<Self> {
+        let comm = comm.filter(|c| !c.is_none());
+        let decomposition = decomposition.filter(|d| !d.is_none());
+        match comm {
+            Some(c) if mpi::rank_size(c)?.1 > 1 => {
+                return Ok(PyFluid::new_from(split_fluid(
+                    c,
+                    shape,
+                    decomposition,
+                    kwargs,
+                )?));
+            }
+            _ => {
+                if let Some(d) = decomposition {
+                    let parts = three("decomposition", d).map_err(to_pyerr)?;
+                    if parts != [1; 3] {
+                        return Err(param_err(
+                            "decomposition",
+                            format!("{parts:?}"),
+                            "must be (1, 1, 1) without a communicator of several ranks (comm)",
+                        ));
+                    }
+                }
+            }
+        }
         let mut p = (FluidParams::default(), Threads::default());
         p.set("shape", &text_of(shape)?).map_err(to_pyerr)?;
         let (params, threads) = set_keywords(p, kwargs)?;
@@ -322,6 +624,9 @@ impl PyFluid {
         };
         let mut guard = self.lock()?;
         let fluid = &mut *guard;
+        if fluid.subdomain().is_split() {
+            return split_steps(py, fluid, n, &bar);
+        }
         let mut left = n;
         while left > 0 {
             let k = py
@@ -335,9 +640,66 @@ impl PyFluid {
         Ok(())
     }
 
+    /// Shape (nx, ny, nz) of this rank's block of a split fluid (the whole lattice if not
+    /// split); the field properties (`density`, `populations`, ...) are of this block.
+    #[getter]
+    fn local_shape(&self) -> PyResult<(usize, usize, usize)> {
+        let [x, y, z] = self.lock()?.shape();
+        Ok((x, y, z))
+    }
+
+    /// Global index of this rank's first node.
+    #[getter]
+    fn local_offset(&self) -> PyResult<(usize, usize, usize)> {
+        let [x, y, z] = self.lock()?.block().offset;
+        Ok((x, y, z))
+    }
+
+    /// Parts along x, y, z of the split over the ranks of `comm` ((1, 1, 1) if not split).
+    #[getter]
+    fn decomposition(&self) -> PyResult<(usize, usize, usize)> {
+        let [x, y, z] = self.lock()?.subdomain().parts;
+        Ok((x, y, z))
+    }
+
+    /// The whole field `name` ("density", "velocity", "pressure_tensor",
+    /// "pressure_tensor_raw", "populations") gathered from every rank: a numpy array of the
+    /// whole lattice on rank `root`, None elsewhere. Collective on a split fluid.
+    #[pyo3(signature = (name, root=0))]
+    fn gather<'py>(
+        &self,
+        py: Python<'py>,
+        name: &str,
+        root: usize,
+    ) -> PyResult<Option<Bound<'py, PyArrayDyn<f64>>>> {
+        let f = self.lock()?;
+        let ranks: usize = f.subdomain().parts.iter().product();
+        let field = (|| {
+            if root >= ranks {
+                return Err(Error::param(
+                    "root",
+                    root,
+                    format!("must be a rank, below {ranks}"),
+                ));
+            }
+            local_field(&f, name)
+        })();
+        let (local, comps) = agreed(&f, field).map_err(to_pyerr)?;
+        let per: usize = comps.iter().product();
+        let whole = if f.subdomain().is_split() {
+            let g = py.detach(|| gather_field(&f, &local, per, root));
+            agreed(&f, g).map_err(to_pyerr)?
+        } else {
+            Some(local)
+        };
+        let shape: Vec<usize> = f.params().shape.iter().chain(&comps).copied().collect();
+        whole.map(|w| read_only(shaped(py, w, &shape)?)).transpose()
+    }
+
+    /// Shape of the whole lattice (of a split fluid too: see `local_shape`).
     #[getter]
     fn shape(&self) -> PyResult<(usize, usize, usize)> {
-        let [x, y, z] = self.lock()?.shape();
+        let [x, y, z] = self.lock()?.params().shape;
         Ok((x, y, z))
     }
 
@@ -393,109 +755,118 @@ impl PyFluid {
     fn get_populations<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
         let f = self.lock()?;
         let [nx, ny, nz] = f.shape();
-        let mut out = vec![0.0; nx * ny * nz * Q];
-        for x in 0..nx {
-            for y in 0..ny {
-                for z in 0..nz {
-                    let n = f.populations_at(x, y, z);
-                    let o = ((x * ny + y) * nz + z) * Q;
-                    out[o..o + Q].copy_from_slice(&n);
-                }
-            }
-        }
-        read_only(shaped(py, out, &[nx, ny, nz, Q])?)
+        read_only(shaped(py, local_populations(&f), &[nx, ny, nz, Q])?)
     }
 
-    /// All populations at once, any memory layout; checked before any node is written.
+    /// All populations at once, any memory layout; checked before any node is written. Of a
+    /// split fluid: this rank's block, or the whole lattice (each rank takes its block);
+    /// collective.
     #[setter]
     fn set_populations(&self, value: PyReadonlyArrayDyn<'_, f64>) -> PyResult<()> {
         let mut f = self.lock()?;
         let [nx, ny, nz] = f.shape();
-        if value.shape() != [nx, ny, nz, Q] {
-            return Err(param_err(
-                "populations",
-                format!("shape {:?}", value.shape()),
-                &format!("must have shape ({nx}, {ny}, {nz}, {Q})"),
-            ));
-        }
         let v = value.as_array();
-        if let Some((idx, _)) = v.indexed_iter().find(|(_, p)| !p.is_finite()) {
-            return Err(param_err(
-                "populations",
-                format!("non-finite at ({}, {}, {})", idx[0], idx[1], idx[2]),
-                "must be finite",
-            ));
-        }
-        for x in 0..nx {
-            for y in 0..ny {
-                for z in 0..nz {
-                    let n: [f64; Q] = std::array::from_fn(|i| v[[x, y, z, i]]);
-                    if !f.walls().is_solid(f.block().node(x, y, z)) {
-                        f.set_populations_at(x, y, z, &n).map_err(to_pyerr)?;
+        let checked = block_or_whole(&f, "populations", value.shape(), &[Q]).and_then(|o| {
+            for x in 0..nx {
+                for y in 0..ny {
+                    for z in 0..nz {
+                        let at = [x + o[0], y + o[1], z + o[2]];
+                        if (0..Q).any(|i| !v[[at[0], at[1], at[2], i]].is_finite()) {
+                            return Err(Error::param(
+                                "populations",
+                                format!("non-finite at ({}, {}, {})", at[0], at[1], at[2]),
+                                "must be finite",
+                            ));
+                        }
                     }
                 }
             }
-        }
-        Ok(())
+            Ok(o)
+        });
+        let o = agreed(&f, checked).map_err(to_pyerr)?;
+        let mut set = || -> crate::error::Result<()> {
+            for x in 0..nx {
+                for y in 0..ny {
+                    for z in 0..nz {
+                        let n: [f64; Q] =
+                            std::array::from_fn(|i| v[[x + o[0], y + o[1], z + o[2], i]]);
+                        if !f.walls().is_solid(f.block().node(x, y, z)) {
+                            f.set_populations_at(x, y, z, &n)?;
+                        }
+                    }
+                }
+            }
+            Ok(())
+        };
+        let r = set();
+        agreed(&f, r).map_err(to_pyerr)
     }
 
+    // The totals of a split fluid are of the whole lattice (collective).
     fn total_mass(&self) -> PyResult<f64> {
-        Ok(self.lock()?.total_mass())
+        let f = self.lock()?;
+        Ok(summed(&f, [f.total_mass()])?[0])
     }
 
     fn total_momentum(&self) -> PyResult<(f64, f64, f64)> {
-        let p = self.lock()?.total_momentum();
+        let f = self.lock()?;
+        let p = summed(&f, f.total_momentum())?;
         Ok((p[0], p[1], p[2]))
     }
 
     /// Momentum queued by the coupling for the next LB step (half of it is already in
     /// `total_momentum()`).
     fn pending_momentum(&self) -> PyResult<(f64, f64, f64)> {
-        let p = self.lock()?.pending_momentum();
+        let f = self.lock()?;
+        let p = summed(&f, f.pending_momentum())?;
         Ok((p[0], p[1], p[2]))
     }
 
     /// Momentum the walls and solids have taken up (bounce-back and the coupling's share next
     /// to them); fluid + particles + this is conserved.
     fn boundary_momentum(&self) -> PyResult<(f64, f64, f64)> {
-        let p = self.lock()?.boundary_momentum();
+        let f = self.lock()?;
+        let p = summed(&f, f.boundary_momentum())?;
         Ok((p[0], p[1], p[2]))
     }
 
     fn kinetic_temperature(&self) -> PyResult<f64> {
-        Ok(self.lock()?.kinetic_temperature())
+        let f = self.lock()?;
+        if !f.subdomain().is_split() {
+            return Ok(f.kinetic_temperature());
+        }
+        // The mean over the fluid nodes of every block.
+        let n = f.fluid_nodes() as f64;
+        let [s, n] = summed(&f, [f.kinetic_temperature() * n, n])?;
+        Ok(s / n)
     }
 
     /// Make `face` ("xlo" … "zhi") a no-slip wall moving with `velocity` (tangential).
     #[pyo3(signature = (face, velocity=(0.0, 0.0, 0.0)))]
     fn add_wall(&self, face: &str, velocity: (f64, f64, f64)) -> PyResult<()> {
-        let f = Face::parse(face).map_err(to_pyerr)?;
-        self.lock()?
-            .add_wall(f, [velocity.0, velocity.1, velocity.2])
-            .map_err(to_pyerr)
+        let mut fl = self.lock()?;
+        let r =
+            Face::parse(face).and_then(|f| fl.add_wall(f, [velocity.0, velocity.1, velocity.2]));
+        agreed(&fl, r).map_err(to_pyerr)
     }
 
-    /// Solid nodes from a boolean (nx, ny, nz) array.
+    /// Solid nodes from a boolean (nx, ny, nz) array; of a split fluid, this rank's block or
+    /// the whole lattice (each rank takes its block); collective.
     fn set_solid(&self, mask: PyReadonlyArray3<'_, bool>) -> PyResult<()> {
         let mut f = self.lock()?;
         let [nx, ny, nz] = f.shape();
-        if mask.shape() != [nx, ny, nz] {
-            return Err(param_err(
-                "mask",
-                format!("shape {:?}", mask.shape()),
-                &format!("must have shape ({nx}, {ny}, {nz})"),
-            ));
-        }
+        let o = agreed(&f, block_or_whole(&f, "mask", mask.shape(), &[])).map_err(to_pyerr)?;
         let m = mask.as_array();
         let mut flat = vec![false; nx * ny * nz];
         for x in 0..nx {
             for y in 0..ny {
                 for z in 0..nz {
-                    flat[x + nx * (y + ny * z)] = m[[x, y, z]];
+                    flat[x + nx * (y + ny * z)] = m[[x + o[0], y + o[1], z + o[2]]];
                 }
             }
         }
-        f.set_solid(flat).map_err(to_pyerr)
+        let r = f.set_solid(flat);
+        agreed(&f, r).map_err(to_pyerr)
     }
 
     /// Warnings about parameters that work but lose accuracy.
@@ -508,8 +879,8 @@ impl PyFluid {
     fn save(&self, py: Python<'_>, path: std::path::PathBuf) -> PyResult<()> {
         let guard = self.lock()?;
         let fluid = &*guard;
-        py.detach(|| crate::io::state::save(&path, fluid, None))
-            .map_err(to_pyerr)
+        let r = py.detach(|| crate::io::state::save(&path, fluid, None));
+        agreed(fluid, r).map_err(to_pyerr)
     }
 
     /// Restore a checkpoint of [`save`] into this fluid, built with the same parameters,
@@ -525,8 +896,8 @@ impl PyFluid {
         }
         let mut guard = self.lock()?;
         let fluid = &mut *guard;
-        py.detach(|| crate::io::state::load(&path, fluid, None))
-            .map_err(to_pyerr)
+        let r = py.detach(|| crate::io::state::load(&path, fluid, None));
+        agreed(fluid, r).map_err(to_pyerr)
     }
 }
 
@@ -593,6 +964,19 @@ impl PyCoupling {
         ids: Option<PyReadonlyArray1<'py, u64>>,
         friction: Option<PyReadonlyArray1<'py, f64>>,
     ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        {
+            // A split fluid's ranks agree on the arguments first (the call is collective).
+            let f = self.fluid.get().lock()?;
+            if f.subdomain().is_split() {
+                let check = (|| -> PyResult<()> {
+                    rows3("positions", &array2("positions", positions)?)?;
+                    rows3("velocities", &array2("velocities", velocities)?)?;
+                    Ok(())
+                })();
+                let check = check.map_err(|e| from_py("positions, velocities", e));
+                agreed(&f, check).map_err(to_pyerr)?;
+            }
+        }
         let (positions, velocities) = (
             array2("positions", positions)?,
             array2("velocities", velocities)?,
@@ -611,7 +995,8 @@ impl PyCoupling {
             friction: g_s.as_deref(),
             coupled: None,
         };
-        coupling.forces(&mut fluid, p, &mut out).map_err(to_pyerr)?;
+        let done = coupling.forces(&mut fluid, p, &mut out);
+        agreed(&fluid, done).map_err(to_pyerr)?;
         let flat: Vec<f64> = out.into_iter().flatten().collect();
         shaped(py, flat, &[r.len(), 3])
     }
@@ -636,7 +1021,8 @@ impl PyCoupling {
     fn end_step(&self) -> PyResult<bool> {
         let mut coupling = lock(&self.inner, "Coupling")?;
         let mut fluid = self.fluid.get().lock()?;
-        coupling.end_step(&mut fluid).map_err(to_pyerr)
+        let r = coupling.end_step(&mut fluid);
+        agreed(&fluid, r).map_err(to_pyerr)
     }
 
     #[getter]
@@ -802,6 +1188,15 @@ impl PySystem {
         let params = coupling_keywords(friction, dt, kwargs)?;
         let pf = fluid.get();
         let user = pf.lock()?;
+        let ranks: usize = user.subdomain().parts.iter().product();
+        if ranks > 1 {
+            return Err(param_err(
+                "fluid",
+                format!("split over {ranks} ranks (comm)"),
+                "the native System runs on one rank: make its Fluid without comm (or with a \
+                 communicator of one rank); on several ranks couple particles with Coupling",
+            ));
+        }
         // The Python Fluid keeps the fluid; the engine's system takes it in each call.
         let inner = crate::md::System::coupled(&user, params).map_err(to_pyerr)?;
         drop(user);

@@ -26,19 +26,17 @@ pub(super) struct PyTransport(pub(super) Arc<MpiComm>);
 /// is none.
 pub(super) fn rank_size(comm: &Bound<'_, PyAny>) -> PyResult<(usize, usize)> {
     let get = |m: &str| -> PyResult<usize> {
-        comm.call_method0(m)
-            .and_then(|v| v.extract())
-            .map_err(|e| {
-                let ty = comm
-                    .get_type()
-                    .name()
-                    .map(|n| n.to_string())
-                    .unwrap_or_else(|_| "?".into());
-                pyo3::exceptions::PyTypeError::new_err(format!(
-                    "comm must be an mpi4py communicator (e.g. MPI.COMM_WORLD) or None; got \
+        comm.call_method0(m).and_then(|v| v.extract()).map_err(|e| {
+            let ty = comm
+                .get_type()
+                .name()
+                .map(|n| n.to_string())
+                .unwrap_or_else(|_| "?".into());
+            pyo3::exceptions::PyTypeError::new_err(format!(
+                "comm must be an mpi4py communicator (e.g. MPI.COMM_WORLD) or None; got \
                      {ty} ({m}: {e})"
-                ))
-            })
+            ))
+        })
     };
     Ok((get("Get_rank")?, get("Get_size")?))
 }

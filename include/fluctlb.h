@@ -83,6 +83,34 @@ typedef struct FluctlbParams {
   int32_t precision;
 } FluctlbParams;
 
+// A communicator supplied by the host (its MPI library, its communicator), for a fluid split
+// over ranks: the engine loads no MPI of its own. The engine calls the functions from the
+// thread that calls into it, one at a time; each returns 0 on success, any other value on
+// failure (reported as an internal error naming the call and the value). Wrapped by
+// `comm::host::HostTransport`. A host over MPI: `sendrecv` is `MPI_Sendrecv` of bytes, and
+// `allgather` `MPI_Allgather` of `len` bytes from each rank into `recv` (`size * len` bytes,
+// rank order).
+typedef struct FluctlbTransport {
+  // Passed to every function (the host's communicator, say).
+  void *ctx;
+  // This process's rank, 0 <= rank < size.
+  int32_t rank;
+  // Number of ranks.
+  int32_t size;
+  // Send `send_len` bytes to rank `to` and receive `recv_len` bytes from rank `from`, both
+  // with tag `tag` (0 <= tag < 32768).
+  int32_t (*sendrecv)(void *ctx,
+                      const uint8_t *send,
+                      size_t send_len,
+                      int32_t to,
+                      uint8_t *recv,
+                      size_t recv_len,
+                      int32_t from,
+                      int32_t tag);
+  // Gather `len` bytes of every rank, in rank order, into `recv` on every rank.
+  int32_t (*allgather)(void *ctx, const uint8_t *send, size_t len, uint8_t *recv);
+} FluctlbTransport;
+
 #ifdef __cplusplus
 extern "C" {
 #endif // __cplusplus

@@ -2,6 +2,8 @@
 #   make run    build (release), set up .venv, run the flagship example (tracers + VACF plot)
 #   make test   build, then every test and the lint checks
 #   make bench  MLUPS table against the measured copy-bandwidth bound
+#   make bench-mpi  a fluid over 2 MPI ranks (mpi4py) against 1 process of 1 and 2 threads, and
+#               the exchange's cost per step (SIZE=128, RANKS=2; not in make test)
 #   make bench-peers  fluctlb bench against lbmpy 2.0's generated kernels, interleaved in one run
 #               (own environment target/peers-venv; QUICK=1: 32^3, 1 thread, 0.5 s; not in make test)
 #   make lint   rustfmt, clippy and rustdoc (warnings are errors), ruff, clang-format, the .pyi
@@ -16,7 +18,7 @@ VENV  := .venv
 PY    := $(VENV)/bin/python
 
 .PHONY: all build run run-fluid test test-rust test-long python plugin openmm-force header header-check \
-	bench-lammps bench-openmm bench-peers raspberry-temperature test-python lint check format-cxx smoke bench clean
+	bench-lammps bench-openmm bench-peers bench-mpi raspberry-temperature test-python lint check format-cxx smoke bench clean
 
 all: build
 
@@ -125,6 +127,13 @@ $(PEERS_VENV)/.installed: examples/bench/requirements-peers.txt
 	touch $@
 bench-peers: build $(PEERS_VENV)/.installed
 	$(PEERS_VENV)/bin/python examples/bench/peers.py --fluctlb $(BIN) $(if $(filter 1,$(QUICK)),--quick)
+
+# Time per step of Fluid(comm=MPI.COMM_WORLD) on RANKS ranks x 1 thread, 1 process x 1 and RANKS
+# threads and one rank's block alone (the difference: the exchange), best of three interleaved.
+SIZE ?= 128
+RANKS ?= 2
+bench-mpi: python
+	$(PY) examples/bench/mpi.py --size $(SIZE) --ranks $(RANKS)
 
 # Steps/s of LAMMPS alone, LAMMPS + fix lb/fluct and the engine alone (10^3, 10^4 atoms, 32^3).
 bench-lammps: plugin

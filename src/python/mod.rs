@@ -1,7 +1,9 @@
 //! The Python module `fluctlb._native` (pyo3 + numpy): thin wrappers that convert and forward.
 //! Parameters are keyword arguments in MD units as in the Rust engine; fields come back as
 //! numpy arrays (x slowest); `step` releases the GIL and checks for Ctrl-C every ~0.1 s.
-//! Errors map once, in [`to_pyerr`], onto the exception tree of `fluctlb._errors`.
+//! Errors map once, in [`to_pyerr`], onto the exception tree of `fluctlb._errors`. A `Fluid` made
+//! with an mpi4py communicator is split over its ranks ([`mpi`]); its calls are then collective,
+//! and the ranks agree on every error ([`agreed`]).
 //!
 //! The classes are `frozen` and keep their engine object in a `Mutex`: a call while another
 //! thread holds it (a `step` or `run` with the GIL released) raises `BusyError`, not a panic.

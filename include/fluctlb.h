@@ -407,6 +407,52 @@ int32_t fluctlb_solvent_steps(struct FluctlbSolvent *h,
 // `h` is a live handle.
 int32_t fluctlb_solvent_continue_at(struct FluctlbSolvent *h, uint64_t step);
 
+// The cuts of `nodes` nodes (spacing L/nodes) into the slabs of a host's sub-boxes: the host
+// gives `parts` + 1 fractions `split` of the box length, rising from 0 to 1 (LAMMPS's
+// `comm->xsplit`: slab p is [lo + split[p]·L, lo + split[p+1]·L)); node i, whose centre is
+// at lo + (i + ½)·L/nodes, belongs to the slab that holds its centre, so `cuts[p]` (`parts` +
+// 1 values) is the number of nodes with (i + ½)/nodes < split[p]. Every slab must get a
+// node (else an error naming the slab; `fluctlb_last_error(NULL)` has the message).
+//
+// # Safety
+// `split` points to `parts + 1` values, `cuts` to `parts + 1` writable ones.
+int32_t fluctlb_grid_cuts(uint64_t nodes, size_t parts, const double *split, uint64_t *cuts);
+
+// Create the part of a solvent that rank `transport.rank` holds of a fluid split over the
+// `transport.size` ranks of the host, from a builder's parameters. Collective: every rank
+// calls it with the same parameters, `parts` (3 values, multiplying to the ranks) and `cuts`
+// (per axis `parts[a]` + 1 node indices rising from 0 to the nodes along it, x then y then z,
+// e.g. from [`fluctlb_grid_cuts`]). Rank r owns the block at (r mod px, (r / px) mod py,
+// r / (px py)) of the grid of parts (x fastest: a host whose ranks are numbered otherwise
+// renumbers them in its transport). The transport is copied; its context must stay valid
+// until the handle is freed. From then on every call on the handle that touches the fluid or
+// the particles is collective, and a failure on one rank is the same failure, with the same
+// message, on every rank. Particles may be passed by any rank (each its own, with ids);
+// observables are those of the whole fluid. Checkpoints of a split fluid are refused. With
+// one rank it is [`fluctlb_solvent_new_from`]. On failure `*out` is NULL and
+// [`fluctlb_last_error`]`(NULL)` says why.
+//
+// # Safety
+// `b` is a live builder; `transport` points to a table that keeps the contract of
+// [`FluctlbTransport`]; `parts` to 3 values; `cuts` to px + py + pz + 3 values; `out` to a
+// writable handle pointer.
+int32_t fluctlb_solvent_new_split(struct FluctlbParamBuilder *b,
+                                  const struct FluctlbTransport *transport,
+                                  const uint64_t *parts,
+                                  const uint64_t *cuts,
+                                  struct FluctlbSolvent **out);
+
+// The ranks the fluid of `h` is split over along x, y, z into `parts` (3 values; 1 1 1 for
+// an undivided fluid) and this rank's block: its first node `offset` and its `shape` (3
+// values each); any may be NULL. Not collective.
+//
+// # Safety
+// `h` live; each non-null pointer points to 3 writable values.
+int32_t fluctlb_solvent_block(struct FluctlbSolvent *h,
+                              uint64_t *parts,
+                              uint64_t *offset,
+                              uint64_t *shape);
+
 #ifdef __cplusplus
 }  // extern "C"
 #endif  // __cplusplus

@@ -591,21 +591,25 @@ unsafe fn forces_at(
     out: *mut f64,
 ) -> i32 {
     with_handle(h, |s, fluid| {
-        let n = count(n)?;
-        let xs = rows("x", x, n)?;
-        let vs = rows("v", v, n)?;
-        let ids = slice("ids", ids, n)?;
-        let friction = if friction.is_null() {
-            None
-        } else {
-            Some(slice("friction", friction, n)?)
-        };
-        let out = rows_mut("out", out, n)?;
-        let step = match step {
-            Some(step) => step,
-            None => s.host.next_step()?,
-        };
-        s.install(|s| {
+        let args = (|| {
+            let n = count(n)?;
+            let xs = rows("x", x, n)?;
+            let vs = rows("v", v, n)?;
+            let ids = slice("ids", ids, n)?;
+            let friction = if friction.is_null() {
+                None
+            } else {
+                Some(slice("friction", friction, n)?)
+            };
+            let out = rows_mut("out", out, n)?;
+            let step = match step {
+                Some(step) => step,
+                None => s.host.next_step()?,
+            };
+            Ok((xs, vs, ids, friction, out, step))
+        })();
+        let (xs, vs, ids, friction, out, step) = agreed(fluid, args)?;
+        let r = s.install(|s| {
             s.host.forces(
                 fluid,
                 step,
@@ -618,7 +622,8 @@ unsafe fn forces_at(
                 },
                 out,
             )
-        })
+        });
+        agreed(fluid, r)
     })
 }
 
@@ -631,8 +636,8 @@ unsafe fn forces_at(
 #[no_mangle]
 pub unsafe extern "C" fn fluctlb_solvent_end_step(h: *mut FluctlbSolvent) -> i32 {
     with_handle(h, |s, fluid| {
-        s.install(|s| s.host.end_step(fluid))?;
-        Ok(())
+        let r = s.install(|s| s.host.end_step(fluid));
+        agreed(fluid, r).map(|_| ())
     })
 }
 
@@ -648,11 +653,14 @@ pub unsafe extern "C" fn fluctlb_solvent_last_forces(
     ids: *const u64,
     out: *mut f64,
 ) -> i32 {
-    with_handle(h, |s, _| {
-        let n = count(n)?;
-        let ids = slice("ids", ids, n)?;
-        let out = rows_mut("out", out, n)?;
-        s.host.last_forces(ids, out)
+    with_handle(h, |s, fluid| {
+        let args = (|| {
+            let n = count(n)?;
+            Ok((slice("ids", ids, n)?, rows_mut("out", out, n)?))
+        })();
+        let (ids, out) = agreed(fluid, args)?;
+        let r = s.host.last_forces_in(fluid, ids, out);
+        agreed(fluid, r)
     })
 }
 
@@ -674,11 +682,17 @@ pub unsafe extern "C" fn fluctlb_solvent_total_momentum(
     out: *mut f64,
 ) -> i32 {
     with_handle(h, |s, fluid| {
-        let n = count(n)?;
-        let m = slice("mass", mass, n)?;
-        let vs = rows("v", v, n)?;
-        let out = slice_mut("out", out, 3)?;
-        out.copy_from_slice(&s.host.total_momentum(fluid, m, vs, Some(step))?);
+        let args = (|| {
+            let n = count(n)?;
+            let m = slice("mass", mass, n)?;
+            let vs = rows("v", v, n)?;
+            let out = slice_mut("out", out, 3)?;
+            let p = s.host.total_momentum(fluid, m, vs, Some(step))?;
+            Ok((out, p))
+        })();
+        let (out, p) = agreed(fluid, args)?;
+        // Each rank's fluid block and particles, summed.
+        out.copy_from_slice(&summed(fluid, p)?);
         Ok(())
     })
 }
@@ -698,13 +712,28 @@ pub unsafe extern "C" fn fluctlb_solvent_observables(
     md_steps: *mut u64,
 ) -> i32 {
     with_handle(h, |s, fluid| {
+        // Over the whole fluid (collective on a split one): the momenta summed, the kinetic
+        // temperature as the mean over the fluid nodes of all blocks.
+        let p = summed(fluid, s.host.fluid_momentum(fluid))?;
+        let t = if fluid.subdomain().is_split() {
+            let nodes = fluid.fluid_nodes() as f64;
+            let t = if nodes > 0.0 {
+                fluid.kinetic_temperature() * nodes
+            } else {
+                0.0
+            };
+            let [t, nodes] = summed(fluid, [t, nodes])?;
+            t / nodes
+        } else {
+            fluid.kinetic_temperature()
+        };
         if !momentum.is_null() {
             let m = slice_mut("momentum", momentum, 3)?;
-            m.copy_from_slice(&s.host.fluid_momentum(fluid));
+            m.copy_from_slice(&p);
         }
         if !kt.is_null() {
             // SAFETY: non-null, writable by contract.
-            unsafe { *kt = fluid.kinetic_temperature() };
+            unsafe { *kt = t };
         }
         if !lb_steps.is_null() {
             // SAFETY: as above.
@@ -872,16 +901,25 @@ pub unsafe extern "C" fn fluctlb_solvent_node_load(
     particles: *mut u64,
 ) -> i32 {
     with_handle(h, |s, fluid| {
-        let xs = rows("x", x, n)?;
-        let friction = if friction.is_null() {
-            None
+        let args = (|| {
+            let xs = rows("x", x, n)?;
+            let friction = if friction.is_null() {
+                None
+            } else {
+                Some(slice("friction", friction, n)?)
+            };
+            let l = slice_mut("load", load, 1)?;
+            let nd = slice_mut("node", node, 3)?;
+            let np = slice_mut("particles", particles, 1)?;
+            Ok((xs, friction, l, nd, np))
+        })();
+        let (xs, friction, l, nd, np) = agreed(fluid, args)?;
+        let c = s.host.coupling();
+        let r = if fluid.subdomain().is_split() {
+            node_load_split(c, fluid, xs, friction)?
         } else {
-            Some(slice("friction", friction, n)?)
+            c.node_load(fluid, xs, friction)?
         };
-        let l = slice_mut("load", load, 1)?;
-        let nd = slice_mut("node", node, 3)?;
-        let np = slice_mut("particles", particles, 1)?;
-        let r = s.host.coupling().node_load(fluid, xs, friction)?;
         l[0] = r.max;
         for k in 0..3 {
             nd[k] = r.node[k] as u64;
@@ -907,9 +945,21 @@ pub unsafe extern "C" fn fluctlb_solvent_fluid_stats(
     mass: *mut f64,
 ) -> i32 {
     with_handle(h, |_, fluid| {
-        let total = fluid.total_mass();
+        // Over the whole fluid (collective on a split one): k_BT = c_s² Σ δm²/(b Σρ) is the
+        // mass-weighted mean of the blocks' values.
+        let (kt, total) = if fluid.subdomain().is_split() {
+            let m = fluid.total_mass();
+            let w = if fluid.fluid_nodes() > 0 {
+                fluid.thermal_kt() * m
+            } else {
+                0.0
+            };
+            let [w, total] = summed(fluid, [w, m])?;
+            (w / total, total)
+        } else {
+            (fluid.thermal_kt(), fluid.total_mass())
+        };
         if !thermal_kt.is_null() {
-            let kt = fluid.thermal_kt();
             // SAFETY: non-null, writable by contract.
             unsafe { *thermal_kt = kt };
         }
@@ -1308,4 +1358,327 @@ pub struct FluctlbTransport {
             recv: *mut u8,
         ) -> i32,
     >,
+}
+
+// ---- A fluid split over the ranks of a host (issue 14): the host's transport and its
+// ---- sub-box cuts; every call on such a handle is collective and every rank gets the same
+// ---- error (that of the rank that saw the cause).
+
+/// On a split fluid, `r` agreed by every rank (each gets the error of the lowest rank that saw
+/// a cause, so no rank goes on to a collective call that another skips); `r` on one block.
+fn agreed<T>(fluid: &Fluid, r: Result<T>) -> Result<T> {
+    if fluid.subdomain().is_split() {
+        crate::comm::agree_same(fluid.comm(), r)
+    } else {
+        r
+    }
+}
+
+/// On a split fluid, `v` summed over the ranks in rank order (the same bits on every rank).
+fn summed<const N: usize>(fluid: &Fluid, mut v: [f64; N]) -> Result<[f64; N]> {
+    if fluid.subdomain().is_split() {
+        fluid.comm().all_reduce(&mut v, crate::comm::Reduce::Sum)?;
+    }
+    Ok(v)
+}
+
+/// The cuts of `nodes` nodes (spacing L/nodes) into the slabs of a host's sub-boxes: the host
+/// gives `parts` + 1 fractions `split` of the box length, rising from 0 to 1 (LAMMPS's
+/// `comm->xsplit`: slab p is [lo + split[p]·L, lo + split[p+1]·L)); node i, whose centre is
+/// at lo + (i + ½)·L/nodes, belongs to the slab that holds its centre, so `cuts[p]` (`parts` +
+/// 1 values) is the number of nodes with (i + ½)/nodes < split[p]. Every slab must get a
+/// node (else an error naming the slab; `fluctlb_last_error(NULL)` has the message).
+///
+/// # Safety
+/// `split` points to `parts + 1` values, `cuts` to `parts + 1` writable ones.
+#[no_mangle]
+pub unsafe extern "C" fn fluctlb_grid_cuts(
+    nodes: u64,
+    parts: usize,
+    split: *const f64,
+    cuts: *mut u64,
+) -> i32 {
+    let r = catch_unwind(|| -> Result<()> {
+        let n = parts
+            .checked_add(1)
+            .filter(|&n| parts >= 1 && n as u64 <= nodes.saturating_add(1))
+            .ok_or_else(|| {
+                Error::param("parts", parts, format!("must be 1 to the {nodes} nodes"))
+            })?;
+        let s = slice("split", split, n)?;
+        let c = slice_mut("cuts", cuts, n)?;
+        let ok = s[0] == 0.0 && s[parts] == 1.0 && s.windows(2).all(|w| w[1] > w[0]);
+        if !ok {
+            return Err(Error::param(
+                "split",
+                format!("{s:?}"),
+                "must rise strictly from 0 to 1",
+            ));
+        }
+        for (p, (&f, cut)) in s.iter().zip(c.iter_mut()).enumerate() {
+            // (i + ½)/nodes < f  ⇔  i < f·nodes − ½: the count of such i ≥ 0.
+            *cut = if p == parts {
+                nodes
+            } else {
+                (0..=nodes)
+                    .find(|&i| (i as f64 + 0.5) / nodes as f64 >= f)
+                    .unwrap_or(nodes)
+            };
+        }
+        if let Some(p) = (0..parts).find(|&p| c[p + 1] <= c[p]) {
+            return Err(Error::param(
+                format!("slab {p}"),
+                format!("[{}, {}) of the box", s[p], s[p + 1]),
+                format!(
+                    "must hold the centre of at least one of the {nodes} fluid nodes: use \
+                     fewer ranks along this axis or a smaller agrid"
+                ),
+            ));
+        }
+        Ok(())
+    })
+    .unwrap_or_else(|p| Err(panic_message(p)));
+    match r {
+        Ok(()) => FLUCTLB_OK,
+        Err(e) => {
+            LAST_ERROR.with(|m| *m.borrow_mut() = c_string(e.to_string()));
+            e.code()
+        }
+    }
+}
+
+/// Create the part of a solvent that rank `transport.rank` holds of a fluid split over the
+/// `transport.size` ranks of the host, from a builder's parameters. Collective: every rank
+/// calls it with the same parameters, `parts` (3 values, multiplying to the ranks) and `cuts`
+/// (per axis `parts[a]` + 1 node indices rising from 0 to the nodes along it, x then y then z,
+/// e.g. from [`fluctlb_grid_cuts`]). Rank r owns the block at (r mod px, (r / px) mod py,
+/// r / (px py)) of the grid of parts (x fastest: a host whose ranks are numbered otherwise
+/// renumbers them in its transport). The transport is copied; its context must stay valid
+/// until the handle is freed. From then on every call on the handle that touches the fluid or
+/// the particles is collective, and a failure on one rank is the same failure, with the same
+/// message, on every rank. Particles may be passed by any rank (each its own, with ids);
+/// observables are those of the whole fluid. Checkpoints of a split fluid are refused. With
+/// one rank it is [`fluctlb_solvent_new_from`]. On failure `*out` is NULL and
+/// [`fluctlb_last_error`]`(NULL)` says why.
+///
+/// # Safety
+/// `b` is a live builder; `transport` points to a table that keeps the contract of
+/// [`FluctlbTransport`]; `parts` to 3 values; `cuts` to px + py + pz + 3 values; `out` to a
+/// writable handle pointer.
+#[no_mangle]
+pub unsafe extern "C" fn fluctlb_solvent_new_split(
+    b: *mut FluctlbParamBuilder,
+    transport: *const FluctlbTransport,
+    parts: *const u64,
+    cuts: *const u64,
+    out: *mut *mut FluctlbSolvent,
+) -> i32 {
+    use crate::comm::{agree_same, host::HostTransport, Reduce, Transport};
+    use crate::lattice::subdomain::Decomposition;
+    if !out.is_null() {
+        // SAFETY: non-null, writable by contract.
+        unsafe { *out = std::ptr::null_mut() };
+    }
+    let made = catch_unwind(AssertUnwindSafe(|| -> Result<Box<FluctlbSolvent>> {
+        if b.is_null() || out.is_null() || transport.is_null() {
+            return Err(Error::param(
+                "builder, transport or out",
+                "NULL",
+                "must all be given",
+            ));
+        }
+        // SAFETY: checked non-null; a live builder and a valid table (contract).
+        let (params, table) = unsafe { ((*b).params.clone(), *transport) };
+        // SAFETY: the table keeps the contract of FluctlbTransport (the caller's promise).
+        let t = unsafe { HostTransport::new(table) }?;
+        let (rank, size) = (t.rank(), t.size());
+        let parsed = (|| -> Result<Decomposition> {
+            let p = slice("parts", parts, 3)?;
+            let p: [usize; 3] = std::array::from_fn(|a| p[a] as usize);
+            let n = p
+                .iter()
+                .try_fold(3usize, |s, &k| s.checked_add(k))
+                .filter(|&n| n <= 3 + 3 * MAX_CUTS)
+                .ok_or_else(|| {
+                    Error::param(
+                        "parts",
+                        format!("{p:?}"),
+                        "are too many (at most 2^20 each)",
+                    )
+                })?;
+            let c = slice("cuts", cuts, n)?;
+            let (cx, rest) = c.split_at(p[0] + 1);
+            let (cy, cz) = rest.split_at(p[1] + 1);
+            let v = |s: &[u64]| s.iter().map(|&x| x as usize).collect::<Vec<_>>();
+            let d = Decomposition::from_cuts(params.fluid.shape, [v(cx), v(cy), v(cz)], p)?;
+            if d.len() != size {
+                return Err(Error::param(
+                    "parts",
+                    format!("{p:?}"),
+                    format!("must multiply to the {size} ranks of the transport"),
+                ));
+            }
+            Ok(d)
+        })();
+        let d = agree_same(&t, parsed)?;
+        // Every rank must cut the same lattice the same way: a digest of the shape and the
+        // cuts (FNV-1a, 32 bits: exact as f64), its minimum and maximum over the ranks.
+        let mut digest: u32 = 0x811c_9dc5;
+        let p = d.parts();
+        let s0 = d.subdomain(0)?;
+        for w in params
+            .fluid
+            .shape
+            .iter()
+            .chain(&p)
+            .chain(s0.cuts.iter().flatten())
+        {
+            for byte in (*w as u64).to_le_bytes() {
+                digest = (digest ^ u32::from(byte)).wrapping_mul(0x0100_0193);
+            }
+        }
+        let (mut lo, mut hi) = ([f64::from(digest)], [f64::from(digest)]);
+        t.all_reduce(&mut lo, Reduce::Min)?;
+        t.all_reduce(&mut hi, Reduce::Max)?;
+        if lo != hi {
+            return Err(Error::param(
+                "shape, parts and cuts",
+                "differ between ranks",
+                "every rank must make the fluid with the same shape and the same cuts",
+            ));
+        }
+        let sub = d.subdomain(rank)?;
+        // Collective: the ranks agree on its outcome.
+        let fluid = Fluid::new_subdomain(params.fluid.clone(), sub, Box::new(t))?;
+        let rest = (|| {
+            let host = HostCoupling::new(&fluid, params.coupling())?;
+            Ok((host, thread_pool(params.threads)?))
+        })();
+        let (host, pool) = agree_same(fluid.comm(), rest)?;
+        let warnings = c_string(
+            fluid
+                .warnings()
+                .iter()
+                .chain(host.coupling().warnings())
+                .cloned()
+                .collect::<Vec<_>>()
+                .join("\n"),
+        );
+        let s = Solvent {
+            fluid: Arc::new(Mutex::new(fluid)),
+            host,
+            pool,
+            last_error: CString::default(),
+            warnings,
+            state: Vec::new(),
+            broken: None,
+        };
+        Ok(Box::new(FluctlbSolvent {
+            inner: Mutex::new(s),
+        }))
+    }))
+    .unwrap_or_else(|p| Err(panic_message(p)));
+    match made {
+        Ok(h) => {
+            let raw = Box::into_raw(h);
+            live().push(raw as usize);
+            // SAFETY: `out` was checked non-null inside the closure.
+            unsafe { *out = raw };
+            FLUCTLB_OK
+        }
+        Err(e) => {
+            if !b.is_null() {
+                // SAFETY: a live builder (contract).
+                unsafe { &mut *b }.last_error = c_string(e.to_string());
+            }
+            LAST_ERROR.with(|m| *m.borrow_mut() = c_string(e.to_string()));
+            e.code()
+        }
+    }
+}
+
+/// Most parts along one axis [`fluctlb_solvent_new_split`] takes.
+const MAX_CUTS: usize = 1 << 20;
+
+/// The ranks the fluid of `h` is split over along x, y, z into `parts` (3 values; 1 1 1 for
+/// an undivided fluid) and this rank's block: its first node `offset` and its `shape` (3
+/// values each); any may be NULL. Not collective.
+///
+/// # Safety
+/// `h` live; each non-null pointer points to 3 writable values.
+#[no_mangle]
+pub unsafe extern "C" fn fluctlb_solvent_block(
+    h: *mut FluctlbSolvent,
+    parts: *mut u64,
+    offset: *mut u64,
+    shape: *mut u64,
+) -> i32 {
+    with_handle(h, |_, fluid| {
+        let sub = fluid.subdomain();
+        for (p, v) in [
+            (parts, sub.parts),
+            (offset, sub.block.offset),
+            (shape, sub.block.shape),
+        ] {
+            if !p.is_null() {
+                let o = slice_mut("out", p, 3)?;
+                for a in 0..3 {
+                    o[a] = v[a] as u64;
+                }
+            }
+        }
+        Ok(())
+    })
+}
+
+/// [`crate::coupling::Coupling::node_load`] of every rank's particles (a node's load may come
+/// from particles of several ranks): rank 0 gathers them, computes and tells the others.
+fn node_load_split(
+    c: &crate::coupling::Coupling,
+    fluid: &Fluid,
+    xs: &[[f64; 3]],
+    friction: Option<&[f64]>,
+) -> Result<crate::coupling::NodeLoad> {
+    let rec: Vec<f64> = xs
+        .iter()
+        .enumerate()
+        .flat_map(|(i, x)| [x[0], x[1], x[2], friction.map_or(f64::NAN, |g| g[i])])
+        .collect();
+    let got = crate::comm::gather_bytes(fluid.comm(), crate::comm::as_bytes(&rec), 0)?;
+    let r = match got {
+        None => Ok([0.0; 5]),
+        Some(parts) => (|| {
+            let mut w = Vec::new();
+            for p in &parts {
+                let mut v = vec![0.0f64; p.len() / 8];
+                crate::comm::as_bytes_mut(&mut v).copy_from_slice(p);
+                w.extend(v);
+            }
+            let pos: Vec<[f64; 3]> = w.chunks_exact(4).map(|r| [r[0], r[1], r[2]]).collect();
+            let g: Vec<f64> = w
+                .chunks_exact(4)
+                .map(|r| {
+                    if r[3].is_nan() {
+                        c.params().friction
+                    } else {
+                        r[3]
+                    }
+                })
+                .collect();
+            let r = c.node_load(fluid, &pos, Some(&g))?;
+            Ok([
+                r.max,
+                r.node[0] as f64,
+                r.node[1] as f64,
+                r.node[2] as f64,
+                r.particles as f64,
+            ])
+        })(),
+    };
+    let v = summed(fluid, agreed(fluid, r)?)?;
+    Ok(crate::coupling::NodeLoad {
+        max: v[0],
+        node: [v[1] as usize, v[2] as usize, v[3] as usize],
+        particles: v[4] as usize,
+    })
 }

@@ -13,8 +13,12 @@
 use std::collections::HashMap;
 
 use super::{Coupling, CouplingParams, Particles};
+use crate::comm;
 use crate::error::{Error, Result};
 use crate::fluid::Fluid;
+
+/// Tag of the exchange of the last forces over the ranks of a split fluid (and tag + 1).
+const LAST_FORCES_TAG: u32 = 330;
 
 /// The step bookkeeping of a host coupling.
 pub(crate) struct HostState {
@@ -191,7 +195,7 @@ impl HostCoupling {
         let next = self.next_step()?;
         match self.last_step {
             Some(last) if last == step && self.renumbered.is_none() => {
-                return self.repeat(ids, out)
+                return self.last_forces_in(fluid, ids, out)
             }
             Some(_) if step == next && !self.closed => {
                 self.coupling.end_step(fluid)?;
@@ -274,6 +278,46 @@ impl HostCoupling {
     /// coupled then, or before the first computation).
     pub fn last_forces(&self, ids: &[u64], out: &mut [[f64; 3]]) -> Result<()> {
         self.repeat(ids, out)
+    }
+
+    /// [`HostCoupling::last_forces`] on `fluid`: on a split fluid every rank's last forces,
+    /// so that a particle finds its force whichever rank computed it (a host moves particles
+    /// between ranks between two calls, LAMMPS between runs). Collective there.
+    pub fn last_forces_in(&self, fluid: &Fluid, ids: &[u64], out: &mut [[f64; 3]]) -> Result<()> {
+        if !fluid.subdomain().is_split() {
+            return self.repeat(ids, out);
+        }
+        let len = if out.len() != ids.len() {
+            Err(Error::param(
+                "forces",
+                format!("length {}", out.len()),
+                format!("must equal the number of ids {}", ids.len()),
+            ))
+        } else {
+            Ok(())
+        };
+        comm::agree(fluid.comm(), len)?;
+        // Every rank's (id, force) records to every rank.
+        let mine: Vec<f64> = self
+            .ids
+            .iter()
+            .zip(&self.forces)
+            .flat_map(|(&id, f)| [f64::from_bits(id), f[0], f[1], f[2]])
+            .collect();
+        let send = vec![comm::as_bytes(&mine).to_vec(); fluid.comm().size()];
+        let got = fluid.comm().all_to_all(&send, LAST_FORCES_TAG)?;
+        let mut by_id: HashMap<u64, [f64; 3]> = HashMap::new();
+        for bytes in &got {
+            let mut words = vec![0.0f64; bytes.len() / 8];
+            comm::as_bytes_mut(&mut words).copy_from_slice(bytes);
+            for w in words.chunks_exact(4) {
+                by_id.insert(w[0].to_bits(), [w[1], w[2], w[3]]);
+            }
+        }
+        for (o, id) in out.iter_mut().zip(ids) {
+            *o = by_id.get(id).copied().unwrap_or([0.0; 3]);
+        }
+        Ok(())
     }
 
     pub(crate) fn state(&self) -> HostState {

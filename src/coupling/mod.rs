@@ -623,15 +623,38 @@ impl Coupling {
                 ));
             }
         }
-        not_split(fluid, "node_load")?;
         self.check_positions(fluid, positions)?;
-        let block = fluid.block();
+        // A split fluid: the whole lattice (positions anywhere in the box) with its walls; its
+        // solid nodes are known only block by block.
+        let whole;
+        let (block, walls) = if fluid.subdomain().is_split() {
+            let w = fluid.walls();
+            if w.solid.iter().any(|&s| s) || !w.ghost_solid.is_empty() {
+                not_split(fluid, "node_load with solid nodes")?;
+            }
+            let g = fluid.block().global;
+            whole = (
+                crate::lattice::Block {
+                    global: g,
+                    offset: [0; 3],
+                    shape: g,
+                },
+                crate::fluid::boundaries::Walls {
+                    faces: w.faces,
+                    solid: Vec::new(),
+                    ghost_solid: Vec::new(),
+                },
+            );
+            (&whole.0, &whole.1)
+        } else {
+            (fluid.block(), fluid.walls())
+        };
         let a = self.agrid;
         let mut load = vec![0.0; block.len()];
         let mut count = vec![0u32; block.len()];
         for (i, r) in positions.iter().enumerate() {
             let g = friction.map_or(self.params.friction, |f| f[i]);
-            let st = stencil(block, fluid.walls(), [r[0] / a, r[1] / a, r[2] / a]);
+            let st = stencil(block, walls, [r[0] / a, r[1] / a, r[2] / a]);
             for c in 0..8 {
                 if st.weights[c] > 0.0 {
                     load[st.nodes[c]] += st.weights[c] * g * self.tau / self.rho_node;

@@ -453,6 +453,15 @@ int32_t fluctlb_solvent_block(struct FluctlbSolvent *h,
                               uint64_t *offset,
                               uint64_t *shape);
 
+// Momentum (MD units, 3 values into `out`) the walls and solid nodes have taken up since the
+// fluid was made or loaded (bounce-back, and the coupling's share on boundary corners): the
+// total of [`fluctlb_solvent_total_momentum`] plus this is conserved to round-off. Of the
+// whole fluid (collective on a split one).
+//
+// # Safety
+// `h` live; `out` points to 3 writable values.
+int32_t fluctlb_solvent_boundary_momentum(struct FluctlbSolvent *h, double *out);
+
 #ifdef __cplusplus
 }  // extern "C"
 #endif  // __cplusplus

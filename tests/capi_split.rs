@@ -279,7 +279,10 @@ fn split_solvent_forces_bitwise_and_observables_global() {
     let steps = 6;
     let whole = split_run(1, steps).remove(0);
     assert_eq!(whole.0.len(), 40);
-    assert!(whole.0.iter().all(|(_, f)| f.iter().all(|&b| f64::from_bits(b) != 0.0)));
+    assert!(whole
+        .0
+        .iter()
+        .all(|(_, f)| f.iter().all(|&b| f64::from_bits(b) != 0.0)));
     for px in [2, 4] {
         let reps = split_run(px, steps);
         assert!(reps.iter().all(|r| !r.0.is_empty() && !r.2.is_empty()));

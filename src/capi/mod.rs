@@ -1403,7 +1403,11 @@ pub unsafe extern "C" fn fluctlb_grid_cuts(
             .checked_add(1)
             .filter(|&n| parts >= 1 && n as u64 <= nodes.saturating_add(1))
             .ok_or_else(|| {
-                Error::param("parts", parts, format!("must be 1 to the {nodes} nodes"))
+                Error::param(
+                    "parts",
+                    parts,
+                    format!("must be 1 to the {nodes} nodes (each slab holds a node centre)"),
+                )
             })?;
         let s = slice("split", split, n)?;
         let c = slice_mut("cuts", cuts, n)?;
@@ -1680,5 +1684,24 @@ fn node_load_split(
         max: v[0],
         node: [v[1] as usize, v[2] as usize, v[3] as usize],
         particles: v[4] as usize,
+    })
+}
+
+/// Momentum (MD units, 3 values into `out`) the walls and solid nodes have taken up since the
+/// fluid was made or loaded (bounce-back, and the coupling's share on boundary corners): the
+/// total of [`fluctlb_solvent_total_momentum`] plus this is conserved to round-off. Of the
+/// whole fluid (collective on a split one).
+///
+/// # Safety
+/// `h` live; `out` points to 3 writable values.
+#[no_mangle]
+pub unsafe extern "C" fn fluctlb_solvent_boundary_momentum(
+    h: *mut FluctlbSolvent,
+    out: *mut f64,
+) -> i32 {
+    with_handle(h, |_, fluid| {
+        let o = agreed(fluid, slice_mut("out", out, 3))?;
+        o.copy_from_slice(&summed(fluid, fluid.boundary_momentum())?);
+        Ok(())
     })
 }

@@ -57,7 +57,9 @@ set_target_properties(lbfluctplugin PROPERTIES
   PREFIX "" SUFFIX ".so"
   CXX_VISIBILITY_PRESET hidden VISIBILITY_INLINES_HIDDEN ON
   SKIP_BUILD_RPATH ON INSTALL_RPATH "")
-target_link_libraries(lbfluctplugin PRIVATE LAMMPS::lammps "${FLUCTLB_STATICLIB}" pthread dl m)
+# libmpi: the fix's transport calls MPI (the wheel's mpich, the one liblammps loaded).
+target_link_libraries(lbfluctplugin PRIVATE LAMMPS::lammps "${MPI_LIB_DIR}/libmpi.so.12"
+  "${FLUCTLB_STATICLIB}" pthread dl m)
 # Export lammpsplugin_init only: the Rust symbols stay private (LAMMPS loads us RTLD_GLOBAL).
 target_link_options(lbfluctplugin PRIVATE
   "-Wl,--version-script=${CMAKE_CURRENT_SOURCE_DIR}/exports.map"

@@ -33,6 +33,7 @@
 #include "fluctlb.h"
 
 #include <algorithm>
+#include <array>
 #include <cerrno>
 #include <climits>
 #include <cmath>
@@ -71,11 +72,6 @@ static const char *energy_unit(const char *style)
 
 FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
 {
-  if (comm->nprocs > 1)
-    error->all(FLERR,
-               "Fix lb/fluct runs on one MPI rank only (this run has {}): the fluid is not "
-               "decomposed across ranks yet; run with a single rank",
-               comm->nprocs);
   check_box();
   if (update->whichflag == 2 || std::strcmp(update->integrate_style, "verlet") != 0)
     error->all(FLERR, "Fix lb/fluct needs run_style verlet (got {})", update->integrate_style);
@@ -184,6 +180,7 @@ FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
   uint64_t shape[3];
   check(fluctlb_grid_shape(domain->prd, agrid, shape), "box");
   set("shape", fmt::format("{} {} {}", shape[0], shape[1], shape[2]));
+  if (comm->nprocs > 1) make_transport(shape);
   // Walls go with non-periodic boundaries and vice versa.
   bool wall_axis[3] = {false, false, false};
   for (auto &w : walls) wall_axis[w.face / 2] = true;
@@ -289,7 +286,7 @@ FixLbFluct::FixLbFluct(LAMMPS *lmp, int narg, char **arg) : Fix(lmp, narg, arg)
 
   restart_global = 1;
   vector_flag = 1;
-  size_vector = 11;
+  size_vector = 14;
   global_freq = 1;
   extvector = 0;
   nevery = 1;
@@ -328,13 +325,98 @@ std::string FixLbFluct::g17(double v)
   return fmt::format("{:.17g}", v);
 }
 
+// The engine's transport over MPI (the world's duplicate `lbcomm`, ranks renumbered as the
+// engine numbers the blocks): byte messages, errors returned rather than aborting.
+static int lb_sendrecv(void *ctx, const uint8_t *send, size_t send_len, int32_t to, uint8_t *recv,
+                       size_t recv_len, int32_t from, int32_t tag)
+{
+  if (send_len > (size_t) INT_MAX || recv_len > (size_t) INT_MAX) return -1;
+  MPI_Comm c = *static_cast<MPI_Comm *>(ctx);
+  return MPI_Sendrecv(send, (int) send_len, MPI_BYTE, to, tag, recv, (int) recv_len, MPI_BYTE, from,
+                      tag, c, MPI_STATUS_IGNORE);
+}
+
+static int lb_allgather(void *ctx, const uint8_t *send, size_t len, uint8_t *recv)
+{
+  if (len > (size_t) INT_MAX) return -1;
+  MPI_Comm c = *static_cast<MPI_Comm *>(ctx);
+  return MPI_Allgather(send, (int) len, MPI_BYTE, recv, (int) len, MPI_BYTE, c);
+}
+
+static std::array<uint64_t, 3> parts_of(const int *grid)
+{
+  return {(uint64_t) grid[0], (uint64_t) grid[1], (uint64_t) grid[2]};
+}
+
+// The fluid follows LAMMPS's brick of sub-domains (comm->procgrid, comm->xsplit/ysplit/zsplit):
+// each rank owns the fluid nodes whose centres lie in its sub-box (fluctlb_grid_cuts). Engine
+// block r is the one at (r mod px, r/px mod py, r/(px py)); LAMMPS numbers its ranks its own
+// way (comm->myloc), so the fix talks to the engine on `world` split with that order.
+void FixLbFluct::make_transport(const uint64_t *shape)
+{
+  if (comm->style != Comm::BRICK || comm->layout == Comm::LAYOUT_TILED)
+    error->all(FLERR,
+               "Fix lb/fluct on {} MPI ranks needs comm_style brick (got tiled): the fluid is "
+               "split like LAMMPS's brick of sub-domains",
+               comm->nprocs);
+  for (int a = 0; a < 3; a++) procgrid[a] = comm->procgrid[a];
+  double *split[3] = {comm->xsplit, comm->ysplit, comm->zsplit};
+  splits.clear();
+  cuts.clear();
+  for (int a = 0; a < 3; a++) {
+    std::vector<uint64_t> c(procgrid[a] + 1);
+    splits.insert(splits.end(), split[a], split[a] + procgrid[a] + 1);
+    if (fluctlb_grid_cuts(shape[a], procgrid[a], split[a], c.data()) != FLUCTLB_OK)
+      error->all(FLERR, "Fix lb/fluct: the {} processor slabs along {} ({} nodes of agrid {}): {}",
+                 procgrid[a], "xyz"[a], shape[a], agrid, fluctlb_last_error(nullptr));
+    cuts.insert(cuts.end(), c.begin(), c.end());
+  }
+  if (lbcomm == MPI_COMM_NULL) {
+    int key = comm->myloc[0] + procgrid[0] * (comm->myloc[1] + procgrid[1] * comm->myloc[2]);
+    MPI_Comm_split(world, 0, key, &lbcomm);
+    MPI_Comm_set_errhandler(lbcomm, MPI_ERRORS_RETURN);
+  }
+  int rank = 0, size = 0;
+  MPI_Comm_rank(lbcomm, &rank);
+  MPI_Comm_size(lbcomm, &size);
+  transport = FluctlbTransport{&lbcomm, rank, size, lb_sendrecv, lb_allgather};
+}
+
+// The fluid is not re-partitioned: refuse a changed brick (balance, fix balance) or a switch to
+// comm_style tiled. The splits are the same on every rank, so every rank refuses together.
+void FixLbFluct::check_split(const char *when)
+{
+  if (comm->nprocs == 1) return;
+  if (comm->style != Comm::BRICK || comm->layout == Comm::LAYOUT_TILED)
+    error->all(FLERR,
+               "Fix lb/fluct on {} MPI ranks needs comm_style brick (got tiled {}): the fluid is "
+               "split like LAMMPS's brick of sub-domains",
+               comm->nprocs, when);
+  bool same = true;
+  double *split[3] = {comm->xsplit, comm->ysplit, comm->zsplit};
+  size_t k = 0;
+  for (int a = 0; a < 3; a++) {
+    same = same && comm->procgrid[a] == procgrid[a];
+    for (int p = 0; same && p <= procgrid[a]; p++) same = split[a][p] == splits[k++];
+  }
+  if (!same)
+    error->all(FLERR,
+               "Fix lb/fluct: the MPI sub-domains changed {} (balance or fix balance, or a new "
+               "processors grid): the fluid, split once like the sub-domains when the fix was "
+               "defined, is not re-partitioned; do not balance with fix lb/fluct on several ranks",
+               when);
+}
+
 // (Re)create the engine from the builder and walls_; all parameter checks happen in the engine.
 void FixLbFluct::create()
 {
   fluctlb_solvent_free(solvent);
   solvent = nullptr;
-  if (fluctlb_solvent_new_from(builder.get(), &solvent) != FLUCTLB_OK)
-    create_failed("creating the fluid");
+  int rc = comm->nprocs > 1
+      ? fluctlb_solvent_new_split(builder.get(), &transport, parts_of(procgrid).data(), cuts.data(),
+                                  &solvent)
+      : fluctlb_solvent_new_from(builder.get(), &solvent);
+  if (rc != FLUCTLB_OK) create_failed("creating the fluid");
   for (auto &w : walls_) check(fluctlb_solvent_add_wall(solvent, w.face, w.v), FACES[w.face]);
   check(fluctlb_solvent_set_integrator(solvent, FLUCTLB_VELOCITY_VERLET), "integrator");
   // The engine's warnings, one per line: each gets its own "WARNING:" line.
@@ -404,6 +486,7 @@ FixLbFluct::~FixLbFluct()
 {
   if (!id_temp.empty() && modify->get_compute_by_id(id_temp)) modify->delete_compute(id_temp);
   fluctlb_solvent_free(solvent);
+  if (lbcomm != MPI_COMM_NULL) MPI_Comm_free(&lbcomm);
   if (out) std::fclose(out);
 }
 
@@ -434,6 +517,7 @@ void FixLbFluct::init()
                  "fluid) with a group holding every atom to couple",
                  id, f->id);
   check_box();
+  check_split("before this run");
   check_masses();
   set_threads();
   // The coupling's energy goes into pe (fix_modify energy yes) or into ecouple, never both.
@@ -610,6 +694,7 @@ void FixLbFluct::setup_pre_force(int /*vflag*/)
 
 void FixLbFluct::post_force(int /*vflag*/)
 {
+  check_split("during the run");
   gather();
   vector_step = -1;
   check(fluctlb_solvent_next_forces(solvent, ids.size(), xs.data(), vs.data(), ids.data(),
@@ -644,11 +729,19 @@ void FixLbFluct::observables(double *v8)
 // step's, so that ke + this is constant.
 double FixLbFluct::compute_scalar()
 {
-  return -(energy - 0.5 * energy_onestep * update->dt);
+  double mine = -(energy - 0.5 * energy_onestep * update->dt), all = mine;
+  if (comm->nprocs > 1) MPI_Allreduce(&mine, &all, 1, MPI_DOUBLE, MPI_SUM, world);
+  return all;
 }
 
 double FixLbFluct::compute_vector(int n)
 {
+  if (n >= 11) {
+    // f_ID[12..14]: momentum the walls took up (fluid bounce-back, coupling on wall corners).
+    double p[3];
+    check(fluctlb_solvent_boundary_momentum(solvent, p), "wall momentum");
+    return p[n - 11];
+  }
   if (n == 9) return friction_box;
   if (n == 10) return friction_g;
   if (n == 8) {
@@ -680,9 +773,10 @@ void FixLbFluct::end_of_step()
   energy_onestep *= mvv2e;
   energy += energy_onestep * update->dt;
   check(fluctlb_solvent_end_step(solvent), "end_of_step");
-  if (!out || update->ntimestep % output_every != 0) return;
+  if (output_every == 0 || update->ntimestep % output_every != 0) return;
   double v8[8];
-  observables(v8);
+  observables(v8);    // collective: every rank, rank 0 writes
+  if (!out) return;
   std::fprintf(out, "%lld,%.17g,%.17g,%.17g,%.17g,%.17g,%.17g,%.17g,%.17g\n",
                (long long) update->ntimestep, v8[0], v8[1], v8[2], v8[3], v8[4], v8[5], v8[6],
                v8[7]);
@@ -695,6 +789,12 @@ void FixLbFluct::end_of_step()
 // the engine did) is written for older readers and not read back.
 void FixLbFluct::write_restart(FILE *fp)
 {
+  if (comm->nprocs > 1)
+    error->all(FLERR,
+               "Fix lb/fluct: write_restart on {} MPI ranks is not supported yet (the fluid "
+               "split over the ranks has no collective checkpoint); write restart files from a "
+               "run on one rank",
+               comm->nprocs);
   const uint8_t *data = nullptr;
   size_t len = 0;
   uint64_t next_step = 0;
@@ -714,6 +814,11 @@ void FixLbFluct::write_restart(FILE *fp)
 
 void FixLbFluct::restart(char *buf)
 {
+  if (comm->nprocs > 1)
+    error->all(FLERR,
+               "Fix lb/fluct: read_restart on {} MPI ranks cannot restore the fluid (a fluid "
+               "split over the ranks has no collective checkpoint yet); continue on one rank",
+               comm->nprocs);
   uint64_t head[2];
   std::memcpy(head, buf, sizeof head);
   check(fluctlb_solvent_load_state(solvent, reinterpret_cast<const uint8_t *>(buf + sizeof head),

@@ -14,6 +14,8 @@
 
 #include "fluctlb.h"
 
+#include <mpi.h>
+
 namespace LAMMPS_NS {
 
 class FixLbFluct : public Fix {
@@ -65,7 +67,16 @@ class FixLbFluct : public Fix {
   double energy = 0.0;            // work of the coupling forces on the atoms so far (energy units)
   double energy_onestep = 0.0;    // that of the last step, per dt
 
+  // Several MPI ranks: the fluid split like LAMMPS's brick of sub-domains.
+  MPI_Comm lbcomm = MPI_COMM_NULL;    // world renumbered x fastest over comm->procgrid
+  FluctlbTransport transport{};
+  int procgrid[3] = {1, 1, 1};
+  std::vector<double> splits;    // comm->xsplit, ysplit, zsplit when the fluid was made
+  std::vector<uint64_t> cuts;    // the first node of each slab, per axis (fluctlb_grid_cuts)
+
   void create();
+  void make_transport(const uint64_t *shape);
+  void check_split(const char *when);
   void set(const char *key, const std::string &value);
   const char *get(const char *key);
   double get_number(const char *key);

@@ -512,12 +512,14 @@ def test_walls_and_output(tmp_path):
     assert np.allclose(rows[-1, 1:], last, rtol=1e-15, atol=0)
 
 
-def test_two_ranks_refused(tmp_path):
-    """With mpiexec -n 2 the fix refuses at creation with a clear message, on every rank."""
+def test_two_ranks_slab_without_nodes_refused(tmp_path):
+    """With mpiexec -n 2 the fluid is split like the sub-domains (tests/python/test_lammps_mpi.py);
+    a sub-domain that holds no node centre (1 node along x over 2 slabs) is refused at creation
+    with a clear message, on every rank."""
     script = tmp_path / "in.two"
     script.write_text(
-        "units lj\nregion b block 0 6 0 6 0 6\ncreate_box 1 b\nmass 1 1.0\ntimestep 0.01\n"
-        f"fix lb all lb/fluct {BASE}\n"
+        "units lj\nprocessors 2 1 1\nregion b block 0 1 0 6 0 6\ncreate_box 1 b\n"
+        f"mass 1 1.0\ntimestep 0.01\nfix lb all lb/fluct {BASE}\n"
     )
     r = subprocess.run(
         [
@@ -537,7 +539,8 @@ def test_two_ranks_refused(tmp_path):
     )
     out = r.stdout + r.stderr
     assert r.returncode != 0
-    assert "Fix lb/fluct runs on one MPI rank only (this run has 2)" in out
+    assert "the 2 processor slabs along x (1 nodes of agrid 1)" in out, out
+    assert "parts = 2: must be 1 to the 1 nodes (each slab holds a node centre)" in out, out
 
 
 def test_lmp_finds_plugin_without_plugin_load(tmp_path):

@@ -540,7 +540,9 @@ def test_two_ranks_slab_without_nodes_refused(tmp_path):
     out = r.stdout + r.stderr
     assert r.returncode != 0
     assert "the 2 processor slabs along x (1 nodes of agrid 1)" in out, out
-    assert "parts = 2: must be 1 to the 1 nodes (each slab holds a node centre)" in out, out
+    assert (
+        "parts = 2: must be 1 to the 1 nodes (each slab holds a node centre)" in out
+    ), out
 
 
 def test_lmp_finds_plugin_without_plugin_load(tmp_path):

@@ -105,6 +105,7 @@ pair_style lj/cut 1.122462048309373
 pair_modify shift yes
 pair_coeff 1 1 1.0 1.0
 neighbor 0.3 bin
+comm_modify cutoff 2.0
 timestep 0.01
 fix nve all nve
 fix lb all lb/fluct agrid 1.0 tau 0.02 density 1.0 viscosity 2.0 kT 1.0 friction 5.0 seed 7 wall zlo wall zhi

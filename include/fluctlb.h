@@ -409,10 +409,10 @@ int32_t fluctlb_solvent_continue_at(struct FluctlbSolvent *h, uint64_t step);
 
 // The cuts of `nodes` nodes (spacing L/nodes) into the slabs of a host's sub-boxes: the host
 // gives `parts` + 1 fractions `split` of the box length, rising from 0 to 1 (LAMMPS's
-// `comm->xsplit`: slab p is [lo + split[p]·L, lo + split[p+1]·L)); node i, whose centre is
-// at lo + (i + ½)·L/nodes, belongs to the slab that holds its centre, so `cuts[p]` (`parts` +
-// 1 values) is the number of nodes with (i + ½)/nodes < split[p]. Every slab must get a
-// node (else an error naming the slab; `fluctlb_last_error(NULL)` has the message).
+// `comm->xsplit`: slab p is `[lo + split[p]·L, lo + split[p+1]·L)`); node i, whose centre
+// is at lo + (i + ½)·L/nodes, belongs to the slab that holds its centre, so `cuts[p]`
+// (`parts` + 1 values) is the number of nodes with `(i + ½)/nodes < split[p]`. Every slab
+// must get a node (else an error naming the slab; `fluctlb_last_error(NULL)` has the message).
 //
 // # Safety
 // `split` points to `parts + 1` values, `cuts` to `parts + 1` writable ones.

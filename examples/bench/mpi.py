@@ -2,8 +2,9 @@
 
 Interleaved rounds, best of each: one process with 1 and with `ranks` threads, `ranks` processes
 of 1 thread (Fluid(comm=...), the lattice cut along z), and one process stepping one rank's
-block alone (no exchange): the split run's time beyond that block's is the cost of the exchange
-(messages, waiting, and the sharing of memory bandwidth between the ranks).
+block alone (no exchange): the split run's time beyond that block's is the cost of the split
+(messages, waiting, packing the layers, the ranks sharing memory bandwidth). Of that, the time
+inside the transport's calls (Fluid.transport_stats: messages and waiting for the other rank).
 
     python examples/bench/mpi.py --size 64 --ranks 2 --steps 30 --rounds 3
 """
@@ -15,7 +16,7 @@ import time
 from pathlib import Path
 
 
-def measure(size, shape, steps, threads, split):
+def measure(shape, steps, threads, split):
     import fluctlb
 
     comm = None
@@ -27,18 +28,23 @@ def measure(size, shape, steps, threads, split):
     f.step(3)
     if comm is not None:
         comm.Barrier()
+    s0 = f.transport_stats() or {"seconds": 0.0, "bytes_sent": 0}
     t = time.perf_counter()
     f.step(steps)
     if comm is not None:
         comm.Barrier()
     dt = (time.perf_counter() - t) / steps
+    s1 = f.transport_stats() or {"seconds": 0.0, "bytes_sent": 0}
+    wait = (s1["seconds"] - s0["seconds"]) / steps
+    sent = (s1["bytes_sent"] - s0["bytes_sent"]) / steps
     if comm is None or comm.rank == 0:
-        print(f"{dt:.6e}")
+        print(f"{dt:.6e} {wait:.6e} {sent:.0f}")
 
 
 def run(cmd):
+    """(seconds per step, seconds per step in the transport, bytes sent per step)."""
     out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
-    return float(out.split()[-1])
+    return tuple(float(x) for x in out.split()[-3:])
 
 
 def main():
@@ -53,46 +59,35 @@ def main():
     if a.measure:
         threads, split, block = map(int, a.measure)
         shape = (n, n, n // k if block else n)
-        measure(n, shape, a.steps, threads, bool(split))
+        measure(shape, a.steps, threads, bool(split))
         return
-    me = [
-        sys.executable,
-        __file__,
-        "--size",
-        str(n),
-        "--ranks",
-        str(k),
-        "--steps",
-        str(a.steps),
-    ]
-    mpiexec = str(Path(sys.executable).parent / "mpiexec")
+    me = [sys.executable, __file__, "--size", str(n), "--ranks", str(k)]
+    me += ["--steps", str(a.steps)]
+    mpiexec = [str(Path(sys.executable).parent / "mpiexec"), "-n", str(k)]
+    split_name, alone_name = f"{k} ranks x 1 thread", f"one rank's block alone (1/{k})"
+    threads_name = f"1 process x {k} threads"
     modes = {
-        "1 process x 1 thread": me + ["--measure", "1", "0", "0"],
-        f"1 process x {k} threads": me + ["--measure", str(k), "0", "0"],
-        f"{k} ranks x 1 thread": [mpiexec, "-n", str(k)]
-        + me
-        + ["--measure", "1", "1", "0"],
-        f"one rank's block alone (1/{k}, 1 thread)": me + ["--measure", "1", "0", "1"],
+        "1 process x 1 thread": [*me, "--measure", "1", "0", "0"],
+        threads_name: [*me, "--measure", str(k), "0", "0"],
+        split_name: [*mpiexec, *me, "--measure", "1", "1", "0"],
+        alone_name: [*me, "--measure", "1", "0", "1"],
     }
-    best = {m: float("inf") for m in modes}
+    best = {m: (float("inf"), 0.0, 0.0) for m in modes}
     for _ in range(a.rounds):
         for m, cmd in modes.items():
             best[m] = min(best[m], run(cmd))
-    nodes = n**3
     print(f"{n}^3, noise, best of {a.rounds} interleaved rounds of {a.steps} steps")
-    for m, t in best.items():
-        print(f"  {m:40s} {t * 1e3:8.2f} ms/step  {nodes / t / 1e6:7.1f} MLUPS")
-    split, alone = (
-        best[f"{k} ranks x 1 thread"],
-        best[f"one rank's block alone (1/{k}, 1 thread)"],
-    )
-    face = 5 * n * n * 8  # the five crossing directions of one face, f64
-    print(f"  exchange per step (split - block alone): {(split - alone) * 1e3:.2f} ms")
-    print(f"  bytes sent per rank per step: {2 * face} (two faces of 5 x {n}^2 f64)")
+    for m, (t, _, _) in best.items():
+        print(f"  {m:32s} {t * 1e3:8.2f} ms/step  {n**3 / t / 1e6:7.1f} MLUPS")
+    split, wait, sent = best[split_name]
+    alone = best[alone_name][0]
+    print(f"  split - block alone: {(split - alone) * 1e3:.2f} ms/step")
     print(
-        f"  ratio {k} ranks x 1 thread / 1 x {k} threads (speed): "
-        f"{best[f'1 process x {k} threads'] / split:.3f}"
+        f"  in the transport's calls (rank 0): {wait * 1e3:.2f} ms/step "
+        f"({100 * wait / split:.1f} % of the step), {sent / 1e3:.0f} kB sent/step"
     )
+    speed = best[threads_name][0] / split
+    print(f"  speed of {split_name} / {threads_name}: {speed:.3f}")
 
 
 if __name__ == "__main__":

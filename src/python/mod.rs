@@ -393,7 +393,7 @@ fn split_fluid(
     shape: &Bound<'_, PyAny>,
     decomposition: Option<&Bound<'_, PyAny>>,
     kwargs: Option<&Bound<'_, pyo3::types::PyDict>>,
-) -> PyResult<Fluid> {
+) -> PyResult<(Fluid, mpi::PyTransport)> {
     let t = mpi::PyTransport::dup(comm)?;
     let (rank, size) = (comm::Transport::rank(&t), comm::Transport::size(&t));
     let parsed = (|| {
@@ -447,7 +447,8 @@ fn split_fluid(
         f.set_threads(threads.0)?;
         Ok(f)
     })();
-    comm::agree_same(&t, made).map_err(to_pyerr)
+    let f = comm::agree_same(&t, made).map_err(to_pyerr)?;
+    Ok((f, t))
 }
 
 /// The defaults of the schema's keys as text: `{"fluid": {...}, "coupling": {...}}` (for the
@@ -527,6 +528,8 @@ pub struct PyFluid {
     inner: Arc<Mutex<Fluid>>,
     /// What couples particles to this fluid ("a Coupling", "a System"), if anything.
     coupled: Mutex<Option<&'static str>>,
+    /// The mpi4py transport of a split fluid (for its counters).
+    mpi: Option<Arc<mpi::MpiComm>>,
 }
 
 impl PyFluid {
@@ -538,6 +541,7 @@ impl PyFluid {
         PyFluid {
             inner,
             coupled: Mutex::new(None),
+            mpi: None,
         }
     }
 
@@ -587,12 +591,11 @@ impl PyFluid {
         let decomposition = decomposition.filter(|d| !d.is_none());
         match comm {
             Some(c) if mpi::rank_size(c)?.1 > 1 => {
-                return Ok(PyFluid::new_from(split_fluid(
-                    c,
-                    shape,
-                    decomposition,
-                    kwargs,
-                )?));
+                let (f, t) = split_fluid(c, shape, decomposition, kwargs)?;
+                return Ok(PyFluid {
+                    mpi: Some(t.0),
+                    ..PyFluid::new_from(f)
+                });
             }
             _ => {
                 if let Some(d) = decomposition {
@@ -655,6 +658,24 @@ impl PyFluid {
     fn local_offset(&self) -> PyResult<(usize, usize, usize)> {
         let [x, y, z] = self.lock()?.block().offset;
         Ok((x, y, z))
+    }
+
+    /// What this rank's transport carried so far, of a split fluid (None if not split):
+    /// `calls`, `bytes_sent` and `seconds` inside the calls (the waiting for other ranks
+    /// included).
+    fn transport_stats<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> PyResult<Option<Bound<'py, pyo3::types::PyDict>>> {
+        let Some(m) = &self.mpi else {
+            return Ok(None);
+        };
+        let (calls, bytes, secs) = m.stats();
+        let d = pyo3::types::PyDict::new(py);
+        d.set_item("calls", calls)?;
+        d.set_item("bytes_sent", bytes)?;
+        d.set_item("seconds", secs)?;
+        Ok(Some(d))
     }
 
     /// Parts along x, y, z of the split over the ranks of `comm` ((1, 1, 1) if not split).

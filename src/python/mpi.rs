@@ -3,7 +3,9 @@
 //! called with the GIL taken back inside the engine's step (which runs with it released).
 //! Messages go over a duplicate of the user's communicator, so they never meet the user's own.
 
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
+use std::time::Instant;
 
 use pyo3::prelude::*;
 
@@ -11,11 +13,33 @@ use crate::comm::host::MAX_TAG;
 use crate::comm::{combine_in_rank_order, Reduce, Transport};
 use crate::error::{Error, Result};
 
-/// The duplicated communicator, its rank and size.
+/// The duplicated communicator, its rank and size, and what went through it.
 pub(super) struct MpiComm {
     comm: Py<PyAny>,
     rank: usize,
     size: usize,
+    /// Calls, bytes sent, nanoseconds inside the calls (waiting for the other ranks included).
+    calls: AtomicU64,
+    bytes: AtomicU64,
+    nanos: AtomicU64,
+}
+
+impl MpiComm {
+    /// (calls, bytes sent, seconds in the calls) so far.
+    pub(super) fn stats(&self) -> (u64, u64, f64) {
+        (
+            self.calls.load(Ordering::Relaxed),
+            self.bytes.load(Ordering::Relaxed),
+            self.nanos.load(Ordering::Relaxed) as f64 * 1e-9,
+        )
+    }
+
+    fn count(&self, bytes: usize, since: Instant) {
+        self.calls.fetch_add(1, Ordering::Relaxed);
+        self.bytes.fetch_add(bytes as u64, Ordering::Relaxed);
+        self.nanos
+            .fetch_add(since.elapsed().as_nanos() as u64, Ordering::Relaxed);
+    }
 }
 
 /// A [`Transport`] over an [`MpiComm`] shared with the Python layer.
@@ -50,6 +74,9 @@ impl PyTransport {
             comm: dup.unbind(),
             rank,
             size,
+            calls: AtomicU64::new(0),
+            bytes: AtomicU64::new(0),
+            nanos: AtomicU64::new(0),
         })))
     }
 }
@@ -129,7 +156,8 @@ impl Transport for PyTransport {
             )));
         }
         let (rlen, rptr) = (recv.len(), recv.as_mut_ptr());
-        Python::attach(|py| {
+        let t = Instant::now();
+        let r = Python::attach(|py| {
             // SAFETY: both buffers live through the call; Sendrecv is blocking and keeps no
             // reference (the views are released after it).
             unsafe {
@@ -143,8 +171,9 @@ impl Transport for PyTransport {
                     })
                 })
             }
-        })
-        .map_err(|e| mpi_err(&format!("Sendrecv (to {to}, from {from}, tag {tag})"), e))
+        });
+        self.0.count(send.len(), t);
+        r.map_err(|e| mpi_err(&format!("Sendrecv (to {to}, from {from}, tag {tag})"), e))
     }
     fn all_reduce(&self, v: &mut [f64], op: Reduce) -> Result<()> {
         let mut all = vec![0.0f64; v.len() * self.0.size];
@@ -152,7 +181,8 @@ impl Transport for PyTransport {
             let send = crate::comm::as_bytes(v);
             let recv = crate::comm::as_bytes_mut(&mut all);
             let (rlen, rptr) = (recv.len(), recv.as_mut_ptr());
-            Python::attach(|py| {
+            let t = Instant::now();
+            let r = Python::attach(|py| {
                 // SAFETY: as in `sendrecv`.
                 unsafe {
                     with_view(py, send.as_ptr(), send.len(), false, |s| {
@@ -165,8 +195,9 @@ impl Transport for PyTransport {
                         })
                     })
                 }
-            })
-            .map_err(|e| mpi_err("Allgather", e))?;
+            });
+            self.0.count(send.len(), t);
+            r.map_err(|e| mpi_err("Allgather", e))?;
         }
         combine_in_rank_order(v, &all, op);
         Ok(())

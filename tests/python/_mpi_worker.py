@@ -77,6 +77,12 @@ def fluid_case(comm, out):
         f = setup(comm, d, whole_arrays=k % 2 == 0)
         f.step(STEPS)
         pops = f.gather("populations")
+        st = f.transport_stats()
+        assert (
+            st is None
+            if comm.size == 1
+            else st["calls"] > STEPS and st["bytes_sent"] > 0
+        )
         totals = [f.total_mass(), *f.total_momentum(), f.kinetic_temperature()]
         # Every rank got the same totals, bit for bit.
         assert comm.allgather(totals) == [totals] * comm.size

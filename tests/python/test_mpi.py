@@ -117,5 +117,6 @@ def test_comm_and_decomposition_are_checked_without_mpi():
         (1, 1, 1),
     )
     assert np.array_equal(f.gather("density"), f.density)
+    assert f.transport_stats() is None
     with pytest.raises(fluctlb.ParameterError, match="root = 1"):
         f.gather("density", root=1)

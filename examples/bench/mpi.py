@@ -10,6 +10,7 @@ inside the transport's calls (Fluid.transport_stats: messages and waiting for th
 """
 
 import argparse
+import os
 import subprocess
 import sys
 import time
@@ -43,7 +44,11 @@ def measure(shape, steps, threads, split):
 
 def run(cmd):
     """(seconds per step, seconds per step in the transport, bytes sent per step)."""
-    out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+    # numpy's BLAS threads would compete with the ranks for the cores.
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    out = subprocess.run(
+        cmd, check=True, capture_output=True, text=True, env=env
+    ).stdout
     return tuple(float(x) for x in out.split()[-3:])
 
 

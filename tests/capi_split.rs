@@ -5,71 +5,12 @@
 //! bits on every rank, the undivided values to round-off), and a failure on one rank is the
 //! same failure on all.
 
-use std::ffi::{c_void, CStr};
+use std::ffi::CStr;
 use std::ptr::{null, null_mut};
 
 use fluctlb::capi::*;
-use fluctlb::comm::{in_process, InProcess, Transport};
-
-unsafe extern "C" fn sendrecv(
-    ctx: *mut c_void,
-    send: *const u8,
-    send_len: usize,
-    to: i32,
-    recv: *mut u8,
-    recv_len: usize,
-    from: i32,
-    tag: i32,
-) -> i32 {
-    // SAFETY: ctx is the &InProcess of `table`; the buffers are the engine's, valid now.
-    let (t, s, r) = unsafe {
-        (
-            &*(ctx as *const InProcess),
-            std::slice::from_raw_parts(send, send_len),
-            std::slice::from_raw_parts_mut(recv, recv_len),
-        )
-    };
-    i32::from(
-        t.sendrecv(s, to as usize, r, from as usize, tag as u32)
-            .is_err(),
-    )
-}
-
-/// MPI_Allgather from point-to-point messages (rank order).
-unsafe extern "C" fn allgather(
-    ctx: *mut c_void,
-    send: *const u8,
-    len: usize,
-    recv: *mut u8,
-) -> i32 {
-    // SAFETY: as in `sendrecv`; recv holds size * len bytes.
-    let t = unsafe { &*(ctx as *const InProcess) };
-    let (s, r) = unsafe {
-        (
-            std::slice::from_raw_parts(send, len),
-            std::slice::from_raw_parts_mut(recv, len * t.size()),
-        )
-    };
-    match t.all_to_all(&vec![s.to_vec(); t.size()], 500) {
-        Ok(got) => {
-            for (k, g) in got.iter().enumerate() {
-                r[k * len..(k + 1) * len].copy_from_slice(g);
-            }
-            0
-        }
-        Err(_) => 7,
-    }
-}
-
-fn table(t: &InProcess) -> FluctlbTransport {
-    FluctlbTransport {
-        ctx: t as *const InProcess as *mut c_void,
-        rank: t.rank() as i32,
-        size: t.size() as i32,
-        sendrecv: Some(sendrecv),
-        allgather: Some(allgather),
-    }
-}
+use fluctlb::comm::host::in_process_table;
+use fluctlb::comm::{in_process, Transport};
 
 const SHAPE: [u64; 3] = [30, 6, 5];
 
@@ -228,7 +169,7 @@ fn split_run(px: usize, steps: usize) -> Vec<Report> {
                 let (c, x, v) = (&c, &x, &v);
                 s.spawn(move || {
                     let b = builder();
-                    let tb = table(t);
+                    let tb = in_process_table(t);
                     let parts = [px as u64, 1, 1];
                     let mut h = null_mut();
                     let rc = unsafe {
@@ -333,7 +274,7 @@ fn a_failure_on_one_rank_is_the_same_failure_on_all() {
                 let c = &c;
                 s.spawn(move || {
                     let b = builder();
-                    let tb = table(t);
+                    let tb = in_process_table(t);
                     let parts = [3u64, 1, 1];
                     let mut h = null_mut();
                     // Rank 2 cuts differently: every rank refuses.

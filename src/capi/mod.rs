@@ -152,6 +152,27 @@ fn panic_message(p: Box<dyn std::any::Any + Send>) -> Error {
     Error::Internal(format!("panic in the engine: {what}"))
 }
 
+/// The status of a call without a handle whose body returned `r` (a caught panic is an
+/// error too): `FLUCTLB_OK`, or the error's code with its message kept for
+/// Register a new handle as live and store it in `*out` (checked non-null by the caller).
+fn publish(h: Box<FluctlbSolvent>, out: *mut *mut FluctlbSolvent) {
+    let raw = Box::into_raw(h);
+    live().push(raw as usize);
+    // SAFETY: `out` was checked non-null; writable by contract.
+    unsafe { *out = raw };
+}
+
+/// [`fluctlb_last_error`]`(NULL)`.
+fn unhandled_status(r: std::thread::Result<Result<()>>) -> i32 {
+    match r.unwrap_or_else(|p| Err(panic_message(p))) {
+        Ok(()) => FLUCTLB_OK,
+        Err(e) => {
+            LAST_ERROR.with(|m| *m.borrow_mut() = c_string(e.to_string()));
+            e.code()
+        }
+    }
+}
+
 /// Lock a live handle (a lock poisoned by a panic outside `with_handle` is taken over: the
 /// `broken` flag, not the lock, says whether the state is reliable).
 fn lock<'a>(h: *const FluctlbSolvent) -> MutexGuard<'a, Solvent> {
@@ -331,20 +352,23 @@ impl FluctlbParams {
     }
 }
 
+/// The fluid's and the coupling's warnings, one per line.
+fn warnings_of(fluid: &Fluid, host: &HostCoupling) -> CString {
+    let all: Vec<String> = fluid
+        .warnings()
+        .iter()
+        .chain(host.coupling().warnings())
+        .cloned()
+        .collect();
+    c_string(all.join("\n"))
+}
+
 /// Fluid, host coupling and thread pool of a solvent made from `p` (validated here).
 fn build(p: &SolventParams) -> Result<Solvent> {
     let fluid = Fluid::new(p.fluid.clone())?;
     let host = HostCoupling::new(&fluid, p.coupling())?;
     let pool = thread_pool(p.threads)?;
-    let warnings = c_string(
-        fluid
-            .warnings()
-            .iter()
-            .chain(host.coupling().warnings())
-            .cloned()
-            .collect::<Vec<_>>()
-            .join("\n"),
-    );
+    let warnings = warnings_of(&fluid, &host);
     Ok(Solvent {
         fluid: Arc::new(Mutex::new(fluid)),
         host,
@@ -456,10 +480,7 @@ pub unsafe extern "C" fn fluctlb_solvent_new(
     .unwrap_or_else(|p| Err(panic_message(p)));
     match r {
         Ok(b) => {
-            let raw = Box::into_raw(b);
-            live().push(raw as usize);
-            // SAFETY: `out` was checked non-null inside the closure.
-            unsafe { *out = raw };
+            publish(b, out);
             FLUCTLB_OK
         }
         Err(e) => {
@@ -762,15 +783,8 @@ pub unsafe extern "C" fn fluctlb_grid_shape(box_l: *const f64, agrid: f64, out: 
             o[a] = shape[a] as u64;
         }
         Ok(())
-    })
-    .unwrap_or_else(|p| Err(panic_message(p)));
-    match r {
-        Ok(()) => FLUCTLB_OK,
-        Err(e) => {
-            LAST_ERROR.with(|m| *m.borrow_mut() = c_string(e.to_string()));
-            e.code()
-        }
-    }
+    });
+    unhandled_status(r)
 }
 
 /// ΓΔt/m of a particle (friction Γ, MD step `dt`, mass `m`) into `*ratio` (if not NULL);
@@ -1200,10 +1214,7 @@ pub unsafe extern "C" fn fluctlb_solvent_new_from(
         let h = Box::new(FluctlbSolvent {
             inner: Mutex::new(s),
         });
-        let raw = Box::into_raw(h);
-        live().push(raw as usize);
-        // SAFETY: checked non-null, writable by contract.
-        unsafe { *out = raw };
+        publish(h, out);
         Ok(())
     });
     if rc != FLUCTLB_OK && !b.is_null() {
@@ -1440,15 +1451,8 @@ pub unsafe extern "C" fn fluctlb_grid_cuts(
             ));
         }
         Ok(())
-    })
-    .unwrap_or_else(|p| Err(panic_message(p)));
-    match r {
-        Ok(()) => FLUCTLB_OK,
-        Err(e) => {
-            LAST_ERROR.with(|m| *m.borrow_mut() = c_string(e.to_string()));
-            e.code()
-        }
-    }
+    });
+    unhandled_status(r)
 }
 
 /// Create the part of a solvent that rank `transport.rank` holds of a fluid split over the
@@ -1559,15 +1563,7 @@ pub unsafe extern "C" fn fluctlb_solvent_new_split(
             Ok((host, thread_pool(params.threads)?))
         })();
         let (host, pool) = agree_same(fluid.comm(), rest)?;
-        let warnings = c_string(
-            fluid
-                .warnings()
-                .iter()
-                .chain(host.coupling().warnings())
-                .cloned()
-                .collect::<Vec<_>>()
-                .join("\n"),
-        );
+        let warnings = warnings_of(&fluid, &host);
         let s = Solvent {
             fluid: Arc::new(Mutex::new(fluid)),
             host,
@@ -1584,10 +1580,7 @@ pub unsafe extern "C" fn fluctlb_solvent_new_split(
     .unwrap_or_else(|p| Err(panic_message(p)));
     match made {
         Ok(h) => {
-            let raw = Box::into_raw(h);
-            live().push(raw as usize);
-            // SAFETY: `out` was checked non-null inside the closure.
-            unsafe { *out = raw };
+            publish(h, out);
             FLUCTLB_OK
         }
         Err(e) => {

@@ -6,9 +6,10 @@
 
 use std::sync::Mutex;
 
-use super::{combine_in_rank_order, Reduce, Transport};
+use super::{combine_in_rank_order, InProcess, Reduce, Transport};
 use crate::capi::FluctlbTransport;
 use crate::error::{Error, Result};
+use std::ffi::c_void;
 
 /// Largest tag a transport is given (MPI guarantees tags up to 32767).
 pub const MAX_TAG: u32 = 32767;
@@ -131,6 +132,71 @@ impl Transport for HostTransport {
     }
 }
 
+unsafe extern "C" fn in_process_sendrecv(
+    ctx: *mut c_void,
+    send: *const u8,
+    send_len: usize,
+    to: i32,
+    recv: *mut u8,
+    recv_len: usize,
+    from: i32,
+    tag: i32,
+) -> i32 {
+    // SAFETY: ctx is the &InProcess of `table`; the buffers are the engine's, valid now.
+    let (t, s, r) = unsafe {
+        (
+            &*(ctx as *const InProcess),
+            std::slice::from_raw_parts(send, send_len),
+            std::slice::from_raw_parts_mut(recv, recv_len),
+        )
+    };
+    i32::from(
+        t.sendrecv(s, to as usize, r, from as usize, tag as u32)
+            .is_err(),
+    )
+}
+
+/// An allgather from point-to-point messages (rank order), like MPI_Allgather.
+unsafe extern "C" fn in_process_allgather(
+    ctx: *mut c_void,
+    send: *const u8,
+    len: usize,
+    recv: *mut u8,
+) -> i32 {
+    // SAFETY: as in `sendrecv`; recv holds size * len bytes.
+    let t = unsafe { &*(ctx as *const InProcess) };
+    let (s, r) = unsafe {
+        (
+            std::slice::from_raw_parts(send, len),
+            std::slice::from_raw_parts_mut(recv, len * t.size()),
+        )
+    };
+    let msgs = vec![s.to_vec(); t.size()];
+    match t.all_to_all(&msgs, 500) {
+        Ok(got) => {
+            for (k, g) in got.iter().enumerate() {
+                r[k * len..(k + 1) * len].copy_from_slice(g);
+            }
+            0
+        }
+        Err(_) => 7,
+    }
+}
+
+/// A host table over in-process rank `t`, through the C calling convention (as a host's MPI
+/// would fill it): for tests of [`HostTransport`] and of the C ABI on split fluids. `t` must
+/// outlive every use of the table.
+#[doc(hidden)]
+pub fn in_process_table(t: &InProcess) -> FluctlbTransport {
+    FluctlbTransport {
+        ctx: t as *const InProcess as *mut c_void,
+        rank: t.rank() as i32,
+        size: t.size() as i32,
+        sendrecv: Some(in_process_sendrecv),
+        allgather: Some(in_process_allgather),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     //! A host table over the in-process transport (as a host's MPI would be), through the C
@@ -140,67 +206,6 @@ mod tests {
     use crate::fluid::{Fluid, FluidParams};
     use crate::lattice::subdomain::Decomposition;
     use std::ffi::c_void;
-
-    unsafe extern "C" fn sendrecv(
-        ctx: *mut c_void,
-        send: *const u8,
-        send_len: usize,
-        to: i32,
-        recv: *mut u8,
-        recv_len: usize,
-        from: i32,
-        tag: i32,
-    ) -> i32 {
-        // SAFETY: ctx is the &InProcess of `table`; the buffers are the engine's, valid now.
-        let (t, s, r) = unsafe {
-            (
-                &*(ctx as *const InProcess),
-                std::slice::from_raw_parts(send, send_len),
-                std::slice::from_raw_parts_mut(recv, recv_len),
-            )
-        };
-        i32::from(
-            t.sendrecv(s, to as usize, r, from as usize, tag as u32)
-                .is_err(),
-        )
-    }
-
-    /// An allgather from point-to-point messages (rank order), like MPI_Allgather.
-    unsafe extern "C" fn allgather(
-        ctx: *mut c_void,
-        send: *const u8,
-        len: usize,
-        recv: *mut u8,
-    ) -> i32 {
-        // SAFETY: as in `sendrecv`; recv holds size * len bytes.
-        let t = unsafe { &*(ctx as *const InProcess) };
-        let (s, r) = unsafe {
-            (
-                std::slice::from_raw_parts(send, len),
-                std::slice::from_raw_parts_mut(recv, len * t.size()),
-            )
-        };
-        let msgs = vec![s.to_vec(); t.size()];
-        match t.all_to_all(&msgs, 500) {
-            Ok(got) => {
-                for (k, g) in got.iter().enumerate() {
-                    r[k * len..(k + 1) * len].copy_from_slice(g);
-                }
-                0
-            }
-            Err(_) => 7,
-        }
-    }
-
-    fn table(t: &InProcess) -> FluctlbTransport {
-        FluctlbTransport {
-            ctx: t as *const InProcess as *mut c_void,
-            rank: t.rank() as i32,
-            size: t.size() as i32,
-            sendrecv: Some(sendrecv),
-            allgather: Some(allgather),
-        }
-    }
 
     /// Populations after a few noisy steps with a body force, by global node, on `ranks` split
     /// `parts`, through the host table or straight over the in-process ranks.
@@ -259,7 +264,7 @@ mod tests {
             let rank = Box::new(t);
             // SAFETY: the functions above keep the contract; the box outlives `host` (fields
             // drop in order) and does not move.
-            let host = unsafe { HostTransport::new(table(&rank)) }.unwrap();
+            let host = unsafe { HostTransport::new(in_process_table(&rank)) }.unwrap();
             OverTable { host, _rank: rank }
         }
     }
@@ -289,7 +294,7 @@ mod tests {
     #[test]
     fn bad_tables_and_failing_hosts_are_errors() {
         let ranks = in_process(1);
-        let mut t = table(&ranks[0]);
+        let mut t = in_process_table(&ranks[0]);
         t.rank = 1;
         // SAFETY: the functions are never called: the table is refused.
         let e = unsafe { HostTransport::new(t) }.err().unwrap().to_string();

@@ -66,6 +66,35 @@ pub(super) fn rank_size(comm: &Bound<'_, PyAny>) -> PyResult<(usize, usize)> {
 }
 
 impl PyTransport {
+    /// `call(communicator, view of send, writable view of recv)` with the GIL taken back: one
+    /// blocking mpi4py call, counted in the transport's statistics.
+    fn call_views(
+        &self,
+        send: &[u8],
+        recv: &mut [u8],
+        call: impl for<'py> FnOnce(
+            &Bound<'py, PyAny>,
+            &Bound<'py, PyAny>,
+            &Bound<'py, PyAny>,
+        ) -> PyResult<Bound<'py, PyAny>>,
+    ) -> PyResult<()> {
+        let (rlen, rptr) = (recv.len(), recv.as_mut_ptr());
+        let t = Instant::now();
+        let r = Python::attach(|py| {
+            // SAFETY: both buffers live through the call; the call is blocking and keeps no
+            // reference (the views are released after it).
+            unsafe {
+                with_view(py, send.as_ptr(), send.len(), false, |s| {
+                    with_view(py, rptr, rlen, true, |r| {
+                        call(self.0.comm.bind(py), s, r).map(drop)
+                    })
+                })
+            }
+        });
+        self.0.count(send.len(), t);
+        r
+    }
+
     /// A transport over a duplicate of `comm` (collective: `Dup` on every rank).
     pub(super) fn dup(comm: &Bound<'_, PyAny>) -> PyResult<Self> {
         let (rank, size) = rank_size(comm)?;
@@ -155,49 +184,20 @@ impl Transport for PyTransport {
                 self.0.size
             )));
         }
-        let (rlen, rptr) = (recv.len(), recv.as_mut_ptr());
-        let t = Instant::now();
-        let r = Python::attach(|py| {
-            // SAFETY: both buffers live through the call; Sendrecv is blocking and keeps no
-            // reference (the views are released after it).
-            unsafe {
-                with_view(py, send.as_ptr(), send.len(), false, |s| {
-                    with_view(py, rptr, rlen, true, |r| {
-                        self.0
-                            .comm
-                            .bind(py)
-                            .call_method1("Sendrecv", (s, to, tag, r, from, tag))
-                            .map(drop)
-                    })
-                })
-            }
-        });
-        self.0.count(send.len(), t);
-        r.map_err(|e| mpi_err(&format!("Sendrecv (to {to}, from {from}, tag {tag})"), e))
+        self.call_views(send, recv, |c, s, r| {
+            c.call_method1("Sendrecv", (s, to, tag, r, from, tag))
+        })
+        .map_err(|e| mpi_err(&format!("Sendrecv (to {to}, from {from}, tag {tag})"), e))
     }
     fn all_reduce(&self, v: &mut [f64], op: Reduce) -> Result<()> {
         let mut all = vec![0.0f64; v.len() * self.0.size];
         {
-            let send = crate::comm::as_bytes(v);
-            let recv = crate::comm::as_bytes_mut(&mut all);
-            let (rlen, rptr) = (recv.len(), recv.as_mut_ptr());
-            let t = Instant::now();
-            let r = Python::attach(|py| {
-                // SAFETY: as in `sendrecv`.
-                unsafe {
-                    with_view(py, send.as_ptr(), send.len(), false, |s| {
-                        with_view(py, rptr, rlen, true, |r| {
-                            self.0
-                                .comm
-                                .bind(py)
-                                .call_method1("Allgather", (s, r))
-                                .map(drop)
-                        })
-                    })
-                }
-            });
-            self.0.count(send.len(), t);
-            r.map_err(|e| mpi_err("Allgather", e))?;
+            let (send, recv) = (
+                crate::comm::as_bytes(v),
+                crate::comm::as_bytes_mut(&mut all),
+            );
+            self.call_views(send, recv, |c, s, r| c.call_method1("Allgather", (s, r)))
+                .map_err(|e| mpi_err("Allgather", e))?;
         }
         combine_in_rank_order(v, &all, op);
         Ok(())

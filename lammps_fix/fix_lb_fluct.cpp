@@ -787,14 +787,11 @@ void FixLbFluct::end_of_step()
 // fields, step counters, last coupling forces), so read_restart + the same fix continues the run.
 // The engine's state holds its step count; the first word (the step count the fix kept before
 // the engine did) is written for older readers and not read back.
+// On several ranks both are collective: every rank calls the engine, rank 0 writes the bytes of
+// the whole fluid (the undivided format, so any rank count reads it); LAMMPS hands every rank
+// the same buffer on read.
 void FixLbFluct::write_restart(FILE *fp)
 {
-  if (comm->nprocs > 1)
-    error->all(FLERR,
-               "Fix lb/fluct: write_restart on {} MPI ranks is not supported yet (the fluid "
-               "split over the ranks has no collective checkpoint); write restart files from a "
-               "run on one rank",
-               comm->nprocs);
   const uint8_t *data = nullptr;
   size_t len = 0;
   uint64_t next_step = 0;
@@ -814,11 +811,6 @@ void FixLbFluct::write_restart(FILE *fp)
 
 void FixLbFluct::restart(char *buf)
 {
-  if (comm->nprocs > 1)
-    error->all(FLERR,
-               "Fix lb/fluct: read_restart on {} MPI ranks cannot restore the fluid (a fluid "
-               "split over the ranks has no collective checkpoint yet); continue on one rank",
-               comm->nprocs);
   uint64_t head[2];
   std::memcpy(head, buf, sizeof head);
   check(fluctlb_solvent_load_state(solvent, reinterpret_cast<const uint8_t *>(buf + sizeof head),

@@ -14,7 +14,7 @@ use fluctlb::coupling::HostCoupling;
 use fluctlb::io::state;
 use fluctlb::lattice::subdomain::Decomposition;
 use fluctlb::lattice::Block;
-use fluctlb::{Face, Fluid, FluidParams, Precision};
+use fluctlb::{Face, Fluid, FluidParams, Particles, Precision};
 
 mod split_setup;
 use split_setup::{params, solid, solid_mask, SHAPE};
@@ -276,8 +276,9 @@ fn split_saves_write_the_undivided_file_and_restart_on_any_split() {
 }
 
 /// A corrupted, truncated, over-long, missing or mismatched file is refused by every rank of a
-/// split fluid with the message of the undivided fluid, changing no rank's state; a host
-/// coupling is refused with a split fluid (its checkpoint is issue 14's).
+/// split fluid with the message of the undivided fluid, changing no rank's state. A host
+/// coupling's state is saved whole (every rank's last forces, by id) and loads on any split;
+/// passed by some ranks only, every rank refuses.
 #[test]
 fn bad_files_are_refused_alike_by_every_rank_changing_nothing() {
     let dir = temp_dir("ckpt-split-bad");
@@ -353,36 +354,56 @@ fn bad_files_are_refused_alike_by_every_rank_changing_nothing() {
             }
         }
     }
-    // A host coupling with a split fluid: refused on every rank; passed by one rank only, that
-    // rank names it, the others fail without waiting for it.
-    let out = on_ranks(s, &even([2, 1, 1]), false, |r, f| {
+    // A host coupling with a split fluid: each rank couples its own particles, and the save
+    // holds every rank's last forces by id. Passed by one rank only, every rank fails.
+    let hostfile = dir.join("host.state");
+    let coupled = on_ranks(s, &even([2, 1, 1]), false, |r, f| {
         let mut host = HostCoupling::new(f, Default::default()).unwrap();
-        let save = state::save(&good, f, Some(&host)).unwrap_err().to_string();
-        let load = state::load(&good, f, Some(&mut host))
-            .unwrap_err()
-            .to_string();
+        let ids: Vec<u64> = (0..4).map(|i| 10 * r as u64 + i).collect();
+        let pos: Vec<[f64; 3]> = ids
+            .iter()
+            .map(|&i| [(i % 12) as f64 + 0.3, 2.5, 4.5])
+            .collect();
+        let vel = vec![[1e-2, -5e-3, 0.0]; ids.len()];
+        let mut out = vec![[0.0; 3]; ids.len()];
+        let p = Particles {
+            positions: &pos,
+            velocities: &vel,
+            ids: Some(&ids),
+            friction: None,
+            coupled: None,
+        };
+        host.forces(f, 0, p, &mut out).unwrap();
+        state::save(&hostfile, f, Some(&host)).unwrap();
         let one = state::to_bytes(f, (r == 1).then_some(&host))
             .unwrap_err()
             .to_string();
-        (save, load, one)
+        (ids, out, one, host.coupling().md_step())
     });
-    for (r, (save, load, one)) in out.iter().enumerate() {
-        for e in [save, load] {
-            assert!(
-                e.contains("checkpoint of a split fluid with a host coupling"),
-                "rank {r}: {e}"
-            );
-        }
-        match r {
-            1 => assert!(one.contains("with a host coupling"), "{one}"),
-            _ => assert!(one.contains("the call on another rank"), "{one}"),
+    let mut last: Vec<(u64, [f64; 3])> = Vec::new();
+    let md_step = coupled[0].3;
+    for (ids, out, one, _) in &coupled {
+        assert!(one.contains("passed by some ranks only"), "{one}");
+        last.extend(ids.iter().copied().zip(out.iter().copied()));
+    }
+    assert!(last.iter().all(|(_, f)| f != &[0.0; 3]));
+    let ids: Vec<u64> = last.iter().map(|l| l.0).collect();
+    let want: Vec<[f64; 3]> = last.iter().map(|l| l.1).collect();
+    // Loaded on 1 rank and on 3×2×2: every particle's last force, by id, and the counters.
+    for parts in [[1, 1, 1], [3, 2, 2]] {
+        let got = on_ranks(s, &even(parts), true, |_, f| {
+            let mut host = HostCoupling::new(f, Default::default()).unwrap();
+            state::load(&hostfile, f, Some(&mut host)).unwrap();
+            let mut back = vec![[0.0; 3]; ids.len()];
+            host.last_forces_in(f, &ids, &mut back).unwrap();
+            (back, host.coupling().md_step())
+        });
+        for (back, step) in got {
+            assert_eq!(back, want, "parts {parts:?}");
+            assert_eq!(step, md_step, "parts {parts:?}");
         }
     }
-    assert_eq!(
-        std::fs::read(&good).unwrap(),
-        file,
-        "the refused save wrote"
-    );
+    assert_eq!(std::fs::read(&good).unwrap(), file, "a refused save wrote");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -253,10 +253,11 @@ fn bad_input_on_one_rank_fails_every_rank() {
                     let e_ids = c.forces(&mut f, q, &mut out).unwrap_err().to_string();
                     // Still in step: the failed calls left every rank able to go on.
                     f.run(3).unwrap();
-                    // A split fluid is saved alone (tests/checkpoint_split.rs), not with its
-                    // host coupling yet.
+                    // A checkpoint with a host coupling passed by rank 1 only
+                    // (tests/checkpoint_split.rs): refused by every rank.
                     let host = fluctlb::coupling::HostCoupling::new(&f, Default::default());
-                    let e_save = fluctlb::io::state::to_bytes(&f, Some(&host.unwrap()))
+                    let host = host.unwrap();
+                    let e_save = fluctlb::io::state::to_bytes(&f, (r == 1).then_some(&host))
                         .unwrap_err()
                         .to_string();
                     [e_mask, e_nan, e_ids, e_save]

@@ -1465,7 +1465,9 @@ pub unsafe extern "C" fn fluctlb_grid_cuts(
 /// until the handle is freed. From then on every call on the handle that touches the fluid or
 /// the particles is collective, and a failure on one rank is the same failure, with the same
 /// message, on every rank. Particles may be passed by any rank (each its own, with ids);
-/// observables are those of the whole fluid. Checkpoints of a split fluid are refused. With
+/// observables are those of the whole fluid. [`fluctlb_solvent_save_state`] and
+/// [`fluctlb_solvent_load_state`] are collective (rank 0 gets the bytes of the whole fluid,
+/// which load on any number of ranks). With
 /// one rank it is [`fluctlb_solvent_new_from`]. On failure `*out` is NULL and
 /// [`fluctlb_last_error`]`(NULL)` says why.
 ///

@@ -333,7 +333,8 @@ impl HostCoupling {
         }
     }
 
-    pub(crate) fn set_state(&mut self, s: HostState) -> std::result::Result<(), String> {
+    /// Whether `s` can be restored into this coupling (its τ/Δt): the reason if not.
+    pub(crate) fn fits(&self, s: &HostState) -> std::result::Result<(), String> {
         if s.k != self.coupling.steps_per_lb() {
             return Err(format!(
                 "tau/dt = {}, this run has {}",
@@ -341,6 +342,11 @@ impl HostCoupling {
                 self.coupling.steps_per_lb()
             ));
         }
+        Ok(())
+    }
+
+    pub(crate) fn set_state(&mut self, s: HostState) -> std::result::Result<(), String> {
+        self.fits(&s)?;
         self.coupling.set_counters(s.md_step, s.substep);
         self.last_step = s.last_step;
         self.renumbered = None;

@@ -33,7 +33,10 @@
 //! byte except the boundary momentum: each block counts its own walls' and solids' share, and
 //! the file holds their sum in rank order (the undivided sum to round-off; it does not enter
 //! the dynamics); a loaded state gives it to rank 0 (the others start from zero), so a save
-//! right after a load writes the file loaded, on any split.
+//! right after a load writes the file loaded, on any split. A host coupling's part holds the
+//! counters every rank shares and every rank's last forces, merged in increasing id; loaded,
+//! the records go to rank 0 (each on one rank, as after a call; `last_forces_in` finds them
+//! wherever their particles are).
 
 use std::borrow::Cow;
 use std::fs::File;
@@ -89,7 +92,7 @@ pub(crate) struct ParticleRecord {
 /// bookkeeping, 2 a native MD system).
 enum Part<'a> {
     None,
-    Host(&'a HostCoupling),
+    Host(HostState),
     Particles(&'a ParticleRecord),
 }
 
@@ -417,7 +420,7 @@ fn write_atomic(path: &Path, bytes: &[u8], stop_after: Option<usize>) -> Result<
 /// A fluid split over subdomains is saved collectively: every rank calls it (rank 0's `path`
 /// is the one written); rank 0 gathers the blocks and writes the file of the whole lattice
 /// (see [`to_bytes`]). The call fails on every rank if it fails on one, with rank 0's message
-/// where its write failed. The host coupling of a split fluid is not saved yet (refused).
+/// where its write failed. With a host coupling, every rank passes its own.
 pub fn save(path: &Path, fluid: &Fluid, host: Option<&HostCoupling>) -> Result<()> {
     save_with(path, fluid, host, None)
 }
@@ -473,7 +476,7 @@ pub fn to_bytes(fluid: &Fluid, host: Option<&HostCoupling>) -> Result<Vec<u8>> {
 }
 
 fn part_of(host: Option<&HostCoupling>) -> Part<'_> {
-    host.map_or(Part::None, Part::Host)
+    host.map_or(Part::None, |h| Part::Host(h.state()))
 }
 
 /// Write the state of a native MD system: its `fluid` and the particle record, atomically.
@@ -483,8 +486,8 @@ pub(crate) fn save_particles(path: &Path, fluid: &Fluid, rec: &ParticleRecord) -
     write_atomic(path, &bytes, None)
 }
 
-/// A checkpoint of a fluid split over subdomains holds the fluid alone (a split host coupling
-/// or MD system has no checkpoint yet): refused with `what`, a part that goes with the fluid.
+/// A checkpoint of a fluid split over subdomains holds no native MD system (it runs on one
+/// rank): refused with `what`, a part that goes with the fluid.
 fn whole_with(fluid: &Fluid, what: &str) -> Result<()> {
     let sub = fluid.subdomain();
     if sub.is_split() {
@@ -498,14 +501,20 @@ fn whole_with(fluid: &Fluid, what: &str) -> Result<()> {
     Ok(())
 }
 
-/// A split fluid's refusal of a host part, the same on every rank (none left waiting for one
-/// that refused). Collective.
-fn split_alone(fluid: &Fluid, host: bool) -> Result<()> {
-    let r = match host {
-        true => whole_with(fluid, "a host coupling"),
-        false => Ok(()),
-    };
-    comm::agree(fluid.comm(), r)
+/// Every rank of a split fluid passes its host coupling, or none does: else every rank fails
+/// (none left waiting for the others). Collective.
+fn same_part(fluid: &Fluid, host: bool) -> Result<()> {
+    let h = f64::from(u8::from(host));
+    let mut v = [h, -h];
+    fluid.comm().all_reduce(&mut v, comm::Reduce::Max)?;
+    if v[0] != -v[1] {
+        return Err(Error::param(
+            "checkpoint of a split fluid with a host coupling",
+            format!("passed by some ranks only (this rank: {host})"),
+            "every rank passes its host coupling, or none does",
+        ));
+    }
+    Ok(())
 }
 
 /// Message tags of the collective save and load (each over `all_to_all`: it and the next).
@@ -513,6 +522,7 @@ const MASK_TAG: u32 = 400;
 const GATHER_TAG: u32 = 402;
 const SCATTER_TAG: u32 = 404;
 const VERDICT_TAG: u32 = 406;
+const HOST_TAG: u32 = 408;
 
 /// The block of `rank` in the decomposition of `sub` (x fastest over the grid of parts).
 fn block_of(sub: &Subdomain, rank: usize) -> Block {
@@ -593,10 +603,90 @@ fn get_state(r: &mut R, shape: [usize; 3]) -> Result<FluidState> {
 /// own walls and solid nodes, is their sum in rank order (of those not zero; the undivided
 /// run's to round-off, not bitwise: it sums over the nodes in another order); a state loaded
 /// into a split fluid gives its momentum to rank 0, so that a save right after writes the same
+/// Append a host coupling's state: u64 τ/Δt, MD step, substep, u8 has-last-step, u8 closed,
+/// u64 last step, u64 n, u64 × n ids, f64 × 3n forces.
+fn put_host(w: &mut W, hs: &HostState) {
+    for v in [hs.k, hs.md_step, hs.substep] {
+        w.u64(v);
+    }
+    w.bytes(&[hs.last_step.is_some() as u8, hs.closed as u8]);
+    w.u64(hs.last_step.unwrap_or(0));
+    w.u64(hs.ids.len() as u64);
+    for id in &hs.ids {
+        w.u64(*id);
+    }
+    let flat: Vec<f64> = hs.forces.iter().flatten().copied().collect();
+    w.f64s(&flat);
+}
+
+/// Read a host state of [`put_host`].
+fn get_host(r: &mut R, path: &Path) -> Result<HostState> {
+    let (k, md_step, substep) = (r.u64()?, r.u64()?, r.u64()?);
+    let (has_last, closed) = (r.u8()?, r.u8()?);
+    let last = r.u64()?;
+    let n = r.count(1)?;
+    let ids = r.u64s(n)?;
+    let forces = r.vec3s(n)?;
+    counters_ok(path, k, md_step, substep)?;
+    Ok(HostState {
+        k,
+        md_step,
+        substep,
+        last_step: (has_last != 0).then_some(last),
+        closed: closed != 0,
+        ids,
+        forces,
+    })
+}
+
+/// The host states of every rank of a split fluid (gathered in rank order) as one: the
+/// counters, which every rank must share, and every rank's (id, force) records in increasing
+/// id (one per id), so that the file knows no decomposition.
+fn merge_hosts(states: Vec<Vec<u8>>) -> Result<HostState> {
+    let path = Path::new("<gathered host states>");
+    let mut all: Option<HostState> = None;
+    let mut records: Vec<(u64, [f64; 3])> = Vec::new();
+    for (rank, bytes) in states.iter().enumerate() {
+        let mut r = R {
+            b: bytes,
+            pos: 0,
+            path,
+        };
+        let hs = get_host(&mut r, path)?;
+        records.extend(hs.ids.iter().copied().zip(hs.forces.iter().copied()));
+        let counters = |h: &HostState| (h.k, h.md_step, h.substep, h.last_step, h.closed);
+        match &all {
+            Some(first) if counters(first) != counters(&hs) => {
+                return Err(Error::Internal(format!(
+                    "checkpoint of a split fluid: the host coupling of rank {rank} is at \
+                     (tau/dt, MD step, substep, last step, closed) {:?}, rank 0's at {:?}",
+                    counters(&hs),
+                    counters(first)
+                )))
+            }
+            Some(_) => {}
+            None => all = Some(hs),
+        }
+    }
+    records.sort_by_key(|&(id, _)| id);
+    records.dedup_by_key(|&mut (id, _)| id);
+    let mut hs = all.ok_or_else(|| Error::Internal("no host state gathered".into()))?;
+    (hs.ids, hs.forces) = records.into_iter().unzip();
+    Ok(hs)
+}
+
 /// bytes. Collective; fails on every rank if it does on one.
 fn split_bytes(fluid: &Fluid, host: Option<&HostCoupling>) -> Result<Vec<u8>> {
-    split_alone(fluid, host.is_some())?;
+    same_part(fluid, host.is_some())?;
     let (sub, comm) = (fluid.subdomain(), fluid.comm());
+    let hosts = match host {
+        Some(h) => {
+            let mut w = W::default();
+            put_host(&mut w, &h.state());
+            Some(comm::gather(comm, w.0, 0, HOST_TAG)?)
+        }
+        None => None,
+    };
     let masks = comm::gather(comm, mask_bytes(fluid), 0, MASK_TAG)?;
     let mut w = W::default();
     for n in sub.block.offset.iter().chain(&sub.block.shape) {
@@ -607,7 +697,11 @@ fn split_bytes(fluid: &Fluid, host: Option<&HostCoupling>) -> Result<Vec<u8>> {
     let bytes = match comm.rank() {
         0 => global_header(fluid, &masks).and_then(|h| {
             let whole = assemble(sub, blocks)?;
-            Ok(write_state(&h, &whole, Part::None))
+            let part = match hosts {
+                Some(states) => Part::Host(merge_hosts(states)?),
+                None => Part::None,
+            };
+            Ok(write_state(&h, &whole, part))
         }),
         _ => Ok(Vec::new()),
     };
@@ -803,20 +897,9 @@ fn write_state(h: &Header, s: &FluidState, part: Part) -> Vec<u8> {
     put_state(&mut w, s);
     match part {
         Part::None => w.bytes(&[0]),
-        Part::Host(h) => {
-            let hs = h.state();
+        Part::Host(hs) => {
             w.bytes(&[1]);
-            for v in [hs.k, hs.md_step, hs.substep] {
-                w.u64(v);
-            }
-            w.bytes(&[hs.last_step.is_some() as u8, hs.closed as u8]);
-            w.u64(hs.last_step.unwrap_or(0));
-            w.u64(hs.ids.len() as u64);
-            for id in &hs.ids {
-                w.u64(*id);
-            }
-            let flat: Vec<f64> = hs.forces.iter().flatten().copied().collect();
-            w.f64s(&flat);
+            put_host(&mut w, &hs);
         }
         Part::Particles(p) => {
             w.bytes(&[2]);
@@ -856,7 +939,7 @@ fn write_state(h: &Header, s: &FluidState, part: Part) -> Vec<u8> {
 pub fn from_bytes(bytes: &[u8], fluid: &mut Fluid, host: Option<&mut HostCoupling>) -> Result<()> {
     let path = Path::new("<restart data>");
     if fluid.subdomain().is_split() {
-        return load_split(fluid, host.is_some(), path, || Ok(Cow::Borrowed(bytes)));
+        return load_split(fluid, host, path, || Ok(Cow::Borrowed(bytes)));
     }
     load_from(bytes, path, fluid, host)
 }
@@ -872,7 +955,7 @@ pub fn from_bytes(bytes: &[u8], fluid: &mut Fluid, host: Option<&mut HostCouplin
 /// message, and changes no rank's state. The state may have been saved on any number of ranks.
 pub fn load(path: &Path, fluid: &mut Fluid, host: Option<&mut HostCoupling>) -> Result<()> {
     if fluid.subdomain().is_split() {
-        return load_split(fluid, host.is_some(), path, || {
+        return load_split(fluid, host, path, || {
             std::fs::read(path).map(Cow::Owned).map_err(io_error(path))
         });
     }
@@ -883,11 +966,11 @@ pub fn load(path: &Path, fluid: &mut Fluid, host: Option<&mut HostCoupling>) -> 
 /// [`load`] into a split fluid; `read` gives rank 0 the bytes. Collective.
 fn load_split<'a>(
     fluid: &mut Fluid,
-    host: bool,
+    host: Option<&mut HostCoupling>,
     path: &Path,
     read: impl FnOnce() -> Result<Cow<'a, [u8]>>,
 ) -> Result<()> {
-    split_alone(fluid, host)?;
+    same_part(fluid, host.is_some())?;
     let (sub, comm) = (fluid.subdomain(), fluid.comm());
     let masks = comm::gather(comm, mask_bytes(fluid), 0, MASK_TAG)?;
     let n = comm.size();
@@ -895,7 +978,16 @@ fn load_split<'a>(
     let send = match comm.rank() {
         0 => {
             let blocks = global_header(fluid, &masks).and_then(|h| {
-                let (whole, _) = read_state(&read()?, path, &h)?;
+                let (whole, part) = read_state(&read()?, path, &h)?;
+                // The host coupling's counters go to every rank, the last forces of every
+                // particle to rank 0 alone: each record on one rank, as after a call, so that
+                // sums over the ranks' records count each once (the owed kick of the total
+                // momentum) and `last_forces_in` finds each wherever its particle is now.
+                let hs = match (host.is_some(), part) {
+                    (true, ReadPart::Host(hs)) => Some(hs),
+                    (true, _) => return Err(bad(path, "it holds no coupling state".into())),
+                    (false, _) => None,
+                };
                 Ok((0..n)
                     .map(|rank| {
                         let mut part = whole.cut(&block_of(sub, rank));
@@ -904,6 +996,14 @@ fn load_split<'a>(
                         }
                         let mut w = W(vec![0]);
                         put_state(&mut w, &part);
+                        if let Some(hs) = &hs {
+                            let none = HostState {
+                                ids: Vec::new(),
+                                forces: Vec::new(),
+                                ..*hs
+                            };
+                            put_host(&mut w, if rank == 0 { hs } else { &none });
+                        }
                         w.0
                     })
                     .collect())
@@ -924,15 +1024,29 @@ fn load_split<'a>(
                 pos: 0,
                 path: Path::new("<block of rank 0>"),
             };
-            get_state(&mut r, sub.block.shape)
+            let state = get_state(&mut r, sub.block.shape)?;
+            let hs = match &host {
+                Some(h) => {
+                    let hs = get_host(&mut r, path)?;
+                    h.fits(&hs).map_err(|e| bad(path, e))?;
+                    Some(hs)
+                }
+                None => None,
+            };
+            Ok((state, hs))
         }
         Some((_, e)) => Err(decode_error(e)),
         None => Err(Error::Internal("no block from rank 0".into())),
     };
     // Applied on every rank or on none.
-    let state = comm::agree(comm, state)?;
+    let (state, hs) = comm::agree(comm, state)?;
+    if let (Some(h), Some(hs)) = (host, hs) {
+        h.set_state(hs).map_err(|e| bad(path, e))?;
+    }
     fluid.set_state(state);
-    Ok(())
+    // The ghosts now, not at the next step: observables read them (a host's thermo output
+    // right after a restart).
+    fluid.refresh_ghosts()
 }
 
 /// Check the envelope (magic, version, length, checksum) of `b`.
@@ -1103,24 +1217,7 @@ fn read_state(b: &[u8], path: &Path, expect: &Header) -> Result<(FluidState, Rea
     let last_force_field = r.opt_f64s(3 * nodes)?;
     let part = match r.u8()? {
         0 => ReadPart::None,
-        1 => {
-            let (k, md_step, substep) = (r.u64()?, r.u64()?, r.u64()?);
-            let (has_last, closed) = (r.u8()?, r.u8()?);
-            let last = r.u64()?;
-            let n = r.count(1)?;
-            let ids = r.u64s(n)?;
-            let forces = r.vec3s(n)?;
-            counters_ok(path, k, md_step, substep)?;
-            ReadPart::Host(HostState {
-                k,
-                md_step,
-                substep,
-                last_step: (has_last != 0).then_some(last),
-                closed: closed != 0,
-                ids,
-                forces,
-            })
-        }
+        1 => ReadPart::Host(get_host(&mut r, path)?),
         2 => {
             let [k, md_step, substep, steps] = [r.u64()?, r.u64()?, r.u64()?, r.u64()?];
             let wall_momentum = [r.f64()?, r.f64()?, r.f64()?];

@@ -4,7 +4,8 @@
 rank 0 writes the gathered populations and totals to OUT/fluid.npz. `coupling`: Fluid + Coupling
 with each rank holding a share of the particles; rank 0 writes the forces by id. `failures`: bad
 input on one rank and an instability inside one block; every rank writes the messages it got to
-OUT/failures.<rank>.json. Not collected by pytest (no test_ prefix).
+OUT/failures.<rank>.json. `save`, `load`: a collective checkpoint written on some rank count and
+read on another. Not collected by pytest (no test_ prefix).
 """
 
 import json
@@ -183,8 +184,36 @@ def failures_case(comm, out):
     (out / f"failures.{r}.json").write_text(json.dumps(got))
 
 
+# Steps before a checkpoint and after it (`save` then `load` cases).
+SAVE_AT, MORE = 60, 40
+
+
+def save_case(comm, out):
+    """Run SAVE_AT steps and save collectively to OUT/split.ckpt."""
+    f = setup(comm)
+    f.step(SAVE_AT)
+    f.save(out / "split.ckpt")
+
+
+def load_case(comm, out):
+    """Load OUT/split.ckpt (saved on another rank count) into the fluid of `setup`, whose
+    initial populations differ from the saved ones, and run MORE steps."""
+    f = setup(comm)
+    f.load(out / "split.ckpt")
+    steps = f.steps_done
+    f.step(MORE)
+    pops = f.gather("populations")
+    if comm.rank == 0:
+        np.savez(out / f"loaded{comm.size}.npz", pops=pops, steps=steps)
+
+
 if __name__ == "__main__":
     case, out = sys.argv[1], Path(sys.argv[2])
-    {"fluid": fluid_case, "coupling": coupling_case, "failures": failures_case}[case](
-        MPI.COMM_WORLD, out
-    )
+    cases = {
+        "fluid": fluid_case,
+        "coupling": coupling_case,
+        "failures": failures_case,
+        "save": save_case,
+        "load": load_case,
+    }
+    cases[case](MPI.COMM_WORLD, out)

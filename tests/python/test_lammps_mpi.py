@@ -4,7 +4,8 @@ zlo zhi), tau/dt = 2, run by the wheel's `lmp` under its `mpiexec` (oversubscrib
 4 ranks and the processor grids `* * *`, `4 1 1`, `1 2 2`: the same fluid kT and total
 momentum every thermo step and the same atom positions after 500 steps (two runs, so the
 second run's setup finds the forces of atoms that changed rank), momentum along the periodic
-x and y conserved. What the split fluid cannot follow is refused with a clear message.
+x and y conserved; a restart written on 2 ranks continues on 1 and 4. What the split fluid
+cannot follow is refused with a clear message.
 """
 
 import os
@@ -91,6 +92,15 @@ def data_file(path):
     return n
 
 
+FIXES = """fix nve all nve
+fix lb all lb/fluct agrid 1.0 tau 0.02 density 1.0 viscosity 2.0 kT 1.0 friction 5.0 seed 7 wall zlo wall zhi
+fix w all wall/reflect zlo EDGE zhi EDGE
+thermo 25
+thermo_style custom step f_lb[1] f_lb[5] f_lb[6] f_lb[7] f_lb[12] f_lb[13] f_lb[14]
+thermo_modify format float %.17g norm no
+"""
+
+
 def script(data, grid, tail):
     return f"""
 units lj
@@ -107,23 +117,18 @@ pair_coeff 1 1 1.0 1.0
 neighbor 0.3 bin
 comm_modify cutoff 2.0
 timestep 0.01
-fix nve all nve
-fix lb all lb/fluct agrid 1.0 tau 0.02 density 1.0 viscosity 2.0 kT 1.0 friction 5.0 seed 7 wall zlo wall zhi
-fix w all wall/reflect zlo EDGE zhi EDGE
-thermo 25
-thermo_style custom step f_lb[1] f_lb[5] f_lb[6] f_lb[7] f_lb[12] f_lb[13] f_lb[14]
-thermo_modify format float %.17g norm no
-{tail}
+{FIXES}{tail}
 """
 
 
-def lmp(tmp_path, ranks, grid, tail, name, timeout=60):
-    """`mpiexec -n ranks lmp` on the script; (return code, log text)."""
+def lmp(tmp_path, ranks, grid, tail, name, timeout=60, text=None):
+    """`mpiexec -n ranks lmp` on the script (or on the input `text`); (return code, log
+    text)."""
     data = tmp_path / "system.data"
     if not data.exists():
         data_file(data)
     inp = tmp_path / f"{name}.in"
-    inp.write_text(script(data, grid, tail))
+    inp.write_text(text if text is not None else script(data, grid, tail))
     log = tmp_path / f"{name}.log"
     r = subprocess.run(
         [
@@ -246,16 +251,51 @@ def test_momentum_conserved_on_every_rank_count(runs, case):
     assert abs(t[-1, 1] - 1.0) < 5 * np.sqrt(2 / 1536)
 
 
+RESTART_RUN = """run 250
+write_restart r.bin
+run 250
+write_dump all custom pos.txt id x y z modify sort id format float %.17g
+"""
+
+
+def restart_script(grid):
+    """The run of `script` continued from r.bin: the fix of the same ID restores its state."""
+    return f"""
+processors {grid}
+read_restart r.bin
+neighbor 0.3 bin
+comm_modify cutoff 2.0
+{FIXES}run 250
+write_dump all custom pos.txt id x y z modify sort id format float %.17g
+"""
+
+
+def test_restart_written_on_two_ranks_continues_on_one_and_four(tmp_path):
+    """write_restart on 2 ranks (the engine gathers the whole fluid and every atom's last
+    coupling force), read_restart on 1 and on 4 ranks: the continuation is the uninterrupted
+    run's, to the round-off that differing rank counts give (as in the runs above: LAMMPS's
+    pair sums change order; measured ~1e-12 after 500 steps): fluid kT 1e-12, momenta 1e-10,
+    positions 1e-9 sigma."""
+    rc, text = lmp(tmp_path, 2, "* * *", RESTART_RUN, "written")
+    assert rc == 0, text[-3000:]
+    want_t, want_x = thermo(text)[-11:], positions(tmp_path, "written")
+    for ranks in (1, 4):
+        name = f"read{ranks}"
+        rc, text = lmp(tmp_path, ranks, None, None, name, text=restart_script("* * *"))
+        assert rc == 0, f"read on {ranks} ranks:\n{text[-3000:]}"
+        got_t, got_x = thermo(text), positions(tmp_path, name)
+        assert np.array_equal(got_t[:, 0], want_t[:, 0])
+        assert np.abs(got_t[:, 1] - want_t[:, 1]).max() < 1e-12, ranks
+        assert np.abs(got_t[:, 2:7] - want_t[:, 2:7]).max() < 1e-10, ranks
+        assert np.abs(got_x - want_x).max() < 1e-9, ranks
+
+
 @pytest.mark.parametrize(
     "tail, message",
     [
         ("comm_style tiled\nrun 10", "needs comm_style brick"),
         ("run 10\nbalance 1.0 x 0.4\nrun 10", "sub-domains changed"),
         ("fix b all balance 5 1.0 shift x 5 1.0\nrun 20", "sub-domains changed"),
-        (
-            "run 10\nwrite_restart r.bin",
-            "write_restart on 2 MPI ranks is not supported",
-        ),
     ],
 )
 def test_refused_on_several_ranks(tmp_path, tail, message):

@@ -1,6 +1,7 @@
 """A fluid split over MPI ranks through mpi4py (issue 14, phase 1): `Fluid(comm=...)` on 1, 2, 3
 and 4 ranks (oversubscribed) and several decompositions runs bitwise as one process; Fluid +
-Coupling too; bad input or an instability on one rank is reported by every rank alike, no hang.
+Coupling too; bad input or an instability on one rank is reported by every rank alike, no hang;
+a checkpoint saved on 2 ranks continues bitwise on 1 and 4.
 
 Each case runs tests/python/_mpi_worker.py under the venv's `mpiexec` (the mpich wheel's, the
 libmpi that mpi4py loads) with a timeout; the reference is the same set-up in this process,
@@ -83,6 +84,24 @@ def test_coupling_on_split_fluid_is_bitwise_one_process(ranks, tmp_path):
     assert np.any(forces != 0)
     assert np.array_equal(got["forces"], forces)
     assert np.array_equal(got["pops"], f.populations)
+
+
+def test_checkpoint_saved_on_two_ranks_continues_on_one_and_four(tmp_path):
+    # The collective save writes the file of the undivided fluid (global node order); loaded
+    # on any rank count the run continues bitwise as one process that never stopped.
+    f = worker.setup()
+    f.step(worker.SAVE_AT + worker.MORE)
+    mpirun(2, "save", tmp_path)
+    for ranks in (1, 4):
+        mpirun(ranks, "load", tmp_path)
+        got = np.load(tmp_path / f"loaded{ranks}.npz")
+        assert got["steps"] == worker.SAVE_AT
+        assert np.array_equal(got["pops"], f.populations), f"loaded on {ranks} ranks"
+    # And in this process without MPI, from the same file.
+    g = worker.setup()
+    g.load(tmp_path / "split.ckpt")
+    g.step(worker.MORE)
+    assert np.array_equal(g.populations, f.populations)
 
 
 def test_failure_on_one_rank_is_reported_by_every_rank(tmp_path):

@@ -368,16 +368,7 @@ fn build(p: &SolventParams) -> Result<Solvent> {
     let fluid = Fluid::new(p.fluid.clone())?;
     let host = HostCoupling::new(&fluid, p.coupling())?;
     let pool = thread_pool(p.threads)?;
-    let warnings = warnings_of(&fluid, &host);
-    Ok(Solvent {
-        fluid: Arc::new(Mutex::new(fluid)),
-        host,
-        pool,
-        last_error: CString::default(),
-        warnings,
-        state: Vec::new(),
-        broken: None,
-    })
+    Ok(Solvent::new(fluid, host, pool))
 }
 
 /// A private pool of `threads` threads (0: rayon's global pool, all cores).
@@ -393,6 +384,20 @@ fn thread_pool(threads: usize) -> Result<Option<rayon::ThreadPool>> {
 }
 
 impl Solvent {
+    /// A solvent of a made fluid, its host coupling and thread pool (their warnings kept).
+    fn new(fluid: Fluid, host: HostCoupling, pool: Option<rayon::ThreadPool>) -> Self {
+        let warnings = warnings_of(&fluid, &host);
+        Solvent {
+            fluid: Arc::new(Mutex::new(fluid)),
+            host,
+            pool,
+            last_error: CString::default(),
+            warnings,
+            state: Vec::new(),
+            broken: None,
+        }
+    }
+
     fn install<R: Send>(&mut self, f: impl FnOnce(&mut Self) -> R + Send) -> R {
         match self.pool.take() {
             Some(pool) => {
@@ -1565,18 +1570,8 @@ pub unsafe extern "C" fn fluctlb_solvent_new_split(
             Ok((host, thread_pool(params.threads)?))
         })();
         let (host, pool) = agree_same(fluid.comm(), rest)?;
-        let warnings = warnings_of(&fluid, &host);
-        let s = Solvent {
-            fluid: Arc::new(Mutex::new(fluid)),
-            host,
-            pool,
-            last_error: CString::default(),
-            warnings,
-            state: Vec::new(),
-            broken: None,
-        };
         Ok(Box::new(FluctlbSolvent {
-            inner: Mutex::new(s),
+            inner: Mutex::new(Solvent::new(fluid, host, pool)),
         }))
     }))
     .unwrap_or_else(|p| Err(panic_message(p)));

@@ -6,6 +6,8 @@
 #               the exchange's cost per step (SIZE=128, RANKS=2; not in make test)
 #   make bench-peers  fluctlb bench against lbmpy 2.0's generated kernels, interleaved in one run
 #               (own environment target/peers-venv; QUICK=1: 32^3, 1 thread, 0.5 s; not in make test)
+#   make figures  the founding text's Figs. 1-4 and Zimm vs Rouse (figure-1 ... figure-4,
+#               figure-zimm; QUICK=1: about a minute each; not in make test)
 #   make lint   rustfmt, clippy and rustdoc (warnings are errors), ruff, clang-format, the .pyi
 #               stub against the built module (mypy.stubtest), C header drift
 #   make check  the fast inner loop: rustfmt, clippy, the unit tests (no Python, no hosts)
@@ -34,7 +36,7 @@ VENV  := .venv
 PY    := $(VENV)/bin/python
 
 .PHONY: all build run run-fluid test test-rust test-long python plugin openmm-force header header-check \
-	bench-lammps bench-openmm bench-peers bench-mpi raspberry-temperature test-python lint check format-cxx smoke bench clean
+	bench-lammps bench-openmm bench-peers bench-mpi raspberry-temperature figures figure-1 figure-2 figure-3 figure-4 figure-zimm test-python lint check format-cxx smoke bench clean
 
 all: build
 
@@ -150,6 +152,14 @@ SIZE ?= 128
 RANKS ?= 2
 bench-mpi: python
 	$(PY) examples/bench/mpi.py --size $(SIZE) --ranks $(RANKS)
+
+# The founding text's figures (README, "Reproducing the founding results"): one command each, a
+# PNG, a CSV with error bars and the comparison printed, in out/figures/<name>/. QUICK=1: each in
+# about a minute, a smoke run (numbers printed, not asserted). Not in make test.
+FIGURES := figure-1 figure-2 figure-3 figure-4 figure-zimm
+figures: $(FIGURES)
+figure-1 figure-2 figure-3 figure-4 figure-zimm: plugin
+	QUICK=$(QUICK) $(PY) examples/figures/$(subst -,_,$@).py
 
 # Steps/s of LAMMPS alone, LAMMPS + fix lb/fluct and the engine alone (10^3, 10^4 atoms, 32^3).
 bench-lammps: plugin

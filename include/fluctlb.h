@@ -109,6 +109,23 @@ typedef struct FluctlbTransport {
                       int32_t tag);
   // Gather `len` bytes of every rank, in rank order, into `recv` on every rank.
   int32_t (*allgather)(void *ctx, const uint8_t *send, size_t len, uint8_t *recv);
+  // Optional, with `finish_sendrecv` (both or neither; zero-initialise the table): begin
+  // the exchange of `sendrecv` without waiting for it (`MPI_Irecv` + `MPI_Isend`) and store
+  // the host's handle of it in `*request`. The engine keeps both buffers valid and
+  // untouched until `finish_sendrecv` returns, and computes the step's interior meanwhile.
+  // NULL: the ghost exchange uses `sendrecv`, after the part of the step it needs.
+  int32_t (*start_sendrecv)(void *ctx,
+                            const uint8_t *send,
+                            size_t send_len,
+                            int32_t to,
+                            uint8_t *recv,
+                            size_t recv_len,
+                            int32_t from,
+                            int32_t tag,
+                            void **request);
+  // Wait until the exchange of `request` (from `start_sendrecv`) is complete and free the
+  // handle (`MPI_Waitall` of both requests).
+  int32_t (*finish_sendrecv)(void *ctx, void *request);
 } FluctlbTransport;
 
 #ifdef __cplusplus

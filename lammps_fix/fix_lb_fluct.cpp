@@ -336,6 +336,40 @@ static int lb_sendrecv(void *ctx, const uint8_t *send, size_t send_len, int32_t 
                       tag, c, MPI_STATUS_IGNORE);
 }
 
+// The same exchange started (MPI_Irecv + MPI_Isend, both requests in one handle) and finished
+// (MPI_Waitall): the engine updates the interior of its block meanwhile.
+static int lb_start_sendrecv(void *ctx, const uint8_t *send, size_t send_len, int32_t to,
+                             uint8_t *recv, size_t recv_len, int32_t from, int32_t tag,
+                             void **request)
+{
+  if (send_len > (size_t) INT_MAX || recv_len > (size_t) INT_MAX) return -1;
+  MPI_Comm c = *static_cast<MPI_Comm *>(ctx);
+  auto *r = new MPI_Request[2];
+  int e = MPI_Irecv(recv, (int) recv_len, MPI_BYTE, from, tag, c, &r[0]);
+  if (e != MPI_SUCCESS) {
+    delete[] r;
+    return e;
+  }
+  e = MPI_Isend(send, (int) send_len, MPI_BYTE, to, tag, c, &r[1]);
+  if (e != MPI_SUCCESS) {
+    // The engine frees the receive buffer on failure: take the receive back first.
+    MPI_Cancel(&r[0]);
+    MPI_Wait(&r[0], MPI_STATUS_IGNORE);
+    delete[] r;
+    return e;
+  }
+  *request = r;
+  return 0;
+}
+
+static int lb_finish_sendrecv(void *, void *request)
+{
+  auto *r = static_cast<MPI_Request *>(request);
+  int e = MPI_Waitall(2, r, MPI_STATUSES_IGNORE);
+  delete[] r;
+  return e;
+}
+
 static int lb_allgather(void *ctx, const uint8_t *send, size_t len, uint8_t *recv)
 {
   if (len > (size_t) INT_MAX) return -1;
@@ -379,7 +413,8 @@ void FixLbFluct::make_transport(const uint64_t *shape)
   int rank = 0, size = 0;
   MPI_Comm_rank(lbcomm, &rank);
   MPI_Comm_size(lbcomm, &size);
-  transport = FluctlbTransport{&lbcomm, rank, size, lb_sendrecv, lb_allgather};
+  transport = FluctlbTransport{
+      &lbcomm, rank, size, lb_sendrecv, lb_allgather, lb_start_sendrecv, lb_finish_sendrecv};
 }
 
 // The fluid is not re-partitioned: refuse a changed brick (balance, fix balance) or a switch to
@@ -730,7 +765,13 @@ void FixLbFluct::observables(double *v8)
 double FixLbFluct::compute_scalar()
 {
   double mine = -(energy - 0.5 * energy_onestep * update->dt), all = mine;
-  if (comm->nprocs > 1) MPI_Allreduce(&mine, &all, 1, MPI_DOUBLE, MPI_SUM, world);
+  if (comm->nprocs > 1) {
+    // Summed in rank order, as the engine sums: the same bits on every rank for any MPI library.
+    std::vector<double> each(comm->nprocs);
+    MPI_Allgather(&mine, 1, MPI_DOUBLE, each.data(), 1, MPI_DOUBLE, world);
+    all = 0.0;
+    for (double e : each) all += e;
+  }
   return all;
 }
 

@@ -1374,6 +1374,29 @@ pub struct FluctlbTransport {
             recv: *mut u8,
         ) -> i32,
     >,
+    /// Optional, with `finish_sendrecv` (both or neither; zero-initialise the table): begin
+    /// the exchange of `sendrecv` without waiting for it (`MPI_Irecv` + `MPI_Isend`) and store
+    /// the host's handle of it in `*request`. The engine keeps both buffers valid and
+    /// untouched until `finish_sendrecv` returns, and computes the step's interior meanwhile.
+    /// NULL: the ghost exchange uses `sendrecv`, after the part of the step it needs.
+    pub start_sendrecv: Option<
+        unsafe extern "C" fn(
+            ctx: *mut std::ffi::c_void,
+            send: *const u8,
+            send_len: usize,
+            to: i32,
+            recv: *mut u8,
+            recv_len: usize,
+            from: i32,
+            tag: i32,
+            request: *mut *mut std::ffi::c_void,
+        ) -> i32,
+    >,
+    /// Wait until the exchange of `request` (from `start_sendrecv`) is complete and free the
+    /// handle (`MPI_Waitall` of both requests).
+    pub finish_sendrecv: Option<
+        unsafe extern "C" fn(ctx: *mut std::ffi::c_void, request: *mut std::ffi::c_void) -> i32,
+    >,
 }
 
 // ---- A fluid split over the ranks of a host (issue 14): the host's transport and its

@@ -6,7 +6,7 @@
 
 use std::sync::Mutex;
 
-use super::{combine_in_rank_order, InProcess, Reduce, Transport};
+use super::{combine_in_rank_order, InProcess, Pending, Reduce, Transport};
 use crate::capi::FluctlbTransport;
 use crate::error::{Error, Result};
 use std::ffi::c_void;
@@ -42,6 +42,13 @@ impl HostTransport {
                 "both functions must be given",
             ));
         }
+        if table.start_sendrecv.is_some() != table.finish_sendrecv.is_some() {
+            return Err(Error::param(
+                "transport",
+                "only one of start_sendrecv and finish_sendrecv",
+                "both or neither (NULL) must be given",
+            ));
+        }
         if table.size < 1 || table.rank < 0 || table.rank >= table.size {
             return Err(Error::param(
                 "transport rank",
@@ -66,6 +73,12 @@ impl HostTransport {
         Ok(r as i32)
     }
 }
+
+/// The host's handle of an exchange under way (see [`FluctlbTransport::start_sendrecv`]).
+struct Request(*mut c_void);
+
+// SAFETY: the handle is only given back to the host's `finish_sendrecv`, under the table's lock.
+unsafe impl Send for Request {}
 
 /// The host's status `code` of `call` as an error (0: fine).
 fn status(call: &str, code: i32) -> Result<()> {
@@ -115,6 +128,73 @@ impl Transport for HostTransport {
             )
         };
         status(&format!("sendrecv (to {to}, from {from}, tag {tag})"), code)
+    }
+    fn start_sendrecv(
+        &self,
+        send: Vec<u8>,
+        to: usize,
+        recv_len: usize,
+        from: usize,
+        tag: u32,
+    ) -> Result<Pending> {
+        let t = self.table.lock().unwrap_or_else(|e| e.into_inner());
+        let Some(start) = t.start_sendrecv else {
+            drop(t);
+            let mut p = Pending::new(send, recv_len, [to, from], tag);
+            self.sendrecv(&p.send, to, &mut p.recv, from, tag)?;
+            return Ok(p);
+        };
+        let (to_i, from_i) = (self.rank_arg("to", to)?, self.rank_arg("from", from)?);
+        if tag > MAX_TAG {
+            return Err(Error::Internal(format!(
+                "host transport: tag {tag} above {MAX_TAG}"
+            )));
+        }
+        let mut p = Pending::new(send, recv_len, [to, from], tag);
+        let mut request: *mut c_void = std::ptr::null_mut();
+        // SAFETY: the buffers live in `p` (heap memory that does not move) until the finish,
+        // as the table's contract asks; ctx as promised to `new`.
+        let code = unsafe {
+            start(
+                t.ctx,
+                p.send.as_ptr(),
+                p.send.len(),
+                to_i,
+                p.recv.as_mut_ptr(),
+                p.recv.len(),
+                from_i,
+                tag as i32,
+                &mut request,
+            )
+        };
+        status(
+            &format!("start_sendrecv (to {to}, from {from}, tag {tag})"),
+            code,
+        )?;
+        p.handle = Some(Box::new(Request(request)));
+        Ok(p)
+    }
+    fn finish_sendrecv(&self, mut p: Pending) -> Result<Vec<u8>> {
+        let Some(h) = p.handle.take() else {
+            return Ok(p.into_recv());
+        };
+        let request = h
+            .downcast::<Request>()
+            .map_err(|_| Error::Internal("host transport: a foreign exchange handle".into()))?;
+        let t = self.table.lock().unwrap_or_else(|e| e.into_inner());
+        let finish = t.finish_sendrecv.expect("checked in new: both or neither");
+        // SAFETY: the handle the host's start gave; ctx as promised to `new`.
+        let code = unsafe { finish(t.ctx, request.0) };
+        let [to, from] = p.peers;
+        // Not given back on failure: the host may still write into the buffers.
+        if code != 0 {
+            p.handle = Some(request);
+        }
+        status(
+            &format!("finish_sendrecv (to {to}, from {from}, tag {})", p.tag),
+            code,
+        )?;
+        Ok(p.into_recv())
     }
     fn all_reduce(&self, v: &mut [f64], op: Reduce) -> Result<()> {
         let mut all = vec![0.0f64; v.len() * self.size];
@@ -183,6 +263,57 @@ unsafe extern "C" fn in_process_allgather(
     }
 }
 
+/// Start of an exchange over in-process rank `ctx`: the send now, the receive at the finish
+/// (the handle holds the receive buffer's place and the peer).
+unsafe extern "C" fn in_process_start(
+    ctx: *mut c_void,
+    send: *const u8,
+    send_len: usize,
+    to: i32,
+    recv: *mut u8,
+    recv_len: usize,
+    from: i32,
+    tag: i32,
+    request: *mut *mut c_void,
+) -> i32 {
+    // SAFETY: as in `in_process_sendrecv`; `request` is writable.
+    let (t, s) = unsafe {
+        (
+            &*(ctx as *const InProcess),
+            std::slice::from_raw_parts(send, send_len),
+        )
+    };
+    match t.start_sendrecv(s.to_vec(), to as usize, recv_len, from as usize, tag as u32) {
+        Ok(p) => {
+            let req = Box::new((p, recv as usize));
+            // SAFETY: writable by contract.
+            unsafe { *request = Box::into_raw(req) as *mut c_void };
+            0
+        }
+        Err(_) => 3,
+    }
+}
+
+unsafe extern "C" fn in_process_finish(ctx: *mut c_void, request: *mut c_void) -> i32 {
+    // SAFETY: ctx as in `in_process_start`; `request` is the box it made.
+    let (t, req) = unsafe {
+        (
+            &*(ctx as *const InProcess),
+            Box::from_raw(request as *mut (Pending, usize)),
+        )
+    };
+    let (p, recv) = *req;
+    let len = p.recv.len();
+    match t.finish_sendrecv(p) {
+        Ok(got) => {
+            // SAFETY: the engine keeps the receive buffer of `len` bytes until we return.
+            unsafe { std::slice::from_raw_parts_mut(recv as *mut u8, len) }.copy_from_slice(&got);
+            0
+        }
+        Err(_) => 4,
+    }
+}
+
 /// A host table over in-process rank `t`, through the C calling convention (as a host's MPI
 /// would fill it): for tests of [`HostTransport`] and of the C ABI on split fluids. `t` must
 /// outlive every use of the table.
@@ -194,6 +325,8 @@ pub fn in_process_table(t: &InProcess) -> FluctlbTransport {
         size: t.size() as i32,
         sendrecv: Some(in_process_sendrecv),
         allgather: Some(in_process_allgather),
+        start_sendrecv: Some(in_process_start),
+        finish_sendrecv: Some(in_process_finish),
     }
 }
 
@@ -207,9 +340,19 @@ mod tests {
     use crate::lattice::subdomain::Decomposition;
     use std::ffi::c_void;
 
+    /// How `run` reaches the in-process ranks.
+    #[derive(Clone, Copy, PartialEq)]
+    enum Via {
+        Direct,
+        /// The host table with its start/finish pair (the exchange overlaps the interior).
+        Table,
+        /// The host table without it (the blocking sendrecv only).
+        BlockingTable,
+    }
+
     /// Populations after a few noisy steps with a body force, by global node, on `ranks` split
     /// `parts`, through the host table or straight over the in-process ranks.
-    fn run(parts: [usize; 3], host: bool) -> Vec<(u64, [u64; 19])> {
+    fn run(parts: [usize; 3], via: Via) -> Vec<(u64, [u64; 19])> {
         let shape = [8, 6, 5];
         let d = Decomposition::even(shape, parts).unwrap();
         let ranks = in_process(d.len());
@@ -228,10 +371,9 @@ mod tests {
                         };
                         let sub = d.subdomain(t.rank()).unwrap();
                         let b = sub.block.clone();
-                        let comm: Box<dyn Transport> = if host {
-                            Box::new(OverTable::new(t))
-                        } else {
-                            Box::new(t)
+                        let comm: Box<dyn Transport> = match via {
+                            Via::Direct => Box::new(t),
+                            v => Box::new(OverTable::new(t, v == Via::Table)),
                         };
                         let mut f = Fluid::new_subdomain(p, sub, comm).unwrap();
                         f.run(6).unwrap();
@@ -260,11 +402,15 @@ mod tests {
         _rank: Box<InProcess>,
     }
     impl OverTable {
-        fn new(t: InProcess) -> Self {
+        fn new(t: InProcess, nonblocking: bool) -> Self {
             let rank = Box::new(t);
+            let mut table = in_process_table(&rank);
+            if !nonblocking {
+                (table.start_sendrecv, table.finish_sendrecv) = (None, None);
+            }
             // SAFETY: the functions above keep the contract; the box outlives `host` (fields
             // drop in order) and does not move.
-            let host = unsafe { HostTransport::new(in_process_table(&rank)) }.unwrap();
+            let host = unsafe { HostTransport::new(table) }.unwrap();
             OverTable { host, _rank: rank }
         }
     }
@@ -281,13 +427,28 @@ mod tests {
         fn all_reduce(&self, v: &mut [f64], op: Reduce) -> Result<()> {
             self.host.all_reduce(v, op)
         }
+        fn start_sendrecv(
+            &self,
+            s: Vec<u8>,
+            to: usize,
+            n: usize,
+            from: usize,
+            tag: u32,
+        ) -> Result<Pending> {
+            self.host.start_sendrecv(s, to, n, from, tag)
+        }
+        fn finish_sendrecv(&self, p: Pending) -> Result<Vec<u8>> {
+            self.host.finish_sendrecv(p)
+        }
     }
 
     #[test]
     fn host_table_runs_a_split_fluid_bitwise_as_in_process() {
-        let whole = run([1, 1, 1], false);
-        for parts in [[2, 1, 1], [1, 2, 2]] {
-            assert!(run(parts, true) == whole, "parts {parts:?}");
+        let whole = run([1, 1, 1], Via::Direct);
+        for parts in [[2, 1, 1], [1, 2, 2], [2, 2, 1]] {
+            for via in [Via::Table, Via::BlockingTable] {
+                assert!(run(parts, via) == whole, "parts {parts:?}");
+            }
         }
     }
 
@@ -300,6 +461,14 @@ mod tests {
         let e = unsafe { HostTransport::new(t) }.err().unwrap().to_string();
         assert!(e.contains("transport rank = 1 of 1"), "{e}");
         t.rank = 0;
+        t.finish_sendrecv = None;
+        // SAFETY: as above.
+        let e = unsafe { HostTransport::new(t) }.err().unwrap().to_string();
+        assert!(
+            e.contains("only one of start_sendrecv and finish_sendrecv"),
+            "{e}"
+        );
+        t.start_sendrecv = None;
         t.allgather = None;
         // SAFETY: as above.
         let e = unsafe { HostTransport::new(t) }.err().unwrap().to_string();

@@ -44,6 +44,27 @@ pub trait Transport: Send + Sync {
     /// in rank order).
     fn all_reduce(&self, v: &mut [f64], op: Reduce) -> Result<()>;
 
+    /// Start a [`Transport::sendrecv`] of `send` to `to` and `recv_len` bytes from `from`, and
+    /// return at once if the transport can (the bytes then travel while the caller computes);
+    /// [`Transport::finish_sendrecv`] waits and gives the received bytes. Each started exchange
+    /// must be finished, in start order for one tag. The default sends and receives now.
+    fn start_sendrecv(
+        &self,
+        send: Vec<u8>,
+        to: usize,
+        recv_len: usize,
+        from: usize,
+        tag: u32,
+    ) -> Result<Pending> {
+        let mut p = Pending::new(send, recv_len, [to, from], tag);
+        self.sendrecv(&p.send, to, &mut p.recv, from, tag)?;
+        Ok(p)
+    }
+    /// Wait for an exchange begun by [`Transport::start_sendrecv`]; the received bytes.
+    fn finish_sendrecv(&self, p: Pending) -> Result<Vec<u8>> {
+        Ok(p.into_recv())
+    }
+
     /// Send `send[r]` to every rank r and return what each rank sent to this one (any
     /// lengths; the message to itself is copied). Uses tags `tag` and `tag + 1`.
     fn all_to_all(&self, send: &[Vec<u8>], tag: u32) -> Result<Vec<Vec<u8>>> {
@@ -61,6 +82,50 @@ pub trait Transport: Send + Sync {
             out[from] = got;
         }
         Ok(out)
+    }
+}
+
+/// An exchange begun by [`Transport::start_sendrecv`]: it owns both buffers until
+/// [`Transport::finish_sendrecv`], and a transport that sends in the background keeps its
+/// handle of the transfer in `handle`. Dropped while its handle is still set (an unwinding
+/// step), it leaks both buffers rather than free memory a transfer may still write.
+pub struct Pending {
+    /// The bytes sent.
+    pub send: Vec<u8>,
+    /// Where the bytes received go (its length is the length expected).
+    pub recv: Vec<u8>,
+    /// (to, from) ranks.
+    pub peers: [usize; 2],
+    pub tag: u32,
+    /// The transport's handle of a transfer under way (`None`: complete).
+    pub handle: Option<Box<dyn std::any::Any + Send>>,
+}
+
+impl Pending {
+    /// An exchange of `send` and `recv_len` bytes, not yet started.
+    pub fn new(send: Vec<u8>, recv_len: usize, peers: [usize; 2], tag: u32) -> Self {
+        Pending {
+            send,
+            recv: vec![0; recv_len],
+            peers,
+            tag,
+            handle: None,
+        }
+    }
+
+    /// The received bytes of a completed exchange.
+    pub fn into_recv(mut self) -> Vec<u8> {
+        self.handle = None;
+        std::mem::take(&mut self.recv)
+    }
+}
+
+impl Drop for Pending {
+    fn drop(&mut self) {
+        if self.handle.is_some() {
+            std::mem::forget(std::mem::take(&mut self.send));
+            std::mem::forget(std::mem::take(&mut self.recv));
+        }
     }
 }
 
@@ -282,6 +347,33 @@ impl Transport for InProcess {
         }
         recv.copy_from_slice(&got);
         Ok(())
+    }
+    fn start_sendrecv(
+        &self,
+        send: Vec<u8>,
+        to: usize,
+        recv_len: usize,
+        from: usize,
+        tag: u32,
+    ) -> Result<Pending> {
+        // The send completes at once (a channel); the receive waits for the finish.
+        self.send(to, tag, send)?;
+        let mut p = Pending::new(Vec::new(), recv_len, [to, from], tag);
+        p.handle = Some(Box::new(()));
+        Ok(p)
+    }
+    fn finish_sendrecv(&self, p: Pending) -> Result<Vec<u8>> {
+        let (from, tag, want) = (p.peers[1], p.tag, p.recv.len());
+        drop(p.into_recv());
+        let got = self.recv(from, tag)?;
+        if got.len() != want {
+            return Err(Error::Internal(format!(
+                "in-process transport: rank {from} sent {} B, rank {} expected {want} B (tag {tag})",
+                got.len(),
+                self.rank,
+            )));
+        }
+        Ok(got)
     }
     fn all_reduce(&self, v: &mut [f64], op: Reduce) -> Result<()> {
         let n = self.size();

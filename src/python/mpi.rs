@@ -8,9 +8,10 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use pyo3::prelude::*;
+use pyo3::types::{PyByteArray, PyBytes, PyList};
 
 use crate::comm::host::MAX_TAG;
-use crate::comm::{combine_in_rank_order, Reduce, Transport};
+use crate::comm::{combine_in_rank_order, Pending, Reduce, Transport};
 use crate::error::{Error, Result};
 
 /// The duplicated communicator, its rank and size, and what went through it.
@@ -202,4 +203,61 @@ impl Transport for PyTransport {
         combine_in_rank_order(v, &all, op);
         Ok(())
     }
+    fn start_sendrecv(
+        &self,
+        send: Vec<u8>,
+        to: usize,
+        recv_len: usize,
+        from: usize,
+        tag: u32,
+    ) -> Result<Pending> {
+        if tag > MAX_TAG || to >= self.0.size || from >= self.0.size {
+            return Err(Error::Internal(format!(
+                "mpi4py transport: start_sendrecv to {to}, from {from}, tag {tag} of {} ranks",
+                self.0.size
+            )));
+        }
+        let t = Instant::now();
+        // Irecv into a bytearray and Isend of a copy: both Python objects, kept alive by the
+        // requests (and by the handle) while the transfer runs, so no engine memory is lent.
+        let r = Python::attach(|py| -> PyResult<Pending> {
+            let c = self.0.comm.bind(py);
+            let buf = PyByteArray::new_with(py, recv_len, |_| Ok(()))?;
+            let rreq = c.call_method1("Irecv", (&buf, from, tag))?;
+            let sreq = c.call_method1("Isend", (PyBytes::new(py, &send), to, tag))?;
+            let mut p = Pending::new(Vec::new(), 0, [to, from], tag);
+            p.handle = Some(Box::new(Requests {
+                reqs: vec![rreq.unbind(), sreq.unbind()],
+                buf: buf.unbind(),
+            }));
+            Ok(p)
+        });
+        self.0.count(send.len(), t);
+        r.map_err(|e| mpi_err(&format!("Irecv/Isend (to {to}, from {from}, tag {tag})"), e))
+    }
+    fn finish_sendrecv(&self, mut p: Pending) -> Result<Vec<u8>> {
+        let Some(h) = p.handle.take() else {
+            return Ok(p.into_recv());
+        };
+        let Ok(req) = h.downcast::<Requests>() else {
+            return Err(Error::Internal(
+                "mpi4py transport: a foreign exchange handle".into(),
+            ));
+        };
+        let t = Instant::now();
+        let r = Python::attach(|py| -> PyResult<Vec<u8>> {
+            let request = py.import("mpi4py.MPI")?.getattr("Request")?;
+            request.call_method1("Waitall", (PyList::new(py, &req.reqs)?,))?;
+            Ok(req.buf.bind(py).to_vec())
+        });
+        self.0.count(0, t);
+        let [to, from] = p.peers;
+        r.map_err(|e| mpi_err(&format!("Waitall (to {to}, from {from}, tag {})", p.tag), e))
+    }
+}
+
+/// The mpi4py requests of a started exchange and its receive buffer.
+struct Requests {
+    reqs: Vec<Py<PyAny>>,
+    buf: Py<PyByteArray>,
 }

@@ -65,11 +65,13 @@ fn run_part(
     d: &Decomposition,
     t: Box<dyn Transport>,
     mut mine: Vec<Particle>,
+    overlap: bool,
 ) -> (Vec<(u64, [f64; 19])>, Forces) {
     let sub = d.subdomain(t.rank()).unwrap();
     let b = sub.block.clone();
     let mut f = Fluid::new_subdomain(p, sub, t).unwrap();
     f.set_threads(1).unwrap();
+    f.set_overlap(overlap);
     f.add_wall(Face::ZLo, [0.0; 3]).unwrap();
     f.add_wall(Face::ZHi, [0.02, 0.0, 0.0]).unwrap();
     let glob = |x: usize, y: usize, z: usize| [x + b.offset[0], y + b.offset[1], z + b.offset[2]];
@@ -128,8 +130,9 @@ fn run_part(
 
 /// The populations of the run on the subdomains of `d`, in global order, and the last
 /// particle forces by id. Rank r holds the particles k with (7k + r) mod ranks = 0, a share
-/// unrelated to where they are, in reversed order.
-fn split_run(p: &FluidParams, d: Decomposition) -> (Vec<[f64; 19]>, Forces) {
+/// unrelated to where they are, in reversed order. With `overlap`, the ghost exchange overlaps
+/// the interior update.
+fn split_run(p: &FluidParams, d: Decomposition, overlap: bool) -> (Vec<[f64; 19]>, Forces) {
     let n = d.len();
     let ranks = in_process(n);
     let all_p = particles();
@@ -146,7 +149,7 @@ fn split_run(p: &FluidParams, d: Decomposition) -> (Vec<[f64; 19]>, Forces) {
                     .collect();
                 mine.reverse();
                 let (p, d) = (p.clone(), &d);
-                s.spawn(move || run_part(p, d, Box::new(t), mine))
+                s.spawn(move || run_part(p, d, Box::new(t), mine, overlap))
             })
             .collect();
         hs.into_iter().map(|h| h.join().unwrap()).collect()
@@ -176,12 +179,16 @@ fn bits(v: &[[f64; 19]]) -> Vec<u64> {
 fn split_runs_are_bitwise_the_run_of_one_block() {
     for precision in [Precision::F64, Precision::F32] {
         let p = params(precision);
-        let (whole, whole_f) = split_run(&p, Decomposition::even(SHAPE, [1, 1, 1]).unwrap());
+        let (whole, whole_f) = split_run(&p, Decomposition::even(SHAPE, [1, 1, 1]).unwrap(), true);
         // The run is not trivial: the fluid moved, the particles felt it.
         assert!(whole.iter().any(|n| (n[1] - n[2]).abs() > 1e-4));
         assert!(whole_f.iter().all(|f| f.1 != [0.0; 3]));
+        // With and without the exchange overlapped by the interior (z only: the step fuses
+        // the coupling's velocity pass instead when it is lent the buffer).
         let mut splits = vec![
             Decomposition::even(SHAPE, [2, 1, 1]).unwrap(),
+            Decomposition::even(SHAPE, [1, 1, 2]).unwrap(),
+            Decomposition::even(SHAPE, [1, 3, 1]).unwrap(),
             Decomposition::even(SHAPE, [2, 2, 1]).unwrap(),
             Decomposition::even(SHAPE, [3, 2, 2]).unwrap(),
             // Uneven, one-node-thin parts; the z cut between the walls.
@@ -193,22 +200,25 @@ fn split_runs_are_bitwise_the_run_of_one_block() {
             .unwrap(),
         ];
         if precision == Precision::F32 {
-            splits.truncate(2);
+            splits.truncate(3);
         }
-        for d in splits {
+        let n = splits.len();
+        for (k, d) in splits.into_iter().enumerate() {
             let parts = d.parts();
-            let (got, got_f) = split_run(&p, d);
-            assert!(
+            for overlap in [true, false].into_iter().take(1 + usize::from(k + 2 >= n)) {
+                let (got, got_f) = split_run(&p, d.clone(), overlap);
+                assert!(
                 bits(&got) == bits(&whole),
-                "{precision:?}, parts {parts:?}: populations differ from the undivided run"
+                "{precision:?}, parts {parts:?}, overlap {overlap}: populations differ from the undivided run"
             );
-            let fbits = |f: &[(u64, [f64; 3])]| -> Vec<(u64, [u64; 3])> {
-                f.iter().map(|(i, v)| (*i, v.map(f64::to_bits))).collect()
-            };
-            assert!(
-                fbits(&got_f) == fbits(&whole_f),
-                "{precision:?}, parts {parts:?}: particle forces differ from the undivided run"
-            );
+                let fbits = |f: &[(u64, [f64; 3])]| -> Vec<(u64, [u64; 3])> {
+                    f.iter().map(|(i, v)| (*i, v.map(f64::to_bits))).collect()
+                };
+                assert!(
+                    fbits(&got_f) == fbits(&whole_f),
+                    "{precision:?}, parts {parts:?}, overlap {overlap}: particle forces differ"
+                );
+            }
         }
     }
 }

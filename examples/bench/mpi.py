@@ -1,7 +1,8 @@
 """Time per LB step of a fluid split over MPI ranks (mpi4py) against one process (make bench-mpi).
 
 Interleaved rounds, best of each: one process with 1 and with `ranks` threads, `ranks` processes
-of 1 thread (Fluid(comm=...), the lattice cut along z), and one process stepping one rank's
+of 1 thread (Fluid(comm=...), the lattice cut along z; the exchange overlapped with the interior
+update, and, to compare, after the step: FLUCTLB_OVERLAP=0), and one process stepping one rank's
 block alone (no exchange): the split run's time beyond that block's is the cost of the split
 (messages, waiting, packing the layers, the ranks sharing memory bandwidth). Of that, the time
 inside the transport's calls (Fluid.transport_stats: messages and waiting for the other rank).
@@ -42,10 +43,12 @@ def measure(shape, steps, threads, split):
         print(f"{dt:.6e} {wait:.6e} {sent:.0f}")
 
 
-def run(cmd):
-    """(seconds per step, seconds per step in the transport, bytes sent per step)."""
+def run(cmd, overlap=True):
+    """(seconds per step, seconds per step in the transport, bytes sent per step); with
+    `overlap` False the split fluid exchanges after its step (FLUCTLB_OVERLAP=0)."""
     # numpy's BLAS threads would compete with the ranks for the cores.
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    env["FLUCTLB_OVERLAP"] = "1" if overlap else "0"
     out = subprocess.run(
         cmd, check=True, capture_output=True, text=True, env=env
     ).stdout
@@ -70,17 +73,20 @@ def main():
     me += ["--steps", str(a.steps)]
     mpiexec = [str(Path(sys.executable).parent / "mpiexec"), "-n", str(k)]
     split_name, alone_name = f"{k} ranks x 1 thread", f"one rank's block alone (1/{k})"
+    after_name = f"{k} ranks, exchange after the step"
     threads_name = f"1 process x {k} threads"
+    split_cmd = [*mpiexec, *me, "--measure", "1", "1", "0"]
     modes = {
-        "1 process x 1 thread": [*me, "--measure", "1", "0", "0"],
-        threads_name: [*me, "--measure", str(k), "0", "0"],
-        split_name: [*mpiexec, *me, "--measure", "1", "1", "0"],
-        alone_name: [*me, "--measure", "1", "0", "1"],
+        "1 process x 1 thread": ([*me, "--measure", "1", "0", "0"], True),
+        threads_name: ([*me, "--measure", str(k), "0", "0"], True),
+        split_name: (split_cmd, True),
+        after_name: (split_cmd, False),
+        alone_name: ([*me, "--measure", "1", "0", "1"], True),
     }
     best = {m: (float("inf"), 0.0, 0.0) for m in modes}
     for _ in range(a.rounds):
-        for m, cmd in modes.items():
-            best[m] = min(best[m], run(cmd))
+        for m, (cmd, overlap) in modes.items():
+            best[m] = min(best[m], run(cmd, overlap))
     print(f"{n}^3, noise, best of {a.rounds} interleaved rounds of {a.steps} steps")
     for m, (t, _, _) in best.items():
         print(f"  {m:32s} {t * 1e3:8.2f} ms/step  {n**3 / t / 1e6:7.1f} MLUPS")
@@ -93,6 +99,11 @@ def main():
     )
     speed = best[threads_name][0] / split
     print(f"  speed of {split_name} / {threads_name}: {speed:.3f}")
+    after, after_wait, _ = best[after_name]
+    print(
+        f"  overlapped / exchange after the step: {split / after:.3f} in time per step; "
+        f"in the transport's calls {wait * 1e3:.2f} / {after_wait * 1e3:.2f} ms"
+    )
 
 
 if __name__ == "__main__":

@@ -12,7 +12,7 @@
 //! An axis that is not split keeps its periodic wrap inside the block (no copies).
 
 use super::{Culprits, Fluid, Grid, NodeReport, StepStats, XPAD};
-use crate::comm::{as_bytes, as_bytes_mut, fill_halo, Reduce, Transport};
+use crate::comm::{as_bytes, as_bytes_mut, fill_halo, Pending, Reduce, Transport};
 use crate::error::Result;
 use crate::lattice::d3q19::{C, Q};
 use crate::lattice::memory::Pod;
@@ -28,6 +28,21 @@ pub(super) enum Ghosts {
     Stale,
     /// Populations were also written into ghosts: they go back to their owners first.
     Written,
+}
+
+/// One face's exchange: stored index ranges (start, len) sent and received, the peers, the tag.
+struct Face {
+    send: Vec<(usize, usize)>,
+    recv: Vec<(usize, usize)>,
+    to: usize,
+    from: usize,
+    tag: u32,
+}
+
+/// The forward exchange of one axis under way (both faces): where the received values go, and
+/// the transfers.
+pub(super) struct AxisExchange {
+    pending: Vec<(Vec<(usize, usize)>, Pending)>,
 }
 
 /// Tags of the solid mask's halo.
@@ -79,18 +94,57 @@ impl Fluid {
     }
 
     fn exchange_in<T: Pod + Default>(&mut self, g: &mut [T], reverse: bool) -> Result<()> {
-        let axes: &[usize] = if reverse { &[2, 1, 0] } else { &[0, 1, 2] };
-        let split: Vec<usize> = axes
-            .iter()
-            .copied()
-            .filter(|&a| self.sub.split(a))
-            .collect();
-        for a in split {
-            for c in [1, -1] {
-                self.exchange_face(g, a, c, reverse)?;
+        if reverse {
+            for a in self.split_axes().into_iter().rev() {
+                for c in [1, -1] {
+                    self.exchange_back(g, a, c)?;
+                }
+            }
+        } else {
+            for a in self.split_axes() {
+                let x = self.start_axis(g, a)?;
+                self.finish_axis(g, x)?;
             }
         }
         self.ghost_writes.clear();
+        Ok(())
+    }
+
+    /// The split axes, in the order of the forward exchange (x, y, z).
+    pub(super) fn split_axes(&self) -> Vec<usize> {
+        (0..3).filter(|&a| self.sub.split(a)).collect()
+    }
+
+    /// Start the forward exchange across both faces of `axis` (see [`Fluid::exchange_face`]):
+    /// the boundary layers of `g` are packed now, so `g` may change before the finish except
+    /// in its ghost layers of `axis`, which [`Fluid::finish_axis`] fills.
+    pub(super) fn start_axis<T: Pod>(&self, g: &[T], axis: usize) -> Result<AxisExchange> {
+        let mut pending = Vec::with_capacity(2);
+        for c in [1, -1] {
+            let f = self.face(axis, c, false);
+            let size = std::mem::size_of::<T>();
+            let mut pack = Vec::with_capacity(f.send.iter().map(|&(_, l)| l).sum::<usize>() * size);
+            for &(s, l) in &f.send {
+                pack.extend_from_slice(as_bytes(&g[s..s + l]));
+            }
+            let len = f.recv.iter().map(|&(_, l)| l).sum::<usize>() * size;
+            let p = self.comm.start_sendrecv(pack, f.to, len, f.from, f.tag)?;
+            pending.push((f.recv, p));
+        }
+        Ok(AxisExchange { pending })
+    }
+
+    /// Wait for the exchange of [`Fluid::start_axis`] and fill the ghost layers of `g`.
+    pub(super) fn finish_axis<T: Pod>(&self, g: &mut [T], x: AxisExchange) -> Result<()> {
+        for (recv, p) in x.pending {
+            let got = self.comm.finish_sendrecv(p)?;
+            let mut k = 0;
+            for (s, l) in recv {
+                let b = l * std::mem::size_of::<T>();
+                as_bytes_mut(&mut g[s..s + l]).copy_from_slice(&got[k..k + b]);
+                k += b;
+            }
+        }
         Ok(())
     }
 
@@ -143,16 +197,10 @@ impl Fluid {
         out
     }
 
-    /// Exchange across the faces of `axis` for the directions with c_axis = `c`: forward, the
-    /// boundary layer they leave from goes to the ghost layer of the neighbour they enter;
+    /// The exchange across the faces of `axis` for the directions with c_axis = `c`: forward,
+    /// the boundary layer they leave from goes to the ghost layer of the neighbour they enter;
     /// reverse, the ghost layer goes back to the boundary layer it was copied from.
-    fn exchange_face<T: Pod + Default>(
-        &mut self,
-        g: &mut [T],
-        axis: usize,
-        c: i32,
-        reverse: bool,
-    ) -> Result<()> {
+    fn face(&self, axis: usize, c: i32, reverse: bool) -> Face {
         let n = self.sub.block.shape[axis];
         let h = self.halo[axis];
         // Stored coordinates: x counts from the row start (node 0 at XPAD), y and z from
@@ -175,46 +223,49 @@ impl Fluid {
         } else {
             (boundary, ghost, to, from)
         };
-        let send_layer = self.layer(axis, send_at, c);
-        let recv_layer = self.layer(axis, recv_at, c);
-        let pack: Vec<T> = send_layer
+        Face {
+            send: self.layer(axis, send_at, c),
+            recv: self.layer(axis, recv_at, c),
+            to,
+            from,
+            tag: tag(axis, c, reverse),
+        }
+    }
+
+    /// The reverse exchange across one face (see [`Fluid::face`]): only the values the
+    /// neighbour wrote; a value that lands in a ghost of this block travels on in the next
+    /// reverse phase.
+    fn exchange_back<T: Pod + Default>(&mut self, g: &mut [T], axis: usize, c: i32) -> Result<()> {
+        let Face {
+            send,
+            recv,
+            to,
+            from,
+            tag,
+        } = self.face(axis, c, true);
+        let pack: Vec<T> = send
             .iter()
             .flat_map(|&(s, l)| g[s..s + l].iter().copied())
             .collect();
-        let mut got = vec![T::default(); recv_layer.iter().map(|&(_, l)| l).sum()];
-        self.comm.sendrecv(
-            as_bytes(&pack),
-            to,
-            as_bytes_mut(&mut got),
-            from,
-            tag(axis, c, reverse),
-        )?;
-        if reverse {
-            // Only the values the neighbour wrote; a value that lands in a ghost of this
-            // block travels on in the next reverse phase.
-            let written: Vec<u8> = send_layer
-                .iter()
-                .flat_map(|&(s, l)| s..s + l)
-                .map(|k| u8::from(self.ghost_writes.contains(&k)))
-                .collect();
-            let mut flags = vec![0u8; got.len()];
-            self.comm
-                .sendrecv(&written, to, &mut flags, from, tag(axis, c, reverse) + 12)?;
-            let dst = recv_layer.iter().flat_map(|&(s, l)| s..s + l);
-            for ((k, v), w) in dst.zip(got).zip(flags) {
-                if w != 0 {
-                    g[k] = v;
-                    if self.is_ghost(k) {
-                        self.ghost_writes.insert(k);
-                    }
+        let mut got = vec![T::default(); recv.iter().map(|&(_, l)| l).sum()];
+        self.comm
+            .sendrecv(as_bytes(&pack), to, as_bytes_mut(&mut got), from, tag)?;
+        let written: Vec<u8> = send
+            .iter()
+            .flat_map(|&(s, l)| s..s + l)
+            .map(|k| u8::from(self.ghost_writes.contains(&k)))
+            .collect();
+        let mut flags = vec![0u8; got.len()];
+        self.comm
+            .sendrecv(&written, to, &mut flags, from, tag + 12)?;
+        let dst = recv.iter().flat_map(|&(s, l)| s..s + l);
+        for ((k, v), w) in dst.zip(got).zip(flags) {
+            if w != 0 {
+                g[k] = v;
+                if self.is_ghost(k) {
+                    self.ghost_writes.insert(k);
                 }
             }
-            return Ok(());
-        }
-        let mut k = 0;
-        for (s, l) in recv_layer {
-            g[s..s + l].copy_from_slice(&got[k..k + l]);
-            k += l;
         }
         Ok(())
     }

@@ -28,6 +28,7 @@ mod force;
 mod halo;
 pub mod modes;
 pub mod observables;
+mod overlap;
 pub mod params;
 pub mod simd;
 mod state;
@@ -99,6 +100,9 @@ pub struct Fluid {
     kernel: KernelVariant,
     /// Whether the step writes its grid with streaming stores (see [`streaming_stores`]).
     stream_stores: bool,
+    /// Overlap the ghost exchange of a split fluid with its interior update (`overlap`);
+    /// [`OVERLAP_ENV`]`=0` turns it off, to measure what it saves.
+    overlap: bool,
 }
 
 /// A new [`Fluid::version`]: one counter for every fluid of the process, so that a value is
@@ -399,6 +403,7 @@ impl Fluid {
             stability: StabilityMonitor::default(),
             kernel,
             stream_stores: streaming_stores(len * bytes),
+            overlap: overlap_from_env()?,
         };
         warnings.extend(fluid.check_flow()?);
         fluid.warnings = warnings;
@@ -461,6 +466,13 @@ impl Fluid {
     pub fn set_kernel(&mut self, k: KernelVariant) -> Result<()> {
         self.kernel = KernelVariant::parse(k.name(), "kernel")?;
         Ok(())
+    }
+
+    /// Whether a split fluid overlaps its ghost exchange with the update of its interior
+    /// (docs/physics.md §9; on by default, [`OVERLAP_ENV`]`=0` turns it off for new fluids).
+    /// The populations are bitwise the same either way; off, the exchange follows the step.
+    pub fn set_overlap(&mut self, on: bool) {
+        self.overlap = on;
     }
 
     /// Run steps on a private pool of `threads` threads (0 = rayon's global pool).
@@ -846,17 +858,28 @@ impl Fluid {
         // Not with x or y ghosts: those of the new grid are filled after the step.
         let fuse =
             matches!(self.velocity_out, LentVelocities::Lent { .. }) && self.halo[..2] == [0, 0];
-        let (stats, fused) = match self.pool.take() {
-            Some(pool) => {
-                let s = pool.install(|| self.step_kernel(fuse));
-                self.pool = Some(pool);
-                s
-            }
-            None => self.step_kernel(fuse),
+        // A split fluid overlaps its exchange with the interior (`overlap`), unless the step
+        // computes the lender's velocities (z splits only): then the fused pass saves more.
+        let (stats, fused) = if self.sub.is_split() && !fuse && self.overlap {
+            let stats = self.step_overlapped()?;
+            std::mem::swap(&mut self.f, &mut self.f_next);
+            self.ghosts = halo::Ghosts::Fresh;
+            self.ghost_writes.clear();
+            (stats, None)
+        } else {
+            let (stats, fused) = match self.pool.take() {
+                Some(pool) => {
+                    let s = pool.install(|| self.step_kernel(fuse));
+                    self.pool = Some(pool);
+                    s
+                }
+                None => self.step_kernel(fuse),
+            };
+            std::mem::swap(&mut self.f, &mut self.f_next);
+            // The neighbours' new boundary populations, for the next step and the velocities.
+            self.exchange_ghosts(false)?;
+            (stats, fused)
         };
-        std::mem::swap(&mut self.f, &mut self.f_next);
-        // The neighbours' new boundary populations, for the next step and the velocities.
-        self.exchange_ghosts(false)?;
         let stats = self.reduce_stats(stats)?;
         self.version = next_version();
         if let Some((owner, u, slab)) = fused {
@@ -1279,75 +1302,108 @@ impl Fluid {
         thermal: bool,
         stream: bool,
     ) -> StepStats {
+        let (ny, sx) = (self.sub.block.shape[1], self.sx);
+        let mut st = StepStats::START;
+        for y in 0..ny {
+            st = st.merge(self.step_row(f, [y, z], out, scratch, thermal, stream));
+            let row_out = &scratch.out;
+            self.count_links(&mut st, y + ny * z, |x, i| row_out[i * sx + XPAD + x]);
+        }
+        st
+    }
+
+    /// Bounce-back in the coming stream: n*_opp leaves towards the wall and comes back as
+    /// n_i = n*_opp + δ, so the fluid gains c_i (2 n*_opp + δ) and the wall the opposite
+    /// (counted now, into `st`, link by link; the reported fluid momentum is that of the coming
+    /// pre-collision populations). `stored(x, i)`: the new stored value of the row's node x.
+    #[inline(always)]
+    fn count_links<S: Store>(
+        &self,
+        st: &mut StepStats,
+        row: usize,
+        stored: impl Fn(usize, usize) -> S,
+    ) {
+        for l in self.links.row_links(row) {
+            let (x, i) = (l.x as usize, l.i as usize);
+            let q = 2.0 * S::get(stored(x, OPP[i]), self.rest(OPP[i])) + l.delta;
+            for a in 0..3 {
+                st.wall[a] -= C[i][a] as f64 * q;
+            }
+        }
+    }
+
+    /// Step row (y, z) of grid `f` into `out` (plane z of the next grid), the new row also
+    /// left in `scratch.out`; the extremes of the row (its wall momentum is counted by
+    /// [`Fluid::count_links`]). The x ghosts of the row get the periodic images if the block
+    /// owns the x axis; on a split x axis they are left to the exchange, which may already
+    /// have filled them (`step_overlapped`).
+    #[inline(always)]
+    fn step_row<S: Store>(
+        &self,
+        f: &[S],
+        [y, z]: [usize; 2],
+        out: &mut [S],
+        scratch: &mut RowScratch<S>,
+        thermal: bool,
+        stream: bool,
+    ) -> StepStats {
         let [nx, ny, _] = self.sub.block.shape;
         let sx = self.sx;
         let this = self;
-        let mut st = StepStats::START;
-        for y in 0..ny {
-            let row = y + ny * z;
-            let plain =
-                this.links.row_links(row).is_empty() && this.links.row_solids(row).is_empty();
-            let RowScratch {
-                n,
+        let row = y + ny * z;
+        let plain = this.links.row_links(row).is_empty() && this.links.row_solids(row).is_empty();
+        let RowScratch {
+            n,
+            noise,
+            zero_force,
+            diag,
+            out: obuf,
+        } = scratch;
+        let frow: [&[f64]; 3] = match &this.force_field {
+            Some(ff) => std::array::from_fn(|a| {
+                let o = ff.row(y, z, a);
+                &ff.as_slice()[o..o + nx]
+            }),
+            None => std::array::from_fn(|a| &zero_force[a * nx..(a + 1) * nx]),
+        };
+        let row_out = &mut obuf[..];
+        // Rows touching a wall or solid are gathered (as f64 n_i) and patched first.
+        let st = if plain {
+            let (rows, off) = this.plain_rows(f, y, z);
+            this.prefetch_next(f, y, z);
+            let mut rowio = RowIo {
+                rows,
+                off,
                 noise,
-                zero_force,
-                diag,
-                out: obuf,
-            } = scratch;
-            let frow: [&[f64]; 3] = match &this.force_field {
-                Some(ff) => std::array::from_fn(|a| {
-                    let o = ff.row(y, z, a);
-                    &ff.as_slice()[o..o + nx]
-                }),
-                None => std::array::from_fn(|a| &zero_force[a * nx..(a + 1) * nx]),
+                force: frow,
             };
-            let row_out = &mut obuf[..];
-            // Rows touching a wall or solid are gathered (as f64 n_i) and patched
-            // first.
-            let s = if plain {
-                let (rows, off) = this.plain_rows(f, y, z);
-                this.prefetch_next(f, y, z);
-                let mut rowio = RowIo {
-                    rows,
-                    off,
-                    noise,
-                    force: frow,
-                };
-                row_kernel(this, thermal, [y, z], &mut rowio, row_out, diag)
-            } else {
-                this.gather_row_in((f, 0), y, z, n);
-                this.prefetch_next(f, y, z);
-                let b = &*n;
-                let mut rowio = RowIo {
-                    rows: per_direction!(|i: usize| &b[i * nx..(i + 1) * nx]),
-                    off: [0; Q],
-                    noise,
-                    force: frow,
-                };
-                row_kernel(this, thermal, [y, z], &mut rowio, row_out, diag)
+            row_kernel(this, thermal, [y, z], &mut rowio, row_out, diag)
+        } else {
+            this.gather_row_in((f, 0), y, z, n);
+            this.prefetch_next(f, y, z);
+            let b = &*n;
+            let mut rowio = RowIo {
+                rows: per_direction!(|i: usize| &b[i * nx..(i + 1) * nx]),
+                off: [0; Q],
+                noise,
+                force: frow,
             };
-            st = st.merge(s);
+            row_kernel(this, thermal, [y, z], &mut rowio, row_out, diag)
+        };
+        let yo = y + this.halo[1];
+        let dst = &mut out[yo * Q * sx..(yo + 1) * Q * sx];
+        if this.halo[0] == 1 {
+            for (d, r) in dst.chunks_exact_mut(sx).zip(row_out.chunks_exact(sx)) {
+                d[XPAD..XPAD + nx].copy_from_slice(&r[XPAD..XPAD + nx]);
+            }
+        } else {
             for r in row_out.chunks_exact_mut(sx) {
                 fill_row_ghosts(r, nx);
             }
-            let yo = y + this.halo[1];
-            let dst = &mut out[yo * Q * sx..(yo + 1) * Q * sx];
             if stream {
                 stream_copy(dst, row_out);
             } else {
                 dst.copy_from_slice(row_out);
-            }
-            // Bounce-back in the coming stream: n*_opp leaves towards the wall and
-            // comes back as n_i = n*_opp + δ, so the fluid gains c_i (2 n*_opp + δ)
-            // and the wall the opposite (counted now; the reported fluid momentum
-            // is that of the coming pre-collision populations).
-            for l in this.links.row_links(row) {
-                let (x, i) = (l.x as usize, l.i as usize);
-                let stored = row_out[OPP[i] * sx + XPAD + x];
-                let q = 2.0 * S::get(stored, this.rest(OPP[i])) + l.delta;
-                for a in 0..3 {
-                    st.wall[a] -= C[i][a] as f64 * q;
-                }
             }
         }
         st
@@ -1407,6 +1463,23 @@ fn stream_copy<T: memory::Pod>(dst: &mut [T], src: &[T]) {
         return;
     }
     dst.copy_from_slice(src);
+}
+
+/// Environment variable that turns off the overlap of a split fluid's ghost exchange with its
+/// interior update (`0`; `1` or unset: on), for benchmarks (`make bench-mpi`).
+pub const OVERLAP_ENV: &str = "FLUCTLB_OVERLAP";
+
+/// The overlap switch of a new fluid from [`OVERLAP_ENV`].
+fn overlap_from_env() -> Result<bool> {
+    match std::env::var(OVERLAP_ENV).as_deref() {
+        Err(_) | Ok("") | Ok("1") => Ok(true),
+        Ok("0") => Ok(false),
+        Ok(v) => Err(Error::param(
+            OVERLAP_ENV,
+            v,
+            "0 (off) or 1 (on, the default)",
+        )),
+    }
 }
 
 /// Set the x ghosts of one stored direction row to the periodic images of x = nx − 1 and 0.

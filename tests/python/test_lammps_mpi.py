@@ -304,3 +304,53 @@ def test_refused_on_several_ranks(tmp_path, tail, message):
     rc, text = lmp(tmp_path, 2, "2 1 1", tail, "refused", timeout=30)
     assert rc != 0
     assert message in text, text[-2000:]
+
+
+UNSTABLE_WORKER = """
+import sys
+import fluctlb.lammps as fl
+from mpi4py import MPI
+
+rank = MPI.COMM_WORLD.Get_rank()
+lmp = fl.lammps(cmdargs=["-log", "none", "-screen", "none", "-nocite"])
+try:
+    lmp.commands_string(open(sys.argv[1]).read())
+    msg = "no error"
+except Exception as e:
+    msg = str(e)
+open(f"rank{rank}.txt", "w").write(msg)
+lmp.close()
+"""
+
+
+def test_instability_inside_one_rank_stops_every_rank_alike(tmp_path):
+    """An LB instability that starts in rank 1's sub-domain only: the row of solvent atoms at
+    x = 5.6, z = 7.2 (inside rank 1's half of the x-split 2 1 1 brick, away from the chain)
+    kicked along y, so that they stay in that half and never meet, to 1000 sigma/tau: the
+    nodes they drag pass the lattice speed of sound c_s = agrid/(tau sqrt 3) = 29 sigma/tau in
+    the first LB step. Every rank stops in the same
+    step with the same message, which names a node of rank 1 (x >= 4), and nothing hangs
+    (timeout)."""
+    data = tmp_path / "system.data"
+    data_file(data)
+    tail = (
+        f"region hot block 5 7 0 8 6 8\ngroup inside region hot\ngroup chain id 1:{CHAIN}\n"
+        "group hot subtract inside chain\nvelocity hot set 0 1000 0\nrun 200"
+    )
+    (tmp_path / "unstable.in").write_text(script(data, "2 1 1", tail))
+    (tmp_path / "worker.py").write_text(UNSTABLE_WORKER)
+    r = subprocess.run(
+        [str(MPIEXEC), "-n", "2", sys.executable, "worker.py", "unstable.in"],
+        check=False,
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    msgs = [(tmp_path / f"rank{k}.txt").read_text() for k in range(2)]
+    assert msgs[0] == msgs[1], msgs
+    assert "LB step" in msgs[0], msgs[0]
+    node = re.search(r"node \((\d+), (\d+), (\d+)\)", msgs[0])
+    assert node and int(node.group(1)) >= 4, msgs[0]

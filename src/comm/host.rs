@@ -140,9 +140,7 @@ impl Transport for HostTransport {
         let t = self.table.lock().unwrap_or_else(|e| e.into_inner());
         let Some(start) = t.start_sendrecv else {
             drop(t);
-            let mut p = Pending::new(send, recv_len, [to, from], tag);
-            self.sendrecv(&p.send, to, &mut p.recv, from, tag)?;
-            return Ok(p);
+            return Pending::now(self, send, [to, from], recv_len, tag);
         };
         let (to_i, from_i) = (self.rank_arg("to", to)?, self.rank_arg("from", from)?);
         if tag > MAX_TAG {

@@ -56,9 +56,7 @@ pub trait Transport: Send + Sync {
         from: usize,
         tag: u32,
     ) -> Result<Pending> {
-        let mut p = Pending::new(send, recv_len, [to, from], tag);
-        self.sendrecv(&p.send, to, &mut p.recv, from, tag)?;
-        Ok(p)
+        Pending::now(self, send, [to, from], recv_len, tag)
     }
     /// Wait for an exchange begun by [`Transport::start_sendrecv`]; the received bytes.
     fn finish_sendrecv(&self, p: Pending) -> Result<Vec<u8>> {
@@ -111,6 +109,19 @@ impl Pending {
             tag,
             handle: None,
         }
+    }
+
+    /// The exchange done at once by `t`'s blocking [`Transport::sendrecv`].
+    pub fn now<T: Transport + ?Sized>(
+        t: &T,
+        send: Vec<u8>,
+        [to, from]: [usize; 2],
+        recv_len: usize,
+        tag: u32,
+    ) -> Result<Self> {
+        let mut p = Pending::new(send, recv_len, [to, from], tag);
+        t.sendrecv(&p.send, to, &mut p.recv, from, tag)?;
+        Ok(p)
     }
 
     /// The received bytes of a completed exchange.

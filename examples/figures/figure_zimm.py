@@ -2,26 +2,35 @@
 and with a Langevin thermostat of the same bead friction (fix langevin), against the chain
 length N (issue 15; Ahlrichs & Dünweg, J. Chem. Phys. 111, 8225 (1999)).
 
-System: Kremer-Grest chains (FENE k = 30, R0 = 1.5; WCA ε = σ = 1; m = 1; units lj) of
-N = 10, 20, 30, 40 beads, several chains of each length in one periodic box (a dilute mixture:
-the chains interact by WCA and, in LB, through the fluid), built in Python as random walks
-without overlap and equilibrated with a Langevin thermostat first. The same equilibrated
-configuration then runs (a) in the LB fluid (agrid 1, density 1, viscosity η = 2, kT = 1, bead
-friction Γ = 5) and (b) with fix langevin at the effective bead friction
-1/ζ = 1/Γ + 1/(g η a) (seed eq. 51 without the box term; g measured for these parameters by
-fluctlb.effective_friction, README "Effective friction").
+System: Kremer-Grest chains (FENE k = 30, R0 = 1.5; WCA ε = σ = 1; m = 1; units lj; Δt = 0.01)
+of N = 10, 20, 30, 40 beads, several chains of each length in one periodic box (a dilute
+mixture, Σ (4π/3) R_g³ / L³ ≈ 0.07-0.08, c/c* ≈ 0.1 for N = 40: the chains interact by WCA and,
+in LB, through the fluid), built in Python as random walks
+without overlap and equilibrated with a Langevin thermostat. The same equilibrated start then
+runs (a) in the LB fluid (agrid a = 1, τ_LB = 0.05, kT = 1, bead friction Γ) and (b) with fix
+langevin at the effective bead friction 1/ζ = 1/Γ + 1/(g η a) (seed eq. 51 without the box
+term; g measured for these parameters by fluctlb.effective_friction, README "Effective
+friction"). Two fluids (SETS), since the strength of the hydrodynamic interaction, the draining
+parameter h* = ζ/(η b √(12π³)) (b the bond length), decides how soon D leaves Rouse's N^-1:
+  weak:   ρ = 1, η = 2, Γ = 5,  L = 32, 4 chains per N (the fluid of examples/lammps/in.polymer,
+          lattice ν = ητ/(ρa²) = 0.1): h* ≈ 0.11;
+  strong: ρ = 4, η = 2, Γ = 20, L = 24, 2 chains per N (the same Γτ/(ρa³) = 0.25, lattice
+          ν = 0.025): h* ≈ 0.34.
+h* is bounded by the lattice: Γ/η ≤ 0.25/(ν_lattice a²) at Γτ/(ρa³) = 0.25.
 
 Measured: D per chain length from the slope of the centre-of-mass mean square displacement,
-MSD(t) = 6 D t, fitted over lags T_FIT (beyond the fluid's box time L²/(4π²ν) and the chains'
-ballistic regime), averaged over the chains of one N; errors from B time blocks (the D of
-each block is the chain-averaged slope within it; standard error of the B block values).
+MSD(t) = 6 D t + c, fitted over lags 3 τ_1 ... 9 τ_1 (τ_1 = L²/(4π²ν) the box's slowest shear
+mode: the chain's velocity correlation has a hydrodynamic tail that long; box_tail says what is
+left of it at 3 τ_1), averaged over the chains of one N; errors from B = 8 time blocks (the
+chain-averaged slope within each block; standard error of the 8 block values, which also
+covers the chains' correlation through the fluid).
 
 LB chains are measured relative to the fluid frame: fluid + atoms momentum is conserved, so the
 fluid's mean velocity is U = (P0 − M_p V_p)/M_f (M_p V_p the momentum of all atoms), whose
 displacement X_f(t) = (P0 t − M_p ΔR_p(t))/M_f is subtracted from each chain's (R_p the
 centre of mass of all atoms). The periodic Oseen tensor behind the 1/L term has no k = 0 mode,
-i.e. it is the motion relative to the mean fluid velocity; the lab-frame D is printed too
-(smaller by about 2 m_chain/M_f).
+i.e. it describes motion relative to the mean fluid velocity; the lab-frame D (smaller by about
+2 m_chain/M_f, < 1 % here) is in points.csv too.
 
 Predictions:
   Rouse (Langevin): D_R = kT/(N ζ) exactly (the centre of mass of a chain with internal
@@ -30,11 +39,13 @@ Predictions:
     (Dünweg & Ladd 2009 eq. 150; the box term per chain as seed eq. 53), <1/r_ij> measured
     on the LB chains. It is the short-time (preaveraged) value; the long-time D lies a few %
     below (Liu & Dünweg, J. Chem. Phys. 118, 8061 (2003)).
-Exponents: a weighted fit of log D against log N (LB raw, LB with the box term added back,
-Kirkwood, Langevin); Zimm's asymptote is −ν = −0.588, Rouse's −1.
+Exponents: a weighted fit of log D against log N (LB in the box, LB with the box term added
+back, Kirkwood in the box and at L = ∞, Langevin); Zimm's asymptote is −ν = −0.588, Rouse's −1.
 
     QUICK=1 .venv/bin/python examples/figures/figure_zimm.py   # smoke run, about a minute
     .venv/bin/python examples/figures/figure_zimm.py           # full run
+ZIMM_WORKDIR=DIR keeps the run's files in DIR/<set>/; with ZIMM_ANALYSE=1 as well, the files
+there are analysed again without running.
 """
 
 import math
@@ -42,6 +53,7 @@ import os
 import sys
 import tempfile
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -49,24 +61,45 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import common
 
 NAME = "zimm"
-KT, RHO, ETA, GAMMA, DT, AGRID = 1.0, 1.0, 2.0, 5.0, 0.01, 1.0
+KT, DT, AGRID, TAU = 1.0, 0.01, 1.0, 0.05  # LB step τ = 5 MD steps
 HASIMOTO = 2.837297  # seed eq. 53
 BOND = 0.97  # the FENE + WCA bond length of Kremer-Grest chains
-
-TAU = 0.05  # LB step = 5 MD steps: lattice ν = η τ/(ρ a²) = 0.1, Γτ/(ρa³) = 0.25
 SAMPLE = 100  # MD steps between centre-of-mass samples (1 time unit)
+SEEDS = (2024, 11, 12, 13)  # chains, equilibration, LB, Langevin
+
+
+def fluid_set(name, rho, eta, gamma, box, copies):
+    """A parameter set: fluid, bead friction, box, and the MSD fit window 3 τ_1 ... 9 τ_1 with
+    τ_1 = L²/(4π²ν) the decay time of the box's slowest shear mode."""
+    tau_1 = box**2 / (4 * math.pi**2 * eta / rho)
+    return SimpleNamespace(
+        name=name,
+        rho=rho,
+        eta=eta,
+        gamma=gamma,
+        box=box,
+        copies=copies,
+        tau_1=tau_1,
+        t_fit=(3 * tau_1, 9 * tau_1),
+    )
+
+
 if common.quick():
-    LENGTHS, COPIES, BOX = (10, 20, 30), 2, 16
+    LENGTHS = (10, 20, 30)
     EQUIL, DISCARD, STEPS_LB, STEPS_LV, SNAP, BLOCKS = (
         20000,
         5000,
-        60000,
-        120000,
+        40000,
+        80000,
         1000,
         4,
     )
+    SETS = [
+        fluid_set("weak", 1.0, 2.0, 5.0, 16, 2),
+        fluid_set("strong", 4.0, 2.0, 20.0, 16, 2),
+    ]
 else:
-    LENGTHS, COPIES, BOX = (10, 20, 30, 40), 4, 32
+    LENGTHS = (10, 20, 30, 40)
     EQUIL, DISCARD, STEPS_LB, STEPS_LV, SNAP, BLOCKS = (
         50000,
         10000,
@@ -75,11 +108,10 @@ else:
         2000,
         8,
     )
-# The fluid's slowest shear mode in the box decays in τ_1 = L²/(4π²ν); the chain's centre-of-mass
-# velocity correlation (its hydrodynamic tail) lasts as long, so the MSD is fitted from 3 τ_1 on,
-# where the unfinished tail (box_tail) is below 1 % of D.
-TAU_1 = BOX**2 / (4 * math.pi**2 * ETA / RHO)
-T_FIT = (3 * TAU_1, 9 * TAU_1)
+    SETS = [
+        fluid_set("weak", 1.0, 2.0, 5.0, 32, 4),
+        fluid_set("strong", 4.0, 2.0, 20.0, 24, 2),
+    ]
 
 
 def build_chains(lengths, box, rng, bond=BOND, rmin=1.0, tries=200):
@@ -91,14 +123,17 @@ def build_chains(lengths, box, rng, bond=BOND, rmin=1.0, tries=200):
     for n in lengths:
         for _ in range(tries):
             x = [rng.uniform(0, box, 3)]
-            ok = True
+            d = placed - x[0]
+            d -= box * np.round(d / box)
+            ok = len(d) == 0 or (d * d).sum(axis=1).min() >= rmin * rmin
+            if not ok:
+                continue
             for _k in range(1, n):
                 for _t in range(tries):
                     u = rng.normal(size=3)
                     y = x[-1] + bond * u / np.linalg.norm(u)
-                    d = (
-                        np.vstack([placed] + x[:-1]) - y
-                    )  # the bonded neighbour x[-1] excepted
+                    # every bead before, the bonded neighbour x[-1] excepted
+                    d = np.vstack([placed] + x[:-1]) - y
                     if len(d) == 0:
                         break
                     d -= box * np.round(d / box)
@@ -180,37 +215,40 @@ def start_lammps(data, box, seed):
     return lmp
 
 
-def box_tail(t, box=BOX):
+def box_tail(t, p):
     """What the MSD slope at lag t still lacks of D: the tail of the centre-of-mass velocity
     correlation carried by the box's shear modes, ∫_t^∞ C(s) ds with
-    C(s) = (2kT/(3ρL³)) Σ_{k≠0} exp(−νk²s) (transverse modes of the periodic box, ν the kinematic
-    viscosity; the point-particle tail, valid for t ≫ R_g²/ν)."""
-    n = np.fft.fftfreq(box, 1.0 / box)
-    k2 = (2 * np.pi / box) ** 2 * (
+    C(s) = (2kT/(3ρL³)) Σ_{k≠0} exp(−νk²s) (transverse modes of the periodic box, ν = η/ρ; the
+    point-particle tail, valid for t ≫ R_g²/ν)."""
+    n = np.fft.fftfreq(p.box, 1.0 / p.box)
+    k2 = (2 * np.pi / p.box) ** 2 * (
         n[:, None, None] ** 2 + n[None, :, None] ** 2 + n[None, None, :] ** 2
     )
     k2 = k2[k2 > 0]
-    nu = ETA / RHO
-    return float(2 * KT / (3 * RHO * box**3) * np.sum(np.exp(-nu * k2 * t) / (nu * k2)))
+    nu = p.eta / p.rho
+    return float(
+        2 * KT / (3 * p.rho * p.box**3) * np.sum(np.exp(-nu * k2 * t) / (nu * k2))
+    )
 
 
-def effective_friction():
+def effective_friction(p):
     """(g, ζ): 1/ζ = 1/Γ + 1/(g η a), the bead friction in the infinite fluid (seed eq. 51
     without the box term), g measured by the engine for these parameters (cell average)."""
     import fluctlb
 
     g = fluctlb.effective_friction(
-        GAMMA, agrid=AGRID, tau=TAU, density=RHO, viscosity=ETA, dt=DT
+        p.gamma, agrid=AGRID, tau=TAU, density=p.rho, viscosity=p.eta, dt=DT
     )["g"]
-    return g, 1.0 / (1.0 / GAMMA + 1.0 / (g * ETA * AGRID))
+    return g, 1.0 / (1.0 / p.gamma + 1.0 / (g * p.eta * AGRID))
 
 
-def equilibrate(chains, workdir, seed):
+def equilibrate(chains, workdir, p):
     """The random-walk chains relaxed with fix langevin at ζ = 1 (EQUIL steps: several Rouse
     times ζN²b²/(3π²kT) of the longest chain), written with velocities and zero total momentum:
     the common start of both production runs."""
-    write_data(workdir / "start.data", chains, BOX)
-    lmp = start_lammps(workdir / "start.data", BOX, seed)
+    seed = SEEDS[1]
+    write_data(workdir / "start.data", chains, p.box)
+    lmp = start_lammps(workdir / "start.data", p.box, seed)
     lmp.commands_string(
         f"""
         velocity all create {KT} {seed} dist gaussian mom yes
@@ -225,16 +263,17 @@ def equilibrate(chains, workdir, seed):
     return workdir / "equilibrated.data"
 
 
-def production(data, thermostat, steps, zeta, workdir, seed):
+def production(data, thermostat, steps, zeta, workdir, p):
     """One production run from `data`: each chain's centre of mass (unwrapped, compute
     com/chunk) and the all-atom centre of mass every SAMPLE steps (for LB with the fluid's
     momentum, the conserved total momentum and the fluid mass, f_lb[2..8]), the unwrapped
     positions every SNAP steps, the atoms' temperature."""
-    lmp = start_lammps(data, BOX, seed)
+    seed = SEEDS[2] if thermostat == "lb" else SEEDS[3]
+    lmp = start_lammps(data, p.box, seed)
     if thermostat == "lb":
         lmp.command(
-            f"fix lb all lb/fluct agrid {AGRID} tau {TAU} density {RHO} viscosity {ETA} "
-            f"kT {KT} friction {GAMMA} seed {seed}"
+            f"fix lb all lb/fluct agrid {AGRID} tau {TAU} density {p.rho} viscosity {p.eta} "
+            f"kT {KT} friction {p.gamma} seed {seed}"
         )
         extra = " f_lb[2] f_lb[3] f_lb[4] f_lb[5] f_lb[6] f_lb[7] f_lb[8]"
     else:
@@ -305,10 +344,10 @@ def slope_d(x, lags, dt):
     return np.polyfit(lags * dt, msd(x, lags), 1)[0] / 6.0
 
 
-def diffusion(com, groups, dt):
-    """Per chain length: the chain-averaged D of each of BLOCKS time blocks (fit over T_FIT),
+def diffusion(com, groups, dt, p):
+    """Per chain length: the chain-averaged D of each of BLOCKS time blocks (fit over p.t_fit),
     the block mean and its standard error."""
-    lags = np.arange(round(T_FIT[0] / dt), round(T_FIT[1] / dt) + 1)
+    lags = np.arange(round(p.t_fit[0] / dt), round(p.t_fit[1] / dt) + 1)
     m = len(com) // BLOCKS
     out = {}
     for n, idx in groups.items():
@@ -348,78 +387,225 @@ def fit_exponent(n, d, e):
     return float(coef[1]), float(np.sqrt(cov[1, 1])), chi2 / max(len(n) - 2, 1), coef
 
 
-def plot(path, res, lags_t, curves):
+def run_set(p, w, rep):
+    """Both production runs of one parameter set (unless ZIMM_ANALYSE) and their analysis:
+    a dict of the per-N numbers, the fits and the running-D curves; the comparison goes to
+    `rep`."""
+    g, zeta = effective_friction(p)
+    lengths = [n for n in LENGTHS for _ in range(p.copies)]
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    natoms = int(sum(lengths))
+    groups = {n: [c for c, m in enumerate(lengths) if m == n] for n in LENGTHS}
+    hstar = zeta / (p.eta * BOND * math.sqrt(12 * math.pi**3))
+    print(
+        f"{NAME} [{p.name}]: {len(lengths)} chains (N = {LENGTHS}, {p.copies} each), {natoms} "
+        f"beads in {p.box}³: c = {natoms / p.box**3:.4f} σ⁻³; ρ = {p.rho}, η = {p.eta}, "
+        f"Γ = {p.gamma}, g = {g:.2f}, ζ = {zeta:.3f}, h* = {hstar:.3f}",
+        flush=True,
+    )
+    w.mkdir(parents=True, exist_ok=True)
+    if os.environ.get("ZIMM_ANALYSE", "") in ("", "0"):
+        chains = build_chains(lengths, p.box, np.random.default_rng(SEEDS[0]))
+        data = equilibrate(chains, w, p)
+        production(data, "lb", STEPS_LB, zeta, w, p)
+        print(f"{NAME} [{p.name}]: LB run done ({STEPS_LB} steps)", flush=True)
+        production(data, "langevin", STEPS_LV, zeta, w, p)
+    runs = {t: load_run(w, t, len(lengths), natoms) for t in ("lb", "langevin")}
+    dt = SAMPLE * DT
+    skip = DISCARD // SAMPLE
+    _, com_lb, all_lb, snap_lb, _, temp_lb = runs["lb"]
+    rel, p0, mf = fluid_frame(com_lb, all_lb, natoms)
+    com_lb, rel = com_lb[skip:], rel[skip:]
+    com_lv, snap_lv = runs["langevin"][1][skip:], runs["langevin"][3]
+    d_rel, d_lab, d_lv = (diffusion(x, groups, dt, p) for x in (rel, com_lb, com_lv))
+    shape_lb = chain_shape(snap_lb[len(snap_lb) // 10 :], groups, starts)
+    shape_lv = chain_shape(snap_lv[len(snap_lv) // 10 :], groups, starts)
+    box_term = HASIMOTO * KT / (6 * math.pi * p.eta * p.box)
+    nn = np.array(LENGTHS, dtype=float)
+    r = {"p": p, "zeta": zeta, "g": g, "hstar": hstar, "box_term": box_term, "N": nn}
+    r["d_lb"] = np.array([d_rel[n][0] for n in LENGTHS])
+    r["e_lb"] = np.array([d_rel[n][1] for n in LENGTHS])
+    r["d_lab"] = np.array([d_lab[n][0] for n in LENGTHS])
+    r["e_lab"] = np.array([d_lab[n][1] for n in LENGTHS])
+    r["d_lb_inf"] = r["d_lb"] + box_term
+    r["d_lv"] = np.array([d_lv[n][0] for n in LENGTHS])
+    r["e_lv"] = np.array([d_lv[n][1] for n in LENGTHS])
+    r["rouse"] = KT / (nn * zeta)
+    r["rg"] = np.array([math.sqrt(shape_lb[n][0]) for n in LENGTHS])
+    r["sum_inv"] = np.array([shape_lb[n][1] for n in LENGTHS])
+    r["kirk_inf"] = r["rouse"] + KT / (6 * math.pi * p.eta * nn**2) * r["sum_inv"]
+    r["kirk"] = r["kirk_inf"] - box_term
+    r["x_lb"] = fit_exponent(nn, r["d_lb"], r["e_lb"])
+    r["x_lb_inf"] = fit_exponent(nn, r["d_lb_inf"], r["e_lb"])
+    r["x_lv"] = fit_exponent(nn, r["d_lv"], r["e_lv"])
+    x_k = fit_exponent(nn, r["kirk"], 0.01 * r["kirk"])
+    x_ki = fit_exponent(nn, r["kirk_inf"], 0.01 * r["kirk_inf"])
+    r["x_k"], r["x_ki"] = x_k, x_ki
+
+    s = f"[{p.name}] "
+    rep.add(s + "bead friction ζ (L = ∞)", zeta, note=f"Γ = {p.gamma}, g = {g:.2f}")
+    rep.add(s + "draining parameter h*", hstar, note="Zimm's optimum 0.25")
+    tail = box_tail(p.t_fit[0], p)
+    rep.add(
+        s + f"box-mode tail left at t = {p.t_fit[0]:.1f} (fit to {p.t_fit[1]:.1f})",
+        tail,
+        note=f"{tail / r['kirk'][-1]:.2%} of D_K(N = {LENGTHS[-1]})",
+    )
+    rep.add(s + "LB atoms kT", float(np.mean(temp_lb[1:])), predicted=KT)
+    rep.add(
+        s + "|P0| (fluid + atoms)", float(np.linalg.norm(p0)), note=f"M_f = {mf:.0f}"
+    )
+    phi = sum(p.copies * 4 * math.pi / 3 * rg**3 for rg in r["rg"]) / p.box**3
+    cstar = LENGTHS[-1] / (4 * math.pi / 3 * r["rg"][-1] ** 3)
+    rep.add(
+        s + "chain volume fraction Σ (4π/3) R_g³ / L³",
+        phi,
+        note=f"c/c*(N = {LENGTHS[-1]}) = {natoms / p.box**3 / cstar:.3f}",
+    )
+    for k, n in enumerate(LENGTHS):
+        rep.add(
+            s + f"N = {n}: R_g (LB)",
+            r["rg"][k],
+            note=f"Langevin {math.sqrt(shape_lv[n][0]):.3f}; L/R_g = {p.box / r['rg'][k]:.1f}",
+        )
+        rep.add(
+            s + f"N = {n}: D_LB (fluid frame)",
+            r["d_lb"][k],
+            r["e_lb"][k],
+            r["kirk"][k],
+            note=f"Kirkwood; ratio {r['d_lb'][k] / r['kirk'][k]:.3f}; "
+            f"lab frame {r['d_lab'][k]:.4g} ± {r['e_lab'][k]:.2g}",
+        )
+        rep.add(
+            s + f"N = {n}: D_Langevin",
+            r["d_lv"][k],
+            r["e_lv"][k],
+            r["rouse"][k],
+            note=f"Rouse; ratio {r['d_lv'][k] / r['rouse'][k]:.3f}",
+        )
+    rep.add(
+        s + "exponent LB (box L)",
+        r["x_lb"][0],
+        r["x_lb"][1],
+        x_k[0],
+        note=f"Kirkwood's slope over these N; χ²/dof {r['x_lb'][2]:.2f}",
+    )
+    rep.add(
+        s + "exponent LB + box term (L = ∞ estimate)",
+        r["x_lb_inf"][0],
+        r["x_lb_inf"][1],
+        x_ki[0],
+        note=f"Kirkwood at L = ∞; Zimm's asymptote −0.588; χ²/dof {r['x_lb_inf'][2]:.2f}",
+    )
+    rep.add(
+        s + "exponent Langevin",
+        r["x_lv"][0],
+        r["x_lv"][1],
+        -1.0,
+        note=f"Rouse; χ²/dof {r['x_lv'][2]:.2f}",
+    )
+    # running D(t) = (1/6) dMSD/dt between log-spaced lags (the VACF integral up to t)
+    lags = np.unique(np.geomspace(1, 2 * p.t_fit[1] / dt, 24).astype(int))
+    r["t_run"] = np.sqrt(lags[1:] * lags[:-1]) * dt
+    r["run_lb"], r["run_lv"] = [], []
+    for n in LENGTHS:
+        for key, x in (("run_lb", rel), ("run_lv", com_lv)):
+            m = msd(x[:, groups[n]], lags)
+            r[key].append(np.diff(m) / (6 * np.diff(lags) * dt))
+    return r
+
+
+def plot(path, results):
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import matplotlib.ticker
 
-    n = np.array(LENGTHS, dtype=float)
+    fig, axes = plt.subplots(
+        1, 1 + len(results), figsize=(5.2 * (1 + len(results)), 4.8)
+    )
+    ax = axes[0]
+    n = results[0]["N"]
     nn = np.geomspace(n[0] * 0.9, n[-1] * 1.1, 50)
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.6))
-    ax.errorbar(
-        n, res["d_lb"], res["e_lb"], fmt="o", color="C0", label="LB (fix lb/fluct)"
-    )
-    ax.errorbar(
-        n,
-        res["d_lb_inf"],
-        res["e_lb"],
-        fmt="o",
-        mfc="none",
-        color="C0",
-        label="LB + 2.837 kT/(6πηL)",
-    )
-    ax.plot(n, res["kirk"], "-", color="C0", label="Kirkwood $D_K$ (box L)")
-    ax.plot(n, res["kirk_inf"], "--", color="C0", lw=1, label="Kirkwood, L = ∞")
-    ax.errorbar(
-        n,
-        res["d_lv"],
-        res["e_lv"],
-        fmt="s",
-        color="C3",
-        label="Langevin (fix langevin)",
-    )
-    ax.plot(nn, KT / (nn * res["zeta"]), "-", color="C3", label="Rouse kT/(Nζ)")
+    for r, c_lb, c_lv in zip(results, ("C0", "C2"), ("C3", "C1"), strict=False):
+        p = r["p"]
+        lab = f"{p.name} HI (h* = {r['hstar']:.2f}, L = {p.box})"
+        ax.errorbar(
+            n,
+            r["d_lb"],
+            r["e_lb"],
+            fmt="o",
+            color=c_lb,
+            label=f"LB, {lab}: {r['x_lb'][0]:.2f} ± {r['x_lb'][1]:.2f}",
+        )
+        ax.errorbar(
+            n,
+            r["d_lb_inf"],
+            r["e_lb"],
+            fmt="o",
+            mfc="none",
+            color=c_lb,
+            label=f"  + 2.837kT/(6πηL): {r['x_lb_inf'][0]:.2f} ± {r['x_lb_inf'][1]:.2f}",
+        )
+        ax.plot(n, r["kirk"], "-", color=c_lb, lw=1)
+        ax.plot(n, r["kirk_inf"], "--", color=c_lb, lw=1)
+        ax.errorbar(
+            n,
+            r["d_lv"],
+            r["e_lv"],
+            fmt="s",
+            color=c_lv,
+            label=f"Langevin, ζ = {r['zeta']:.2f}: {r['x_lv'][0]:.2f} ± {r['x_lv'][1]:.2f}",
+        )
+        ax.plot(nn, KT / (nn * r["zeta"]), ":", color=c_lv, lw=1)
+    ax.plot([], [], "k-", lw=1, label="Kirkwood $D_K$ in the box (—), at L = ∞ (--)")
+    ax.plot([], [], "k:", lw=1, label="Rouse kT/(Nζ)")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("N (beads per chain)")
     ax.set_ylabel("D (σ²/τ)")
-    ax.set_title(
-        f"centre-of-mass diffusion, L = {BOX}: slopes "
-        f"{res['x_lb'][0]:.2f}±{res['x_lb'][1]:.2f} (LB), "
-        f"{res['x_lv'][0]:.2f}±{res['x_lv'][1]:.2f} (Langevin)",
-        fontsize=9,
-    )
-    ax.legend(fontsize=8)
-    for k, (c_lb, c_lv) in enumerate(curves):
-        ax_c = f"C{k}"
+    ax.set_title("centre-of-mass diffusion; fitted exponents in the legend", fontsize=9)
+    ax.legend(fontsize=7)
+    for bx, r in zip(axes[1:], results, strict=False):
+        p = r["p"]
+        for k, nk in enumerate(LENGTHS):
+            col = f"C{k}"
+            bx.plot(
+                r["t_run"],
+                r["run_lb"][k] / r["kirk"][k],
+                "-",
+                color=col,
+                label=f"LB N = {nk}",
+            )
+            bx.plot(
+                r["t_run"],
+                r["run_lv"][k] * nk * r["zeta"] / KT,
+                ":",
+                color=col,
+                label="Langevin",
+            )
+        tt = np.geomspace(r["t_run"][0], r["t_run"][-1], 60)
         bx.plot(
-            lags_t, c_lb / res["kirk"][k], "-", color=ax_c, label=f"LB N = {LENGTHS[k]}"
+            tt,
+            1 - np.array([box_tail(x, p) for x in tt]) / r["kirk"][-1],
+            "k--",
+            lw=0.8,
+            label=f"1 − box tail/D_K, N = {LENGTHS[-1]}",
         )
-        bx.plot(
-            lags_t, c_lv * n[k] * res["zeta"] / KT, ":", color=ax_c, label="Langevin"
+        bx.axvspan(*p.t_fit, color="0.9")
+        bx.axhline(1.0, color="k", lw=0.8)
+        bx.set_xscale("log")
+        bx.xaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
+        bx.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+        bx.set_ylim(0.4, 1.6)
+        bx.set_xlabel("lag t (τ)")
+        bx.set_ylabel("running D(t) = (1/6) dMSD/dt, over prediction")
+        bx.set_title(
+            f"{p.name} HI: LB / Kirkwood (—), Langevin / Rouse (··); fit window grey",
+            fontsize=9,
         )
-    tt = np.geomspace(lags_t[0], lags_t[-1], 60)
-    bx.plot(
-        tt,
-        1 - np.array([box_tail(x) for x in tt]) / res["kirk"][-1],
-        "k--",
-        lw=0.8,
-        label=f"1 − box tail/D_K, N = {LENGTHS[-1]}",
-    )
-    bx.axvspan(*T_FIT, color="0.9")
-    bx.axhline(1.0, color="k", lw=0.8)
-    bx.set_xscale("log")
-    bx.xaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
-    bx.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
-    bx.set_xlabel("lag t (τ)")
-    bx.set_ylabel("running D(t) = (1/6) dMSD/dt, over prediction")
-    bx.set_title(
-        "LB over Kirkwood (solid), Langevin over Rouse (dotted); fit window grey",
-        fontsize=9,
-    )
-    bx.legend(fontsize=7, ncol=2)
+        bx.legend(fontsize=7, ncol=2)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
 
@@ -427,151 +613,49 @@ def plot(path, res, lags_t, curves):
 def main():
     rep = common.Report(NAME)
     out = common.outdir(NAME)
-    g, zeta = effective_friction()
-    lengths = [n for n in LENGTHS for _ in range(COPIES)]
-    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
-    natoms = int(sum(lengths))
-    groups = {n: [c for c, m in enumerate(lengths) if m == n] for n in LENGTHS}
-    print(
-        f"{NAME}: {len(lengths)} chains (N = {LENGTHS}, {COPIES} each), {natoms} beads in "
-        f"{BOX}³: c = {natoms / BOX**3:.4f} σ⁻³; g = {g:.2f}, ζ = {zeta:.3f}",
-        flush=True,
-    )
-    chains = build_chains(lengths, BOX, np.random.default_rng(2024))
     with tempfile.TemporaryDirectory() as tmp:
         w = Path(os.environ.get("ZIMM_WORKDIR", tmp))
-        w.mkdir(parents=True, exist_ok=True)
-        data = equilibrate(chains, w, seed=11)
-        production(data, "lb", STEPS_LB, zeta, w, seed=12)
-        print(f"{NAME}: LB run done ({rep.name}, {STEPS_LB} steps)", flush=True)
-        production(data, "langevin", STEPS_LV, zeta, w, seed=13)
-        runs = {t: load_run(w, t, len(lengths), natoms) for t in ("lb", "langevin")}
-    dt = SAMPLE * DT
-    skip = DISCARD // SAMPLE
-    _t_lb, com_lb, all_lb, snap_lb, _mol, temp_lb = runs["lb"]
-    rel, p0, mf = fluid_frame(com_lb, all_lb, natoms)
-    com_lb, rel = com_lb[skip:], rel[skip:]
-    com_lv = runs["langevin"][1][skip:]
-    d_rel, d_lab, d_lv = (diffusion(x, groups, dt) for x in (rel, com_lb, com_lv))
-    shape_lb = chain_shape(snap_lb[len(snap_lb) // 10 :], groups, starts)
-    shape_lv = chain_shape(
-        runs["langevin"][3][len(runs["langevin"][3]) // 10 :], groups, starts
+        results = [run_set(p, w / p.name, rep) for p in SETS]
+    plot(out / "figure.png", results)
+    cols = {}
+    for k, r in enumerate(results):
+        p = r["p"]
+        row = {
+            "set": np.full(len(LENGTHS), k),
+            "L": np.full(len(LENGTHS), p.box),
+            "rho": np.full(len(LENGTHS), p.rho),
+            "eta": np.full(len(LENGTHS), p.eta),
+            "Gamma": np.full(len(LENGTHS), p.gamma),
+            "zeta": np.full(len(LENGTHS), r["zeta"]),
+            "N": r["N"],
+            "chains": np.full(len(LENGTHS), p.copies),
+            "Rg": r["rg"],
+            "sum_inv_rij": r["sum_inv"],
+            "D_lb": r["d_lb"],
+            "D_lb_err": r["e_lb"],
+            "D_lb_lab": r["d_lab"],
+            "D_lb_lab_err": r["e_lab"],
+            "D_lb_plus_box": r["d_lb_inf"],
+            "D_kirkwood": r["kirk"],
+            "D_kirkwood_inf": r["kirk_inf"],
+            "D_langevin": r["d_lv"],
+            "D_langevin_err": r["e_lv"],
+            "D_rouse": r["rouse"],
+        }
+        for key, v in row.items():
+            cols[key] = np.concatenate([cols[key], v]) if key in cols else v
+    fits = "; ".join(
+        f"{r['p'].name}: t = {r['p'].t_fit[0]:.1f}..{r['p'].t_fit[1]:.1f}"
+        for r in results
     )
-    box_term = HASIMOTO * KT / (6 * math.pi * ETA * BOX)
-    res = {"zeta": zeta}
-    res["d_lb"] = np.array([d_rel[n][0] for n in LENGTHS])
-    res["e_lb"] = np.array([d_rel[n][1] for n in LENGTHS])
-    res["d_lb_inf"] = res["d_lb"] + box_term
-    res["d_lv"] = np.array([d_lv[n][0] for n in LENGTHS])
-    res["e_lv"] = np.array([d_lv[n][1] for n in LENGTHS])
-    rouse = np.array([KT / (n * zeta) for n in LENGTHS])
-    res["kirk_inf"] = np.array(
-        [
-            KT / (n * zeta) + KT / (6 * math.pi * ETA * n**2) * shape_lb[n][1]
-            for n in LENGTHS
-        ]
-    )
-    res["kirk"] = res["kirk_inf"] - box_term
-    nn = np.array(LENGTHS, dtype=float)
-    res["x_lb"] = fit_exponent(nn, res["d_lb"], res["e_lb"])
-    res["x_lb_inf"] = fit_exponent(nn, res["d_lb_inf"], res["e_lb"])
-    res["x_lv"] = fit_exponent(nn, res["d_lv"], res["e_lv"])
-    x_k = fit_exponent(nn, res["kirk"], 0.01 * res["kirk"])
-    x_ki = fit_exponent(nn, res["kirk_inf"], 0.01 * res["kirk_inf"])
-
-    rep.add(
-        "bead friction ζ (effective, L = ∞)", zeta, note=f"Γ = {GAMMA}, g = {g:.2f}"
-    )
-    tail = box_tail(T_FIT[0])
-    rep.add(
-        f"box-mode tail left at t = {T_FIT[0]:.1f} (fit {T_FIT[0]:.1f}..{T_FIT[1]:.1f})",
-        tail,
-        note=f"{tail / res['kirk'][-1]:.2%} of D_K(N = {LENGTHS[-1]})",
-    )
-    rep.add("LB atoms kT", float(np.mean(temp_lb[1:])), predicted=KT)
-    rep.add(
-        "total momentum |P0| (fluid + atoms)",
-        float(np.linalg.norm(p0)),
-        note=f"M_f = {mf:.0f}",
-    )
-    for k, n in enumerate(LENGTHS):
-        rg = math.sqrt(shape_lb[n][0])
-        rep.add(
-            f"N = {n}: R_g (LB / Langevin)",
-            rg,
-            note=f"Langevin {math.sqrt(shape_lv[n][0]):.3f}; L/R_g = {BOX / rg:.1f}",
-        )
-        rep.add(
-            f"N = {n}: D_LB (fluid frame)",
-            d_rel[n][0],
-            d_rel[n][1],
-            res["kirk"][k],
-            note=f"Kirkwood; ratio {d_rel[n][0] / res['kirk'][k]:.3f}; "
-            f"lab frame {d_lab[n][0]:.4g} ± {d_lab[n][1]:.2g}",
-        )
-        rep.add(
-            f"N = {n}: D_Langevin",
-            d_lv[n][0],
-            d_lv[n][1],
-            rouse[k],
-            note=f"Rouse; ratio {d_lv[n][0] / rouse[k]:.3f}",
-        )
-    rep.add(
-        "exponent LB (box L)",
-        res["x_lb"][0],
-        res["x_lb"][1],
-        x_k[0],
-        note=f"Kirkwood's slope over these N; χ²/dof {res['x_lb'][2]:.2f}",
-    )
-    rep.add(
-        "exponent LB + box term (L = ∞ estimate)",
-        res["x_lb_inf"][0],
-        res["x_lb_inf"][1],
-        x_ki[0],
-        note=f"Kirkwood L = ∞ slope; Zimm asymptote −0.588; χ²/dof {res['x_lb_inf'][2]:.2f}",
-    )
-    rep.add(
-        "exponent Langevin",
-        res["x_lv"][0],
-        res["x_lv"][1],
-        -1.0,
-        note=f"Rouse; χ²/dof {res['x_lv'][2]:.2f}",
-    )
-
-    # running D(t) = (1/6) dMSD/dt between log-spaced lags (the VACF integral up to t)
-    lags = np.unique(np.geomspace(1, 2 * T_FIT[1] / dt, 24).astype(int))
-    mid = np.sqrt(lags[1:] * lags[:-1]) * dt
-    curves = []
-    for n in LENGTHS:
-        c = []
-        for x in (rel, com_lv):
-            m = msd(x[:, groups[n]], lags)
-            c.append(np.diff(m) / (6 * np.diff(lags) * dt))
-        curves.append(c)
-    plot(out / "figure.png", res, mid, curves)
     common.write_csv(
         out / "points.csv",
-        {
-            "N": nn,
-            "chains": [COPIES] * len(LENGTHS),
-            "Rg": [math.sqrt(shape_lb[n][0]) for n in LENGTHS],
-            "sum_inv_rij": [shape_lb[n][1] for n in LENGTHS],
-            "D_lb": res["d_lb"],
-            "D_lb_err": res["e_lb"],
-            "D_lb_lab": [d_lab[n][0] for n in LENGTHS],
-            "D_lb_lab_err": [d_lab[n][1] for n in LENGTHS],
-            "D_lb_plus_box": res["d_lb_inf"],
-            "D_kirkwood": res["kirk"],
-            "D_kirkwood_inf": res["kirk_inf"],
-            "D_langevin": res["d_lv"],
-            "D_langevin_err": res["e_lv"],
-            "D_rouse": rouse,
-        },
+        cols,
         comment=(
-            f"figure_zimm: L = {BOX}, eta = {ETA}, Gamma = {GAMMA}, zeta = {zeta:.5f}, tau = {TAU}, "
-            f"dt = {DT}\nD from MSD slope over t = {T_FIT}, {BLOCKS} time blocks, "
-            f"LB {STEPS_LB} steps, Langevin {STEPS_LV} steps, first {DISCARD} discarded\n"
-            f"box term 2.837 kT/(6 pi eta L) = {box_term:.6g}; D_lb in the fluid frame"
+            f"figure_zimm: set 0 = weak HI, 1 = strong HI; tau_LB = {TAU}, dt = {DT}, kT = {KT}\n"
+            f"D from MSD slopes (fit windows {fits}), {BLOCKS} time blocks; LB {STEPS_LB} "
+            f"steps, Langevin {STEPS_LV} steps, first {DISCARD} discarded\n"
+            "D_lb in the fluid frame; D_lb_plus_box = D_lb + 2.837 kT/(6 pi eta L)"
         ),
     )
     rep.save(out)

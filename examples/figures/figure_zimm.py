@@ -68,6 +68,11 @@ SAMPLE = 100  # MD steps between centre-of-mass samples (1 time unit)
 SEEDS = (2024, 11, 12, 13)  # chains, equilibration, LB, Langevin
 
 
+FIT_START = (
+    1 if common.quick() else 3
+)  # QUICK's short runs fit from τ_1 (a smoke run only)
+
+
 def fluid_set(name, rho, eta, gamma, box, copies):
     """A parameter set: fluid, bead friction, box, and the MSD fit window 3 τ_1 ... 9 τ_1 with
     τ_1 = L²/(4π²ν) the decay time of the box's slowest shear mode."""
@@ -80,7 +85,7 @@ def fluid_set(name, rho, eta, gamma, box, copies):
         box=box,
         copies=copies,
         tau_1=tau_1,
-        t_fit=(3 * tau_1, 9 * tau_1),
+        t_fit=(FIT_START * tau_1, 3 * FIT_START * tau_1),
     )
 
 
@@ -523,7 +528,7 @@ def plot(path, results):
     import matplotlib.ticker
 
     fig, axes = plt.subplots(
-        1, 1 + len(results), figsize=(5.2 * (1 + len(results)), 4.8)
+        1, 1 + len(results), figsize=(5.2 * (1 + len(results)), 6.4)
     )
     ax = axes[0]
     n = results[0]["N"]
@@ -566,7 +571,7 @@ def plot(path, results):
     ax.set_xlabel("N (beads per chain)")
     ax.set_ylabel("D (σ²/τ)")
     ax.set_title("centre-of-mass diffusion; fitted exponents in the legend", fontsize=9)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=1)
     for bx, r in zip(axes[1:], results, strict=False):
         p = r["p"]
         for k, nk in enumerate(LENGTHS):

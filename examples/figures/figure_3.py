@@ -33,7 +33,7 @@ if quick():
 else:
     BOXES, COLLOID_STEPS, EQUIL_TIME = (
         [(16, 1), (20, 2), (23, 3), (29, 6), (32, 8)],
-        400000,
+        320000,
         100.0,
     )
 BLOCKS = 10

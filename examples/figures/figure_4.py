@@ -84,6 +84,15 @@ def main():
             f"t_c = {CUTOFF}; bare = Z D_0 (no ion correlation); errors: {BLOCKS}-block SE"
         ),
     )
+    t = next(iter(curves.values()))[0]
+    running = {"t": t}
+    for z, (_, m, se) in curves.items():
+        running[f"gk_Z{z}"], running[f"gk_Z{z}_err"] = m, se
+    write_csv(
+        d / "gk_running.csv",
+        running,
+        comment="running Green-Kubo mu_red against the cut-off t (10-block mean and SE)",
+    )
     plot(rows, curves, d)
     rep.save(d)
 

@@ -34,10 +34,13 @@ def test_quick_run_writes_finite_results(tmp_path):
     assert res.returncode == 0, res.stdout + res.stderr
     d = tmp_path / "figure_3"
     assert (d / "figure.png").stat().st_size > 0
-    data = np.genfromtxt(d / "points.csv", delimiter=",", names=True, comments="#")
-    assert data.size >= 2
-    for name in data.dtype.names:
-        assert np.isfinite(data[name]).all(), name
+    lines = [
+        x for x in (d / "points.csv").read_text().splitlines() if not x.startswith("#")
+    ]
+    names = lines[0].split(",")
+    data = np.loadtxt(lines[1:], delimiter=",", ndmin=2)
+    assert data.shape[0] >= 2 and data.shape[1] == len(names)
+    assert np.isfinite(data).all(), names
     summary = json.loads((d / "summary.json").read_text())
     assert summary["quick"] is True
     for row in summary["rows"]:

@@ -87,7 +87,13 @@ class Report:
 
     def add(self, what: str, value, error=None, predicted=None, note: str = "") -> None:
         self.rows.append(
-            dict(what=what, value=value, error=error, predicted=predicted, note=note)
+            {
+                "what": what,
+                "value": value,
+                "error": error,
+                "predicted": predicted,
+                "note": note,
+            }
         )
         e = "" if error is None else f" ± {error:.3g}"
         p = "" if predicted is None else f"   predicted {predicted:.4g}"
@@ -99,5 +105,32 @@ class Report:
         mode = "QUICK smoke run: numbers not asserted" if quick() else "full run"
         print(f"{self.name}: {mode}, {secs:.0f} s; files in {d}", flush=True)
         (d / "summary.json").write_text(
-            json.dumps(dict(figure=self.name, quick=quick(), seconds=secs, rows=self.rows), indent=1)
+            json.dumps(
+                {
+                    "figure": self.name,
+                    "quick": quick(),
+                    "seconds": secs,
+                    "rows": self.rows,
+                },
+                indent=1,
+            )
         )
+
+
+def msd(x, lags: int):
+    """Mean-square displacement <|x(t0 + t) - x(t0)|^2> for t = 0 .. lags-1 samples, averaged
+    over every time origin, for an unwrapped series of shape (T,) or (T, d), by FFT
+    (x(t0+t)^2 + x(t0)^2 sums from running sums, minus twice the autocorrelation)."""
+    x = np.asarray(x, dtype=float)
+    if x.ndim == 1:
+        x = x[:, None]
+    x = x - x.mean(axis=0)
+    n = len(x)
+    if lags > n:
+        raise ValueError(f"msd: {lags} lags from {n} samples")
+    sq = (x * x).sum(axis=1)
+    c = np.concatenate([[0.0], np.cumsum(sq)])
+    t = np.arange(lags)
+    # sum over t0 of x(t0+t)^2 and of x(t0)^2, t0 = 0 .. n-1-t
+    s1 = (c[n] - c[t]) + c[n - t]
+    return s1 / (n - t) - 2 * autocorrelation(x, lags)

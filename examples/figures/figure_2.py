@@ -45,8 +45,8 @@ if common.quick():
     BOXES = {12: 8000, 16: 8000}  # box: sampled steps
     L_R, BLOCKS, SHORT = 16, 4, True
 else:
-    BOXES = {16: 300000, 20: 250000, 24: 200000, 32: 150000}
-    L_R, BLOCKS, SHORT = 48, 10, False
+    BOXES = {12: 300000, 16: 300000, 20: 200000, 24: 150000}
+    L_R, BLOCKS, SHORT = 32, 10, False
 FORCE = 30.0  # drag force on the body (V ~ 0.05 a/time, Reynolds number V R/nu ~ 0.01)
 TORQUE = 100.0  # torque for the rotational drag (surface speed ~ 0.05 a/time)
 

@@ -45,7 +45,7 @@ import raspberry as rb
 if common.quick():
     L_EQ, L_BIG, STEPS, BLOCKS = 16, 24, 20000, 5
 else:
-    L_EQ, L_BIG, STEPS, BLOCKS = 24, 64, 300000, 10
+    L_EQ, L_BIG, STEPS, BLOCKS = 24, 48, 150000, 10
 
 
 def finite_box(t, box, d):
@@ -153,7 +153,8 @@ def main():
          kicks[f"kick L={L_BIG}"], None),
     ):  # fmt: skip
         tl = rb.shear_time(box)
-        win = (t >= t_start) & (t <= 2 * tl)
+        win = np.flatnonzero((t >= t_start) & (t <= 2 * tl))
+        win = win[:: max(1, len(win) // 200)]  # the lattice sum is costly at L = 64
         pred = finite_box(t[win], box, d_s)
         if e is None:
             ratio, err = np.mean(c[win] / pred), None

@@ -180,6 +180,28 @@ def main():
         note="t_start .. 0.3 t_L",
     )
 
+    # the tail well after the shell's fluid has joined (3 R_shell^2/nu) and before the cut-off
+    win = np.flatnonzero((tt >= 3 * t_start) & (tt <= rb.shear_time(L_BIG)))[::10]
+    if len(win):
+        rep.add(
+            f"tail / finite-box prediction, kick L={L_BIG}, late window",
+            np.mean(big[win] / finite_box(tt[win], L_BIG, d_s)),
+            predicted=1.0,
+            note=f"t = {3 * t_start:.2f} .. {rb.shear_time(L_BIG):.2f} (3 R_shell^2/nu .. t_L)",
+        )
+    bins_big = log_bins(len(big))
+    common.write_csv(
+        out / "kick_big.csv",
+        {
+            "t": [rb.DT * 0.5 * (lo + hi - 1) for lo, hi in bins_big],
+            "kick": binned(big, bins_big),
+            "finite_box": finite_box(
+                [rb.DT * 0.5 * (lo + hi - 1) for lo, hi in bins_big], L_BIG, d_s
+            ),
+        },
+        comment=f"figure-1: kicked decay V(t)/V(0) (centre-of-mass frame) at L = {L_BIG}, log bins",
+    )
+
     tail_inf = infinite_tail(tb[1:], d_s)
     common.write_csv(
         out / "points.csv",

@@ -34,11 +34,15 @@ def test_quick_run_writes_finite_points(tmp_path):
     assert res.returncode == 0, res.stdout + res.stderr
     d = tmp_path / "figure-1"
     assert (d / "figure.png").stat().st_size > 10000
-    data = np.genfromtxt(d / "points.csv", delimiter=",", names=True, comments="#")
-    assert len(data) >= 2
-    for name in data.dtype.names:
-        col = data[name]
-        assert np.isfinite(col[~np.isnan(col)]).all(), name
+    lines = [
+        x for x in (d / "points.csv").read_text().splitlines() if not x.startswith("#")
+    ]
+    names = lines[0].split(",")
+    data = np.loadtxt(lines[1:], delimiter=",", ndmin=2)
+    assert len(data) >= 2 and data.shape[1] == len(names)
+    for name, col in zip(names, data.T, strict=True):
+        # nan only where a prediction is undefined (the tail at t = 0); never inf
+        assert not np.isinf(col).any() and np.isfinite(col).sum() >= len(col) - 1, name
     summary = json.loads((d / "summary.json").read_text())
     assert summary["quick"] is True and summary["rows"]
     for row in summary["rows"]:

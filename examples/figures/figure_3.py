@@ -41,7 +41,7 @@ BLOCKS = 10
 
 def main():
     rep = Report("figure-3")
-    d = outdir("figure_3")
+    d = outdir("figure-3")
     print(
         f"Z = {Z}, eE = {FIELD}, l_B = {ep.L_B}, eta = {ep.ETA}, R = {ep.RADIUS}, "
         f"{ep.N_SURF} surface beads; colloid-steps per box {COLLOID_STEPS}, relaxation "

@@ -35,7 +35,7 @@ BLOCKS = 10
 
 def main():
     rep = Report("figure-4")
-    d = outdir("figure_4")
+    d = outdir("figure-4")
     print(
         f"box {BOX}^3, l_B = {ep.L_B}, eta = {ep.ETA}, R = {ep.RADIUS}, {ep.N_SURF} surface "
         f"beads, phi = {ep.volume_fraction(1, BOX):.4f}; field runs {STEPS} steps, GK {GK_STEPS} "

@@ -60,7 +60,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import common
 
-NAME = "zimm"
+NAME = "figure-zimm"
 KT, DT, AGRID, TAU = 1.0, 0.01, 1.0, 0.05  # LB step τ = 5 MD steps
 HASIMOTO = 2.837297  # seed eq. 53
 BOND = 0.97  # the FENE + WCA bond length of Kremer-Grest chains

@@ -32,7 +32,7 @@ def test_quick_run_writes_finite_results(tmp_path):
         env=env,
     )
     assert res.returncode == 0, res.stdout + res.stderr
-    d = tmp_path / "figure_3"
+    d = tmp_path / "figure-3"
     assert (d / "figure.png").stat().st_size > 0
     lines = [
         x for x in (d / "points.csv").read_text().splitlines() if not x.startswith("#")

@@ -33,7 +33,7 @@ def test_quick_run_writes_finite_results(tmp_path):
         timeout=600,
     )
     assert res.returncode == 0, res.stdout + res.stderr
-    d = tmp_path / "zimm"
+    d = tmp_path / "figure-zimm"
     assert (d / "figure.png").stat().st_size > 0
     lines = [
         ln

@@ -1383,57 +1383,66 @@ impl Fluid {
             }),
             None => std::array::from_fn(|a| &zero_force[a * nx..(a + 1) * nx]),
         };
-        let row_out = &mut obuf[..];
-        // Rows touching a wall or solid are gathered and patched first.
+        let yo = y + this.halo[1];
+        let dst = &mut out[yo * Q * sx..(yo + 1) * Q * sx];
+        // Plain rows without streaming stores collide straight into the grid (the row buffer
+        // has the grid row's layout); the others through the row buffer: patched rows are read
+        // back by `count_links`, streamed ones leave it in one sequential pass.
+        let direct = plain && !stream;
         let st = if plain {
             let (rows, off) = this.plain_rows(f, y, z);
-            this.prefetch_next(f, y, z);
             let mut rowio = RowIo {
                 rows,
                 off,
                 noise,
                 force: frow,
+                ahead: this.rows_ahead(f, y, z),
             };
+            let row_out = if direct { &mut dst[..] } else { &mut obuf[..] };
             row_kernel(this, thermal, [y, z], &mut rowio, row_out, diag)
         } else {
             this.gather_row_stored(f, y, z, n);
-            this.prefetch_next(f, y, z);
             let b = &*n;
             let mut rowio = RowIo {
                 rows: per_direction!(|i: usize| &b[i * nx..(i + 1) * nx]),
                 off: [0; Q],
                 noise,
                 force: frow,
+                ahead: this.rows_ahead(f, y, z),
             };
-            row_kernel(this, thermal, [y, z], &mut rowio, row_out, diag)
+            row_kernel(this, thermal, [y, z], &mut rowio, obuf, diag)
         };
-        let yo = y + this.halo[1];
-        let dst = &mut out[yo * Q * sx..(yo + 1) * Q * sx];
-        if this.halo[0] == 1 {
-            for (d, r) in dst.chunks_exact_mut(sx).zip(row_out.chunks_exact(sx)) {
+        if direct {
+            if this.halo[0] == 0 {
+                for r in dst.chunks_exact_mut(sx) {
+                    fill_row_ghosts(r, nx);
+                }
+            }
+        } else if this.halo[0] == 1 {
+            for (d, r) in dst.chunks_exact_mut(sx).zip(obuf.chunks_exact(sx)) {
                 d[XPAD..XPAD + nx].copy_from_slice(&r[XPAD..XPAD + nx]);
             }
         } else {
-            for r in row_out.chunks_exact_mut(sx) {
+            for r in obuf.chunks_exact_mut(sx) {
                 fill_row_ghosts(r, nx);
             }
             if stream {
-                stream_copy(dst, row_out);
+                stream_copy(dst, obuf, this.kernel);
             } else {
-                dst.copy_from_slice(row_out);
+                dst.copy_from_slice(obuf);
             }
         }
         st
     }
 
-    /// Start the memory traffic of the row after (y, z) while this one computes.
+    /// The stored source rows of the row after (y, z), if any: the kernel prefetches them
+    /// while it computes this one, one cache line per direction and batch.
     #[inline(always)]
-    fn prefetch_next<S: Store>(&self, f: &[S], y: usize, z: usize) {
-        if y + 1 < self.sub.block.shape[1] {
-            for s in self.source_row_starts(y + 1, z) {
-                prefetch_row(&f[s..s + self.sx]);
-            }
-        }
+    fn rows_ahead<'g, S: Store>(&self, f: &'g [S], y: usize, z: usize) -> Option<[&'g [S]; Q]> {
+        (y + 1 < self.sub.block.shape[1]).then(|| {
+            let st = self.source_row_starts(y + 1, z);
+            per_direction!(|i: usize| &f[st[i]..st[i] + self.sx])
+        })
     }
 }
 
@@ -1450,36 +1459,92 @@ fn streaming_stores(grid_bytes: usize) -> bool {
     memory::last_level_cache_bytes().is_none_or(|llc| 2 * grid_bytes > llc)
 }
 
-/// Copy `src` to `dst` (same length, both 16-byte aligned, as rows of an aligned grid are)
-/// with streaming stores: one sequential write stream, no read for ownership of the lines
-/// written (304 instead of 456 B of memory traffic per node update).
+/// Copy `src` to `dst` (same length; rows of an aligned grid are 64-byte aligned and whole
+/// lines) with streaming stores: one sequential write stream, no read for ownership of the
+/// lines written (304 instead of 456 B of memory traffic per node update). One cache line per
+/// iteration, with the widest vectors of the kernel variant (bit patterns only: no
+/// arithmetic on them); SSE2 if the buffers are not 64-byte aligned.
 #[inline(always)]
-fn stream_copy<T: memory::Pod>(dst: &mut [T], src: &[T]) {
+fn stream_copy<T: memory::Pod>(dst: &mut [T], src: &[T], kernel: KernelVariant) {
     assert_eq!(dst.len(), src.len());
-    let aligned = |p: *const T| (p as usize).is_multiple_of(16);
-    // Copied as f64-sized words (bit patterns only: no arithmetic on them).
     let bytes = std::mem::size_of_val(dst);
     #[cfg(target_arch = "x86_64")]
-    if aligned(dst.as_ptr()) && aligned(src.as_ptr()) && bytes.is_multiple_of(64) {
-        use std::arch::x86_64::{_mm_load_pd, _mm_sfence, _mm_stream_pd};
+    {
+        let aligned = |p: *const f64, a: usize| (p as usize).is_multiple_of(a);
         let (d, s) = (dst.as_mut_ptr() as *mut f64, src.as_ptr() as *const f64);
-        let words = bytes / 8;
-        let mut k = 0;
-        while k < words {
-            // SAFETY: k + 8 ≤ words for both slices (bytes a multiple of 64); both 16-byte
-            // aligned (checked above); SSE2 is part of x86-64. One cache line per iteration.
+        if bytes.is_multiple_of(64) && aligned(d, 64) && aligned(s, 64) {
+            // SAFETY: both buffers hold `bytes` (a multiple of 64) bytes, 64-byte aligned;
+            // the variant is one this CPU supports (`Fluid::kernel`).
             unsafe {
-                for h in [0, 2, 4, 6] {
-                    _mm_stream_pd(d.add(k + h), _mm_load_pd(s.add(k + h)));
+                match kernel {
+                    KernelVariant::Avx512 => stream_lines_avx512(d, s, bytes / 64),
+                    KernelVariant::Avx2 => stream_lines_avx2(d, s, bytes / 64),
+                    KernelVariant::Portable => stream_lines_sse2(d, s, bytes / 64),
                 }
             }
-            k += 8;
+            return;
         }
-        // SAFETY: SSE is part of x86-64. Orders the streaming stores before later ones.
-        unsafe { _mm_sfence() };
-        return;
+        if bytes.is_multiple_of(64) && aligned(d, 16) && aligned(s, 16) {
+            // SAFETY: as above, 16-byte aligned (all SSE2 needs).
+            unsafe { stream_lines_sse2(d, s, bytes / 64) };
+            return;
+        }
     }
+    let _ = kernel;
     dst.copy_from_slice(src);
+}
+
+/// Stream `lines` 64-byte lines from `s` to `d` with SSE2.
+///
+/// # Safety
+/// Both hold `lines` lines, 16-byte aligned.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn stream_lines_sse2(d: *mut f64, s: *const f64, lines: usize) {
+    use std::arch::x86_64::{_mm_load_pd, _mm_sfence, _mm_stream_pd};
+    for k in (0..8 * lines).step_by(8) {
+        // SAFETY: k + 8 <= 8 lines values; 16-byte aligned (the caller).
+        unsafe {
+            for h in [0, 2, 4, 6] {
+                _mm_stream_pd(d.add(k + h), _mm_load_pd(s.add(k + h)));
+            }
+        }
+    }
+    // SAFETY: SSE is part of x86-64. Orders the streaming stores before later ones.
+    unsafe { _mm_sfence() };
+}
+
+/// [`stream_lines_sse2`] with AVX.
+///
+/// # Safety
+/// Both hold `lines` lines, 32-byte aligned; the CPU supports AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn stream_lines_avx2(d: *mut f64, s: *const f64, lines: usize) {
+    use std::arch::x86_64::{_mm256_load_pd, _mm256_stream_pd, _mm_sfence};
+    for k in (0..8 * lines).step_by(8) {
+        // SAFETY: as in `stream_lines_sse2`, 32-byte aligned.
+        unsafe {
+            _mm256_stream_pd(d.add(k), _mm256_load_pd(s.add(k)));
+            _mm256_stream_pd(d.add(k + 4), _mm256_load_pd(s.add(k + 4)));
+        }
+    }
+    _mm_sfence();
+}
+
+/// [`stream_lines_sse2`] with AVX-512, one store per line.
+///
+/// # Safety
+/// Both hold `lines` lines, 64-byte aligned; the CPU supports AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn stream_lines_avx512(d: *mut f64, s: *const f64, lines: usize) {
+    use std::arch::x86_64::{_mm512_load_pd, _mm512_stream_pd, _mm_sfence};
+    for k in (0..8 * lines).step_by(8) {
+        // SAFETY: as in `stream_lines_sse2`, 64-byte aligned.
+        unsafe { _mm512_stream_pd(d.add(k), _mm512_load_pd(s.add(k))) };
+    }
+    _mm_sfence();
 }
 
 /// Environment variable that turns off the overlap of a split fluid's ghost exchange with its
@@ -1506,6 +1571,18 @@ fn fill_row_ghosts<T: Copy>(r: &mut [T], nx: usize) {
     r[XPAD + nx] = r[XPAD];
 }
 
+/// Ask the cache hierarchy for the 64-byte line at the start of `r`.
+#[inline(always)]
+fn prefetch_line<T>(r: &[T]) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch is a hint; it never faults.
+    unsafe {
+        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(
+            r.as_ptr() as *const i8
+        )
+    };
+}
+
 /// Ask the cache hierarchy for a row ahead of use (one hint per 64-byte line).
 #[inline(always)]
 fn prefetch_row<T>(r: &[T]) {
@@ -1527,6 +1604,8 @@ struct RowIo<'a, S> {
     off: [usize; Q],
     noise: &'a mut [f64],
     force: [&'a [f64]; 3],
+    /// The source rows of the next row, to prefetch ([`Fluid::rows_ahead`]).
+    ahead: Option<[&'a [S]; Q]>,
 }
 
 /// Noise and collision of row (y, z) with the fluid's kernel variant. The variants are one
@@ -1668,7 +1747,15 @@ fn collide_row<const THERMAL: bool, L: Batch>(
     let frc: [*const f64; 3] = io.force.map(|r| r.as_ptr());
     let (noise, dst) = (io.noise.as_ptr(), out.as_mut_ptr());
     let (rho_p, u2_p) = (rho_row.as_mut_ptr(), u2_row.as_mut_ptr());
+    let per_line = 64 / std::mem::size_of::<S<L>>();
     for x in (0..full).step_by(L::WIDTH) {
+        if let Some(a) = &io.ahead {
+            if x % per_line == 0 {
+                for r in a {
+                    prefetch_line(&r[x..]);
+                }
+            }
+        }
         // SAFETY (the loads and stores of this batch): x + WIDTH ≤ full ≤ nx and the lengths
         // asserted above.
         let n: [L; Q] = per_direction!(|i: usize| unsafe { L::load_e(src[i].add(x)) });
@@ -1689,6 +1776,11 @@ fn collide_row<const THERMAL: bool, L: Batch>(
             unsafe { p.store_e(dst.add(i * sx + XPAD + x)) };
         }
     }
+    if let Some(a) = &io.ahead {
+        for r in a {
+            prefetch_row(&r[full - full % per_line..]);
+        }
+    }
     for x in full..nx {
         let n: [S<L>; Q] = per_direction!(|i: usize| io.rows[i][x + io.off[i]]);
         let f: [f64; 3] = std::array::from_fn(|a| io.force[a][x]);
@@ -1701,19 +1793,50 @@ fn collide_row<const THERMAL: bool, L: Batch>(
             out[i * sx + XPAD + x] = o;
         }
     }
-    let mut st = StepStats::START;
-    let mut sum = 0.0;
-    for x in 0..nx {
-        let e = rho_row[x] * u2_row[x];
-        st.min_rho = st.min_rho.min(rho_row[x]);
-        st.max_u2 = st.max_u2.max(u2_row[x]);
-        st.max_e = st.max_e.max(e);
-        st.sum_e += e;
+    row_stats(rho_row, u2_row)
+}
+
+/// The extremes of a row from its ρ and u² values. Eight partial sums (node x into x mod 8,
+/// combined pairwise at the end) rather than one running sum, so that every kernel variant
+/// computes them in vector registers and still gets the same bits; min and max do not depend
+/// on the order.
+#[inline(always)]
+fn row_stats(rho: &[f64], u2: &[f64]) -> StepStats {
+    const W: usize = 8;
+    let (mut lo, mut hi_u2, mut hi_e) = ([f64::INFINITY; W], [0.0f64; W], [0.0f64; W]);
+    let (mut sum_e, mut sum) = ([0.0f64; W], [0.0f64; W]);
+    let mut lane = |l: usize, r: f64, u: f64| {
+        let e = r * u;
+        lo[l] = lo[l].min(r);
+        hi_u2[l] = hi_u2[l].max(u);
+        hi_e[l] = hi_e[l].max(e);
+        sum_e[l] += e;
         // NaN anywhere makes the sum NaN (min/max would silently drop it).
-        sum += rho_row[x] + u2_row[x];
+        sum[l] += r + u;
+    };
+    let (rc, uc) = (rho.chunks_exact(W), u2.chunks_exact(W));
+    let (rr, ur) = (rc.remainder(), uc.remainder());
+    for (r, u) in rc.zip(uc) {
+        for l in 0..W {
+            lane(l, r[l], u[l]);
+        }
     }
-    st.finite = sum.is_finite() && st.sum_e.is_finite();
-    st
+    for (l, (&r, &u)) in rr.iter().zip(ur).enumerate() {
+        lane(l, r, u);
+    }
+    let pairwise = |v: [f64; W]| ((v[0] + v[1]) + (v[2] + v[3])) + ((v[4] + v[5]) + (v[6] + v[7]));
+    let fold = |v: [f64; W], f: fn(f64, f64) -> f64| v.into_iter().reduce(f).unwrap_or(v[0]);
+    let st = StepStats {
+        min_rho: fold(lo, f64::min),
+        max_u2: fold(hi_u2, f64::max),
+        max_e: fold(hi_e, f64::max),
+        sum_e: pairwise(sum_e),
+        ..StepStats::START
+    };
+    StepStats {
+        finite: pairwise(sum).is_finite() && st.sum_e.is_finite(),
+        ..st
+    }
 }
 
 /// Populations of the equilibrium with density ρ and hydrodynamic velocity u under force f

@@ -2,8 +2,8 @@
 //! short samples, where `fluctlb bench` averages over segments): for A/B comparisons of kernels.
 //! It also prints a hash of the final populations' bits, so that two builds can be checked to
 //! give the same results bitwise.
-//! Usage: step_timing [size=32] [steps=200] [threads=1] [kt=0] [precision=f64]
-use fluctlb::{Fluid, FluidParams, Precision};
+//! Usage: step_timing [size=32] [steps=200] [threads=1] [kt=0] [precision=f64] [noise=gaussian|uniform]
+use fluctlb::{Fluid, FluidParams, NoiseKind, Precision};
 use std::time::Instant;
 
 fn main() -> fluctlb::Result<()> {
@@ -17,10 +17,15 @@ fn main() -> fluctlb::Result<()> {
         "f32" => Precision::F32,
         _ => Precision::F64,
     };
+    let noise = match arg(6, "gaussian").as_str() {
+        "uniform" => NoiseKind::Uniform,
+        _ => NoiseKind::Gaussian,
+    };
     let mut fluid = Fluid::new(FluidParams {
         shape: [size; 3],
         kt,
         precision,
+        noise,
         ..Default::default()
     })?;
     fluid.set_threads(threads)?;

@@ -601,7 +601,7 @@ unsafe fn sixteen_x8_avx512(
     // SAFETY: the caller guarantees AVX-512F.
     let words = unsafe { philox4x32_10_x8x4_avx512(ctr, key) };
     for (sub, w) in words.into_iter().enumerate() {
-        let base = 4 * sub as usize;
+        let base = 4 * sub;
         match kind {
             NoiseKind::Uniform => {
                 for (j, word) in w.iter().enumerate() {

@@ -1796,47 +1796,23 @@ fn collide_row<const THERMAL: bool, L: Batch>(
     row_stats(rho_row, u2_row)
 }
 
-/// The extremes of a row from its ρ and u² values. Eight partial sums (node x into x mod 8,
-/// combined pairwise at the end) rather than one running sum, so that every kernel variant
-/// computes them in vector registers and still gets the same bits; min and max do not depend
-/// on the order.
+/// The extremes of a row from its ρ and u² values (Σρu² summed in x order).
 #[inline(always)]
 fn row_stats(rho: &[f64], u2: &[f64]) -> StepStats {
-    const W: usize = 8;
-    let (mut lo, mut hi_u2, mut hi_e) = ([f64::INFINITY; W], [0.0f64; W], [0.0f64; W]);
-    let (mut sum_e, mut sum) = ([0.0f64; W], [0.0f64; W]);
-    let mut lane = |l: usize, r: f64, u: f64| {
+    let mut st = StepStats::START;
+    let mut sum = 0.0;
+    for (&r, &u) in rho.iter().zip(u2) {
         let e = r * u;
-        lo[l] = lo[l].min(r);
-        hi_u2[l] = hi_u2[l].max(u);
-        hi_e[l] = hi_e[l].max(e);
-        sum_e[l] += e;
-        // NaN anywhere makes the sum NaN (min/max would silently drop it).
-        sum[l] += r + u;
-    };
-    let (rc, uc) = (rho.chunks_exact(W), u2.chunks_exact(W));
-    let (rr, ur) = (rc.remainder(), uc.remainder());
-    for (r, u) in rc.zip(uc) {
-        for l in 0..W {
-            lane(l, r[l], u[l]);
-        }
+        // Comparisons rather than f64::min/max (which need NaN blends), the same values: a NaN
+        // loses every comparison, so both keep the other value, and the sums flag it.
+        st.min_rho = if r < st.min_rho { r } else { st.min_rho };
+        st.max_u2 = if u > st.max_u2 { u } else { st.max_u2 };
+        st.max_e = if e > st.max_e { e } else { st.max_e };
+        st.sum_e += e;
+        sum += r + u;
     }
-    for (l, (&r, &u)) in rr.iter().zip(ur).enumerate() {
-        lane(l, r, u);
-    }
-    let pairwise = |v: [f64; W]| ((v[0] + v[1]) + (v[2] + v[3])) + ((v[4] + v[5]) + (v[6] + v[7]));
-    let fold = |v: [f64; W], f: fn(f64, f64) -> f64| v.into_iter().reduce(f).unwrap_or(v[0]);
-    let st = StepStats {
-        min_rho: fold(lo, f64::min),
-        max_u2: fold(hi_u2, f64::max),
-        max_e: fold(hi_e, f64::max),
-        sum_e: pairwise(sum_e),
-        ..StepStats::START
-    };
-    StepStats {
-        finite: pairwise(sum).is_finite() && st.sum_e.is_finite(),
-        ..st
-    }
+    st.finite = sum.is_finite() && st.sum_e.is_finite();
+    st
 }
 
 /// Populations of the equilibrium with density ρ and hydrodynamic velocity u under force f

@@ -33,32 +33,53 @@ const CHUNK: usize = 256;
 const LANES: usize = 8;
 
 /// One particle's stencil and the momentum it gives the fluid.
+///
+/// Two cache lines (the deposit reads both for each plane of a particle): the node offsets
+/// fit 32 bits ([`super::Coupling::new`] refuses larger planes), and the boundary corners'
+/// Σ w·u_b shares the field of −FΔt, which the force computed from it replaces.
 #[derive(Clone, Copy, Debug, Default)]
+#[repr(C, align(64))]
 pub(super) struct Spread {
-    /// Offsets y·nx + x within a z-plane of the corners c & 3 (corner c: x from bit 0, y from
-    /// bit 1, z from bit 2, as in [`super::interpolation::stencil`]).
-    xy: [usize; 4],
-    /// z of the lower (c < 4) and upper corners.
-    z: [usize; 2],
     /// Weights of the fluid corners (0 for boundary corners).
     weights: [f64; 8],
-    /// Summed weight of the boundary corners and their Σ w·u_b (lattice units).
-    boundary_weight: f64,
-    boundary_velocity: [f64; 3],
-    /// −FΔt, lattice momentum.
+    /// Before the force ([`Ctx::force_of`]): Σ w·u_b of the boundary corners (lattice units);
+    /// after it, −FΔt (lattice momentum).
     m: [f64; 3],
+    /// Summed weight of the boundary corners.
+    boundary_weight: f64,
+    /// Offsets y·nx + x within a z-plane of the corners c & 3 (corner c: x from bit 0, y from
+    /// bit 1, z from bit 2, as in [`super::interpolation::stencil`]).
+    xy: [u32; 4],
+    /// z of the lower (c < 4) and upper corners.
+    z: [u32; 2],
     coupled: bool,
+}
+
+const _: () = assert!(std::mem::size_of::<Spread>() == 128);
+
+/// A node offset or plane index as stored in a [`Spread`] (below 2³², checked by
+/// [`super::Coupling::new`]).
+#[inline(always)]
+fn narrow(k: usize) -> u32 {
+    debug_assert!(k <= u32::MAX as usize);
+    k as u32
 }
 
 impl Spread {
     /// The stencil `st` of a block whose rows hold `nx` nodes.
     #[inline(always)]
     pub(super) fn set(&mut self, st: &Stencil, nx: usize) {
-        self.xy = std::array::from_fn(|c| st.coords[c][1] * nx + st.coords[c][0]);
-        self.z = [st.coords[0][2], st.coords[4][2]];
+        self.xy = std::array::from_fn(|c| narrow(st.coords[c][1] * nx + st.coords[c][0]));
+        self.z = [narrow(st.coords[0][2]), narrow(st.coords[4][2])];
         self.weights = st.weights;
         self.boundary_weight = st.boundary_weight;
-        self.boundary_velocity = st.boundary_velocity;
+        self.m = st.boundary_velocity;
+    }
+
+    /// The planes of the lower and upper corners.
+    #[inline(always)]
+    fn planes(&self) -> [usize; 2] {
+        self.z.map(|z| z as usize)
     }
 
     /// Add the boundary corners' share of −FΔt to `to_walls`.
@@ -74,7 +95,7 @@ impl Spread {
     /// Local linear index of corner c.
     #[inline(always)]
     fn node(&self, c: usize, plane: usize) -> usize {
-        self.z[c >> 2] * plane + self.xy[c & 3]
+        self.z[c >> 2] as usize * plane + self.xy[c & 3] as usize
     }
 }
 
@@ -138,11 +159,11 @@ impl Ctx<'_> {
                 sp.weights[c] = wx[c & 1] * wy[(c >> 1) & 1] * wz[c >> 2];
             }
             for c in 0..4 {
-                sp.xy[c] = y[c >> 1] * nx + x[c & 1];
+                sp.xy[c] = narrow(y[c >> 1] * nx + x[c & 1]);
             }
-            sp.z = z;
+            sp.z = z.map(narrow);
             sp.boundary_weight = 0.0;
-            sp.boundary_velocity = [0.0; 3];
+            sp.m = [0.0; 3];
             return;
         }
         let ax = axes(self.block, self.walls, [r[0] / a, r[1] / a, r[2] / a]);
@@ -153,11 +174,11 @@ impl Ctx<'_> {
                     ax[0].weight[c & 1] * ax[1].weight[(c >> 1) & 1] * ax[2].weight[c >> 2];
             }
             for c in 0..4 {
-                sp.xy[c] = ax[1].node[c >> 1] * nx + ax[0].node[c & 1];
+                sp.xy[c] = narrow(ax[1].node[c >> 1] * nx + ax[0].node[c & 1]);
             }
-            sp.z = ax[2].node;
+            sp.z = ax[2].node.map(narrow);
             sp.boundary_weight = 0.0;
-            sp.boundary_velocity = [0.0; 3];
+            sp.m = [0.0; 3];
         } else {
             sp.set(&stencil_of_axes(self.block, self.walls, &ax), nx);
         }
@@ -187,7 +208,7 @@ impl Ctx<'_> {
                 u[k] += sp.weights[c] * v[k];
             }
         }
-        let u: [f64; 3] = std::array::from_fn(|k| u[k] + sp.boundary_velocity[k]);
+        let u: [f64; 3] = std::array::from_fn(|k| u[k] + sp.m[k]);
         let g = self.p.friction.map_or(self.friction, |f| f[i]);
         let xi = if self.kt > 0.0 {
             let amp = if self.p.friction.is_some() {
@@ -260,7 +281,11 @@ impl Ctx<'_> {
                 }
             }
             for (s, pl) in o.spread.iter().zip(o.planes.iter_mut()) {
-                *pl = if s.coupled { s.z } else { [UNCOUPLED; 2] };
+                *pl = if s.coupled {
+                    s.planes()
+                } else {
+                    [UNCOUPLED; 2]
+                };
                 walls |= s.coupled & (s.boundary_weight != 0.0);
             }
         }
@@ -329,7 +354,9 @@ impl Ctx<'_> {
     /// The forces of all particles into `out`, computing their stencils first if `with_stencils`
     /// (else [`Ctx::stencils`] did), from the node velocities `u_nodes`, and the planes of the
     /// deposit into `planes` (in parallel). Returns whether any coupled particle has boundary
-    /// corners.
+    /// corners, or `None` if `check` (of a chunk's particles) failed for a chunk, which is then
+    /// left unwritten. With `buckets` (the particles taken in index order), also fills them for
+    /// [`deposit`] chunk by chunk, if a segment is a chunk (the returned flag says whether).
     pub fn forces(
         &self,
         spread: &mut [Spread],
@@ -337,10 +364,50 @@ impl Ctx<'_> {
         planes: &mut [[usize; 2]],
         u_nodes: &[[f64; 3]],
         with_stencils: bool,
-    ) -> bool {
+        check: Option<&(dyn Fn(std::ops::Range<usize>) -> bool + Sync)>,
+        buckets: Option<(&mut Buckets, usize)>,
+    ) -> (Option<bool>, bool) {
+        let run = |k: usize, o: ChunkOut| {
+            let i0 = k * CHUNK;
+            if check.is_some_and(|ok| !ok(i0..i0 + o.forces.len())) {
+                return None;
+            }
+            Some(if with_stencils {
+                self.run_chunk::<true, true>(i0, o, u_nodes)
+            } else {
+                self.run_chunk::<false, true>(i0, o, u_nodes)
+            })
+        };
+        let join = |a: Option<bool>, b: Option<bool>| Some(a? | b?);
+        let n = out.len();
         let tasks = out.par_chunks_mut(CHUNK).zip(spread.par_chunks_mut(CHUNK));
         let tasks = tasks.zip(planes.par_chunks_mut(CHUNK));
-        tasks
+        if let Some((b, nz)) = buckets {
+            if b.prepare(nz, n) {
+                let lists = b
+                    .ends
+                    .par_chunks_mut(nz)
+                    .zip(b.items.par_chunks_mut(2 * CHUNK));
+                let walls = tasks
+                    .zip(lists)
+                    .enumerate()
+                    .map(|(k, (((forces, spread), planes), (ends, items)))| {
+                        let o = ChunkOut {
+                            spread,
+                            nodes: &mut [],
+                            forces,
+                            planes: &mut *planes,
+                        };
+                        let w = run(k, o)?;
+                        let i0 = k * CHUNK;
+                        fill_segment(ends, items, i0..i0 + planes.len(), |j| (j, planes[j - i0]));
+                        Some(w)
+                    })
+                    .reduce(|| Some(false), join);
+                return (walls, true);
+            }
+        }
+        let walls = tasks
             .enumerate()
             .map(|(k, ((forces, spread), planes))| {
                 let o = ChunkOut {
@@ -349,13 +416,10 @@ impl Ctx<'_> {
                     forces,
                     planes,
                 };
-                if with_stencils {
-                    self.run_chunk::<true, true>(k * CHUNK, o, u_nodes)
-                } else {
-                    self.run_chunk::<false, true>(k * CHUNK, o, u_nodes)
-                }
+                run(k, o)
             })
-            .reduce(|| false, |a, b| a | b)
+            .reduce(|| Some(false), join);
+        (walls, false)
     }
 }
 
@@ -596,14 +660,14 @@ unsafe fn periodic_x8_avx512(
             _mm256_storeu_si256(x.as_mut_ptr() as *mut __m256i, [lo[2], hi[2]][h]);
         }
         for (l, (s, pl)) in sg.iter_mut().zip(pg.iter_mut()).enumerate() {
-            s.xy = std::array::from_fn(|q| xyl[q][l] as usize);
-            s.z = [zl[0][l] as usize, zl[1][l] as usize];
+            s.xy = std::array::from_fn(|q| xyl[q][l] as u32);
+            s.z = [zl[0][l] as u32, zl[1][l] as u32];
             s.weights = std::array::from_fn(|c| wl[c][l]);
             s.boundary_weight = 0.0;
-            s.boundary_velocity = [0.0; 3];
             s.m = std::array::from_fn(|k| ml[k][l]);
             s.coupled = true;
-            *pl = s.z;
+            // From the lanes, not read back from `s` (a store-forwarding stall).
+            *pl = [zl[0][l] as usize, zl[1][l] as usize];
         }
     }
 }
@@ -645,16 +709,23 @@ fn from_entry(e: usize) -> (usize, usize, usize) {
 }
 
 impl Buckets {
-    /// Bucket the particles by their `planes` ([`Ctx::forces`]), taken in increasing id
-    /// (`order`, `None`: the indices).
-    fn fill(&mut self, nz: usize, planes: &[[usize; 2]], order: Option<&[usize]>) {
-        let n = planes.len();
+    /// Size the buckets for `n` particles over `nz` planes; returns whether a segment is one
+    /// [`CHUNK`] (then [`Ctx::forces`] can fill them, segment k with chunk k).
+    fn prepare(&mut self, nz: usize, n: usize) -> bool {
         // At least 4 particles per plane per segment, so the lists cost O(n) to walk.
         self.seg = (4 * nz).max(CHUNK).next_multiple_of(CHUNK);
         self.nz = nz;
         let segs = n.div_ceil(self.seg).max(1);
         self.ends.resize(segs * nz, 0);
         self.items.resize(segs * 2 * self.seg, 0);
+        self.seg == CHUNK && n > 0
+    }
+
+    /// Bucket the particles by their `planes` ([`Ctx::forces`]), taken in increasing id
+    /// (`order`, `None`: the indices).
+    fn fill(&mut self, nz: usize, planes: &[[usize; 2]], order: Option<&[usize]>) {
+        let n = planes.len();
+        self.prepare(nz, n);
         let seg = self.seg;
         let tasks = self
             .ends
@@ -662,37 +733,10 @@ impl Buckets {
             .zip(self.items.par_chunks_mut(2 * seg));
         tasks.enumerate().for_each(|(t, (ends, items))| {
             let js = t * seg..((t + 1) * seg).min(n);
-            let at = |j: usize| order.map_or(j, |o| o[j]);
-            // Counting sort by plane: counts, starts, then the entries in id order.
-            ends.fill(0);
-            for j in js.clone() {
-                let [z0, z1] = planes[at(j)];
-                if z0 != UNCOUPLED {
-                    ends[z0] += 1;
-                    if z1 != z0 {
-                        ends[z1] += 1;
-                    }
-                }
-            }
-            let mut sum = 0;
-            for e in ends.iter_mut() {
-                (*e, sum) = (sum, sum + *e);
-            }
-            for j in js {
-                let i = at(j);
-                let [z0, z1] = planes[i];
-                if z0 != UNCOUPLED {
-                    if z1 != z0 {
-                        items[ends[z0]] = entry(i, LOWER);
-                        ends[z0] += 1;
-                        items[ends[z1]] = entry(i, UPPER);
-                        ends[z1] += 1;
-                    } else {
-                        items[ends[z0]] = entry(i, BOTH);
-                        ends[z0] += 1;
-                    }
-                }
-            }
+            fill_segment(ends, items, js, |j| {
+                let i = order.map_or(j, |o| o[j]);
+                (i, planes[i])
+            });
         });
     }
 
@@ -706,6 +750,46 @@ impl Buckets {
 
     fn segments(&self) -> usize {
         self.ends.len() / self.nz.max(1)
+    }
+}
+
+/// One segment of [`Buckets`]: its lists `ends` and `items` of the particles js (positions in
+/// id order), `at(j)` giving particle index and planes.
+#[inline(always)]
+fn fill_segment(
+    ends: &mut [usize],
+    items: &mut [usize],
+    js: std::ops::Range<usize>,
+    at: impl Fn(usize) -> (usize, [usize; 2]),
+) {
+    // Counting sort by plane: counts, starts, then the entries in id order.
+    ends.fill(0);
+    for j in js.clone() {
+        let (_, [z0, z1]) = at(j);
+        if z0 != UNCOUPLED {
+            ends[z0] += 1;
+            if z1 != z0 {
+                ends[z1] += 1;
+            }
+        }
+    }
+    let mut sum = 0;
+    for e in ends.iter_mut() {
+        (*e, sum) = (sum, sum + *e);
+    }
+    for j in js {
+        let (i, [z0, z1]) = at(j);
+        if z0 != UNCOUPLED {
+            if z1 != z0 {
+                items[ends[z0]] = entry(i, LOWER);
+                ends[z0] += 1;
+                items[ends[z1]] = entry(i, UPPER);
+                ends[z1] += 1;
+            } else {
+                items[ends[z0]] = entry(i, BOTH);
+                ends[z0] += 1;
+            }
+        }
     }
 }
 
@@ -726,7 +810,7 @@ fn add_to_plane(
         // Row by row (corners 4h + 2r, 4h + 2r + 1); per node the corners' order.
         for r in 0..2 {
             let c = 4 * h + 2 * r;
-            let (q0, q1) = (s.xy[2 * r], s.xy[2 * r + 1]);
+            let (q0, q1) = (s.xy[2 * r] as usize, s.xy[2 * r + 1] as usize);
             if q1 == q0 + 1 && q1 < len {
                 // Two neighbouring nodes: a pair of lanes, f += w·m in each.
                 let w = [s.weights[c], s.weights[c + 1]];
@@ -769,24 +853,50 @@ unsafe fn add_pair(p: *mut f64, w: [f64; 2], m: f64) {
     }
 }
 
+/// Items the deposit fetches its records ahead.
+const PREFETCH: usize = 4;
+
+/// Fetch the cache lines of `s` (a hint: no effect on results).
+#[inline(always)]
+fn prefetch(s: &Spread) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+        let p = s as *const Spread as *const i8;
+        // SAFETY: a prefetch never faults; the addresses lie within `s`.
+        unsafe {
+            _mm_prefetch::<_MM_HINT_T0>(p);
+            _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(64));
+            _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(std::mem::size_of::<Spread>() - 1));
+        }
+    }
+}
+
 /// Add every coupled particle's −FΔt (`Spread::m`, lattice momentum) with its stencil weights to
 /// the force field `ff` in the order of the module docs (the stencils' node indices count in
 /// its ghosted shape); `planes` as [`Ctx::forces`] wrote them, `by_id` lists the particle
-/// indices in increasing id (`None`: ids are the indices). Returns the boundary corners' share,
-/// summed in id order, if `any_walls` (else there is none).
+/// indices in increasing id (`None`: ids are the indices), `filled` whether [`Ctx::forces`]
+/// filled the buckets already. Returns the boundary corners' share, summed in id order, if
+/// `any_walls` (else there is none).
 pub(super) fn deposit(
     spread: &[Spread],
     planes: &[[usize; 2]],
-    by_id: Option<&[usize]>,
+    (by_id, filled): (Option<&[usize]>, bool),
     any_walls: bool,
     buckets: &mut Buckets,
     ff: &mut ForceField,
 ) -> [f64; 3] {
-    buckets.fill(ff.ghosted_shape()[2], planes, by_id);
+    if !filled {
+        buckets.fill(ff.ghosted_shape()[2], planes, by_id);
+    }
     let buckets = &*buckets;
     ff.par_planes_mut().for_each(|(k, [fx, fy, fz])| {
         for t in 0..buckets.segments() {
-            for &e in buckets.plane(t, k) {
+            let list = buckets.plane(t, k);
+            for (j, &e) in list.iter().enumerate() {
+                if let Some(&a) = list.get(j + PREFETCH) {
+                    prefetch(&spread[a >> 2]);
+                }
                 let (i, h0, h1) = from_entry(e);
                 add_to_plane(&spread[i], (h0, h1), fx, fy, fz);
             }
@@ -877,7 +987,7 @@ mod tests {
                 assert_eq!(sp.weights.map(f64::to_bits), st.weights.map(f64::to_bits));
                 assert_eq!(sp.boundary_weight.to_bits(), st.boundary_weight.to_bits());
                 assert_eq!(
-                    sp.boundary_velocity.map(f64::to_bits),
+                    sp.m.map(f64::to_bits),
                     st.boundary_velocity.map(f64::to_bits)
                 );
             }
@@ -965,7 +1075,7 @@ mod tests {
                         .iter()
                         .map(|s| {
                             let w = [&s.weights[..], &s.m, &[s.boundary_weight]].concat();
-                            (s.xy, s.z, s.coupled, bits(&w), bits(&s.boundary_velocity))
+                            (s.xy, s.z, s.coupled, bits(&w))
                         })
                         .collect();
                     (sp, bits(forces.as_flattened()), planes)

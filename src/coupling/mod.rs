@@ -309,6 +309,17 @@ impl Coupling {
                 ),
             ));
         }
+        // The stencils store node offsets within a z-plane, and plane indices, in 32 bits (of
+        // the block and its ghost layer).
+        let [nx, ny, nz] = fluid.block().shape.map(|n| n as u128 + 2);
+        if nx * ny > u32::MAX as u128 || nz > u32::MAX as u128 {
+            return Err(Error::param(
+                "shape",
+                format!("{:?}", fluid.block().shape),
+                "the particle coupling needs fewer than 2^32 - 2 nodes per z-plane (nx + 2)(ny + 2) \
+                 and along z",
+            ));
+        }
         let kt = params.kt.unwrap_or(fp.kt);
         if !(kt.is_finite() && kt >= 0.0) {
             return Err(Error::param("kT", kt, "must be a finite number >= 0"));
@@ -389,8 +400,7 @@ impl Coupling {
             comm::agree(fluid.comm(), checked)?;
             return self.forces_split(fluid, p, out, sc);
         }
-        self.validate(fluid, p, sc)?;
-        self.forces_whole(fluid, p, out, sc)
+        self.forces_whole(fluid, p, out, sc, false)
     }
 
     /// The checks of [`Coupling::forces`] that need no other rank, in their order.
@@ -407,10 +417,7 @@ impl Coupling {
                 || p.ids.is_some_and(|ids| ids[i] >= MAX_NODES)
                 || p.friction.is_some_and(|g| !g_ok(g[i]))
         };
-        let walls = fluid.walls();
-        let shape = fluid.block().global;
-        let walled: [Option<f64>; 3] =
-            std::array::from_fn(|a| walls.walled(a).then(|| shape[a] as f64 * self.agrid));
+        let walled = self.walled(fluid);
         let (first_bad, beyond_walls) = fluid.in_pool(|| {
             (0..n.div_ceil(SCAN))
                 .into_par_iter()
@@ -464,13 +471,23 @@ impl Coupling {
         Ok(())
     }
 
-    /// [`Coupling::forces`] on an undivided fluid, once the particles are checked.
+    /// The box length of each axis with walls (the particles must lie between them).
+    fn walled(&self, fluid: &Fluid) -> [Option<f64>; 3] {
+        let walls = fluid.walls();
+        let shape = fluid.block().global;
+        std::array::from_fn(|a| walls.walled(a).then(|| shape[a] as f64 * self.agrid))
+    }
+
+    /// [`Coupling::forces`] on an undivided fluid: the checks of [`Coupling::validate`] (with
+    /// all node velocities, in the parallel pass of the forces, chunk by chunk, and only if
+    /// one fails the checks in their order), and the forces.
     fn forces_whole(
         &self,
         fluid: &mut Fluid,
         p: Particles,
         out: &mut [[f64; 3]],
         sc: &mut Scratch,
+        checked: bool,
     ) -> Result<()> {
         let n = p.positions.len();
         sc.spread.resize(n, Spread::default());
@@ -479,13 +496,37 @@ impl Coupling {
         // the fluid velocity at the stencil nodes: all nodes in one pass, or for few particles
         // only those nodes (the same values either way).
         let dense = (8 * n) as f64 >= SPARSE_VELOCITIES * fluid.block().len() as f64;
-        let any_walls = if dense {
+        let (any_walls, filled) = if dense {
             sc.velocities.all(fluid);
+            let (tau, rho_node) = (self.tau, self.rho_node);
+            let walled = self.walled(fluid);
+            let ok = |r: std::ops::Range<usize>| scan_ok(&p, r, (tau, rho_node), walled);
             let fl: &Fluid = fluid;
             let u_nodes = sc.velocities.values();
             let (spread, planes) = (&mut sc.spread, &mut sc.planes);
-            fl.in_pool(|| self.ctx(fl, p).forces(spread, out, planes, u_nodes, true))
+            // With ids the deposit takes the particles in id order (its own bucket pass).
+            let buckets = p
+                .ids
+                .is_none()
+                .then(|| (&mut sc.buckets, fl.block().shape[2]));
+            let ctx = self.ctx(fl, p);
+            let check = (!checked).then_some(&ok as &(dyn Fn(_) -> bool + Sync));
+            let (w, filled) =
+                fl.in_pool(|| ctx.forces(spread, out, planes, u_nodes, true, check, buckets));
+            let Some(w) = w else {
+                // A bad particle: the error of the checks in order (`out` partly written).
+                self.validate(fluid, p, sc)?;
+                // (Not reached: scan_ok fails only where validate does.)
+                return self.forces_whole(fluid, p, out, sc, true);
+            };
+            if let Some(ids) = p.ids {
+                check_unique_ids(sc, ids)?;
+            }
+            (w, filled)
         } else {
+            if !checked {
+                self.validate(fluid, p, sc)?;
+            }
             let fl: &Fluid = fluid;
             sc.needed.resize(8 * n, 0);
             let (spread, needed) = (&mut sc.spread, &mut sc.needed);
@@ -494,7 +535,9 @@ impl Coupling {
             let fl: &Fluid = fluid;
             let u_nodes = sc.velocities.values();
             let (spread, planes) = (&mut sc.spread, &mut sc.planes);
-            fl.in_pool(|| self.ctx(fl, p).forces(spread, out, planes, u_nodes, false))
+            let ctx = self.ctx(fl, p);
+            let (w, _) = fl.in_pool(|| ctx.forces(spread, out, planes, u_nodes, false, None, None));
+            (w.expect("no check"), false)
         };
         // −F Δt onto the same nodes with the same weights (lattice momentum), in an order
         // independent of the particle order and the thread count (kernel.rs); the boundary
@@ -507,7 +550,7 @@ impl Coupling {
             ..
         } = sc;
         let to_walls = fluid.with_pending_force_field(|ff| {
-            kernel::deposit(spread, planes, by_id, any_walls, buckets, ff)
+            kernel::deposit(spread, planes, (by_id, filled), any_walls, buckets, ff)
         });
         if to_walls != [0.0; 3] {
             fluid.add_boundary_momentum(to_walls);

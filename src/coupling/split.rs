@@ -222,14 +222,16 @@ impl Coupling {
         sc.planes.resize(n, [0; 2]);
         let mut f = vec![[0.0; 3]; n];
         let (spread, planes) = (&mut sc.spread, &mut sc.planes);
-        let any_walls = fluid.in_pool(|| ctx.forces(spread, &mut f, planes, &u, true));
+        let (any_walls, _) =
+            fluid.in_pool(|| ctx.forces(spread, &mut f, planes, &u, true, None, None));
+        let any_walls = any_walls.expect("no check");
         sc.halo_velocities = u;
         // 5. −FΔt onto the own nodes (the ghosts' share is the neighbours'), in id order.
         // (The ghosts' entries of the force field are left to the next step to clear.)
         let (spread, planes, buckets) = (&sc.spread, &sc.planes, &mut sc.buckets);
         fluid.with_pending_force_field(|ff| {
             debug_assert_eq!(ff.ghosted_shape(), ext);
-            kernel::deposit(spread, planes, None, false, buckets, ff)
+            kernel::deposit(spread, planes, (None, false), false, buckets, ff)
         });
         // The boundary corners' momentum, counted by the first corner's rank.
         if any_walls {

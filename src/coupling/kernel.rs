@@ -364,8 +364,7 @@ impl Ctx<'_> {
         planes: &mut [[usize; 2]],
         u_nodes: &[[f64; 3]],
         with_stencils: bool,
-        check: Option<&(dyn Fn(std::ops::Range<usize>) -> bool + Sync)>,
-        buckets: Option<(&mut Buckets, usize)>,
+        Also { check, buckets }: Also,
     ) -> (Option<bool>, bool) {
         let run = |k: usize, o: ChunkOut| {
             let i0 = k * CHUNK;
@@ -421,6 +420,15 @@ impl Ctx<'_> {
             .reduce(|| Some(false), join);
         (walls, false)
     }
+}
+
+/// What [`Ctx::forces`] does besides the forces, in the same parallel pass.
+#[derive(Default)]
+pub(super) struct Also<'c> {
+    /// The checks of a chunk's particles (a range of indices).
+    pub check: Option<&'c (dyn Fn(std::ops::Range<usize>) -> bool + Sync)>,
+    /// Buckets to fill (the particles taken in index order), and the number of planes.
+    pub buckets: Option<(&'c mut Buckets, usize)>,
 }
 
 /// What one chunk of particles writes.
@@ -499,8 +507,9 @@ unsafe fn periodic_x8_avx512(
     const L: usize = 8;
     let len = sg.len();
     debug_assert!(len <= L && fg.len() == len && pg.len() == len);
-    // SAFETY: loads and stores of whole arrays of 8 (or 24) values; the masked loads read nodes
-    // below `u_nodes.len()` (each coordinate below its axis length, x8_fits).
+    // SAFETY: loads and stores of whole arrays of 8 (or 24) values (`fg` when it holds 8); the
+    // masked loads read nodes below `u_nodes.len()` (each coordinate below its axis length,
+    // x8_fits).
     unsafe {
         let idx = |v: [i64; 8]| _mm512_loadu_si512(v.as_ptr() as *const __m512i);
         // 8 particles' [f64; 3] as x, y and z vectors.
@@ -641,11 +650,18 @@ unsafe fn periodic_x8_avx512(
             two([13, 0, 6, 14, 0, 7, 15, 0], [0, 13, 2, 3, 14, 5, 6, 15]),
         ];
         let mut tmp = [[0.0f64; 3]; L];
-        let p = tmp.as_mut_ptr() as *mut f64;
+        // Straight into `fg` when it holds eight (no copy call).
+        let p = if len == L {
+            fg.as_mut_ptr()
+        } else {
+            tmp.as_mut_ptr()
+        } as *mut f64;
         for (j, v) in aos.into_iter().enumerate() {
             _mm512_storeu_pd(p.add(8 * j), v);
         }
-        fg.copy_from_slice(&tmp[..len]);
+        if len < L {
+            fg.copy_from_slice(&tmp[..len]);
+        }
         // The stencils and −FΔt into the spreads, lane by lane.
         let mut ml = [[0.0; L]; 3];
         for (k, mk) in ml.iter_mut().enumerate() {
@@ -890,7 +906,7 @@ pub(super) fn deposit(
         buckets.fill(ff.ghosted_shape()[2], planes, by_id);
     }
     let buckets = &*buckets;
-    ff.par_planes_mut().for_each(|(k, [fx, fy, fz])| {
+    let plane_of = |k: usize, [fx, fy, fz]: [&mut [f64]; 3]| {
         for t in 0..buckets.segments() {
             let list = buckets.plane(t, k);
             for (j, &e) in list.iter().enumerate() {
@@ -901,7 +917,8 @@ pub(super) fn deposit(
                 add_to_plane(&spread[i], (h0, h1), fx, fy, fz);
             }
         }
-    });
+    };
+    ff.par_planes_mut().for_each(|(k, f)| plane_of(k, f));
     let mut to_walls = [0.0; 3];
     if any_walls {
         let mut wall_share = |s: &Spread| s.add_boundary_share(&mut to_walls);

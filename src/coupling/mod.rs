@@ -37,13 +37,15 @@ use rayon::prelude::*;
 
 use crate::comm;
 use crate::error::{Error, Result};
+use crate::fluid::boundaries::Walls;
+use crate::fluid::simd::KernelVariant;
 use crate::fluid::Fluid;
-use crate::lattice::MAX_NODES;
+use crate::lattice::{Block, MAX_NODES};
 use crate::rng::NoiseKind;
 pub use effective::{effective_friction, EffectiveFriction, FrictionScan};
 pub use host::{conserved_momentum, HostCoupling, Integrator};
 use interpolation::{interpolate, stencil, Stencil};
-use kernel::{Buckets, Ctx, Spread};
+use kernel::{Also, Buckets, Ctx, Spread};
 pub use params::SolventParams;
 pub use velocities::NodeVelocities;
 
@@ -221,15 +223,21 @@ fn scan_ok(
     walled: [Option<f64>; 3],
 ) -> bool {
     let finite = |x: f64| x.abs() < f64::INFINITY;
-    let mut ok = true;
-    for (r, v) in p.positions[range.clone()]
-        .iter()
-        .zip(&p.velocities[range.clone()])
-    {
-        for a in 0..3 {
-            ok &= finite(r[a]) & finite(v[a]);
+    // x·0 is ±0 for a finite x and NaN otherwise: summed in 8 lanes (a loop that vectorises),
+    // all lanes are 0 iff every value is finite.
+    let mut acc = [0.0f64; 8];
+    for xs in [&p.positions[range.clone()], &p.velocities[range.clone()]] {
+        let mut blocks = xs.as_flattened().chunks_exact(8);
+        for b in &mut blocks {
+            for (a, x) in acc.iter_mut().zip(b) {
+                *a += x * 0.0;
+            }
+        }
+        for (a, x) in acc.iter_mut().zip(blocks.remainder()) {
+            *a += x * 0.0;
         }
     }
+    let mut ok = acc.iter().all(|&a| a == 0.0);
     for (a, l) in walled.iter().enumerate() {
         if let Some(l) = *l {
             for r in &p.positions[range.clone()] {
@@ -498,30 +506,66 @@ impl Coupling {
         let dense = (8 * n) as f64 >= SPARSE_VELOCITIES * fluid.block().len() as f64;
         let (any_walls, filled) = if dense {
             sc.velocities.all(fluid);
+            // Ids unique (and their order for the deposit) first; if not, the error of the
+            // checks in their order.
+            if let (Some(ids), false) = (p.ids, checked) {
+                if check_unique_ids(sc, ids).is_err() {
+                    self.validate(fluid, p, sc)?;
+                }
+            }
             let (tau, rho_node) = (self.tau, self.rho_node);
             let walled = self.walled(fluid);
             let ok = |r: std::ops::Range<usize>| scan_ok(&p, r, (tau, rho_node), walled);
-            let fl: &Fluid = fluid;
-            let u_nodes = sc.velocities.values();
-            let (spread, planes) = (&mut sc.spread, &mut sc.planes);
-            // With ids the deposit takes the particles in id order (its own bucket pass).
-            let buckets = p
-                .ids
-                .is_none()
-                .then(|| (&mut sc.buckets, fl.block().shape[2]));
-            let ctx = self.ctx(fl, p);
             let check = (!checked).then_some(&ok as &(dyn Fn(_) -> bool + Sync));
-            let (w, filled) =
-                fl.in_pool(|| ctx.forces(spread, out, planes, u_nodes, true, check, buckets));
+            let nz = fluid.block().shape[2];
+            let Scratch {
+                spread,
+                planes,
+                buckets,
+                velocities,
+                by_id,
+                ..
+            } = &mut *sc;
+            let u_nodes = velocities.values();
+            let by_id = p.ids.map(|_| by_id.as_slice());
+            if fluid.walls().solid.is_empty() {
+                // Forces and deposit in one call of the thread pool: the fluid's geometry
+                // copied (without a solid mask, a few numbers).
+                let (block, walls) = (fluid.block().clone(), fluid.walls().clone());
+                let ctx = self.ctx_of(&block, &walls, fluid.kernel(), p);
+                let done = fluid.with_pending_force_field(|ff| {
+                    // With ids the deposit takes the particles in id order (its own buckets).
+                    let b = p.ids.is_none().then_some((&mut *buckets, nz));
+                    let also = Also { check, buckets: b };
+                    let (w, filled) = ctx.forces(spread, out, planes, u_nodes, true, also);
+                    let w = w?;
+                    Some((
+                        w,
+                        kernel::deposit(spread, planes, (by_id, filled), w, buckets, ff),
+                    ))
+                });
+                let Some((_, to_walls)) = done else {
+                    // A bad particle: the error of the checks in order (`out` partly written).
+                    self.validate(fluid, p, sc)?;
+                    // (Not reached: scan_ok fails only where validate does.)
+                    return self.forces_whole(fluid, p, out, sc, true);
+                };
+                if to_walls != [0.0; 3] {
+                    fluid.add_boundary_momentum(to_walls);
+                }
+                // The next LB step computes most of the next velocities (Fluid::step).
+                sc.velocities.lend(fluid);
+                return Ok(());
+            }
+            let fl: &Fluid = fluid;
+            let b = p.ids.is_none().then_some((&mut *buckets, nz));
+            let ctx = self.ctx(fl, p);
+            let also = Also { check, buckets: b };
+            let (w, filled) = fl.in_pool(|| ctx.forces(spread, out, planes, u_nodes, true, also));
             let Some(w) = w else {
-                // A bad particle: the error of the checks in order (`out` partly written).
                 self.validate(fluid, p, sc)?;
-                // (Not reached: scan_ok fails only where validate does.)
                 return self.forces_whole(fluid, p, out, sc, true);
             };
-            if let Some(ids) = p.ids {
-                check_unique_ids(sc, ids)?;
-            }
             (w, filled)
         } else {
             if !checked {
@@ -536,7 +580,8 @@ impl Coupling {
             let u_nodes = sc.velocities.values();
             let (spread, planes) = (&mut sc.spread, &mut sc.planes);
             let ctx = self.ctx(fl, p);
-            let (w, _) = fl.in_pool(|| ctx.forces(spread, out, planes, u_nodes, false, None, None));
+            let also = Also::default();
+            let (w, _) = fl.in_pool(|| ctx.forces(spread, out, planes, u_nodes, false, also));
             (w.expect("no check"), false)
         };
         // −F Δt onto the same nodes with the same weights (lattice momentum), in an order
@@ -564,9 +609,20 @@ impl Coupling {
 
     /// What the per-particle work of [`Coupling::forces`] reads.
     fn ctx<'a>(&self, fl: &'a Fluid, p: Particles<'a>) -> Ctx<'a> {
+        self.ctx_of(fl.block(), fl.walls(), fl.kernel(), p)
+    }
+
+    /// [`Coupling::ctx`] of a fluid's block, walls and kernel variant.
+    fn ctx_of<'a>(
+        &self,
+        block: &'a Block,
+        walls: &'a Walls,
+        kernel: KernelVariant,
+        p: Particles<'a>,
+    ) -> Ctx<'a> {
         Ctx {
-            block: fl.block(),
-            walls: fl.walls(),
+            block,
+            walls,
             p,
             agrid: self.agrid,
             u_scale: self.u_from_lattice,
@@ -577,8 +633,8 @@ impl Coupling {
             noise: self.params.noise,
             seed: self.params.seed,
             md_step: self.md_step,
-            kernel: fl.kernel(),
-            periodic: (0..3).all(|a| !fl.walls().walled(a)) && fl.walls().solid.is_empty(),
+            kernel,
+            periodic: (0..3).all(|a| !walls.walled(a)) && walls.solid.is_empty(),
             amplitude: kernel::noise_amplitude(self.kt, self.params.friction, self.params.dt),
             split: None,
         }

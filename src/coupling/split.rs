@@ -223,7 +223,7 @@ impl Coupling {
         let mut f = vec![[0.0; 3]; n];
         let (spread, planes) = (&mut sc.spread, &mut sc.planes);
         let (any_walls, _) =
-            fluid.in_pool(|| ctx.forces(spread, &mut f, planes, &u, true, None, None));
+            fluid.in_pool(|| ctx.forces(spread, &mut f, planes, &u, true, Default::default()));
         let any_walls = any_walls.expect("no check");
         sc.halo_velocities = u;
         // 5. −FΔt onto the own nodes (the ghosts' share is the neighbours'), in id order.

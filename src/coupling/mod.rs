@@ -373,7 +373,8 @@ impl Coupling {
     }
 
     /// Coupling forces of this MD step into `out` (MD units, overwritten), and their opposite
-    /// times Δt spread onto the fluid. No allocation; particle arrays are borrowed.
+    /// times Δt spread onto the fluid. No allocation; particle arrays are borrowed. On an error
+    /// the fluid is untouched and `out` may be partly written.
     pub fn forces(&self, fluid: &mut Fluid, p: Particles, out: &mut [[f64; 3]]) -> Result<()> {
         let n = p.positions.len();
         let len_ok = |name: &str, l: usize| {

@@ -529,9 +529,10 @@ impl Coupling {
             } = &mut *sc;
             let u_nodes = velocities.values();
             let by_id = p.ids.map(|_| by_id.as_slice());
-            if fluid.walls().solid.is_empty() {
+            let w = fluid.walls();
+            if w.solid.is_empty() && w.ghost_solid.is_empty() {
                 // Forces and deposit in one call of the thread pool: the fluid's geometry
-                // copied (without a solid mask, a few numbers).
+                // copied (without solid masks, here or in the ghost layer, a few numbers).
                 let (block, walls) = (fluid.block().clone(), fluid.walls().clone());
                 let ctx = self.ctx_of(&block, &walls, fluid.kernel(), p);
                 let done = fluid.with_pending_force_field(|ff| {
